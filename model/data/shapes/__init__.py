@@ -1,0 +1,29 @@
+"""Procedural, part-labelled shapes: `generate(category, seed)` in the canonical frame.
+
+Each category module has `FAMILIES` (names) and `build(seed) -> Shape` in raw units
+(metres, +y up, front towards +z, resting on y = 0); `generate` normalizes it.
+(category, seed) always gives the same shape.
+"""
+from __future__ import annotations
+
+from . import airplanes, chairs, lamps
+from .sdf import LABEL_ID, LABELS, Part, Shape
+
+CATEGORIES = {"chair": chairs, "lamp": lamps, "airplane": airplanes}
+
+
+def generate(category: str, seed: int) -> Shape:
+    """The shape (category, seed), normalized to the canonical frame."""
+    if category not in CATEGORIES:
+        raise ValueError(f"unknown category {category!r}; expected one of {sorted(CATEGORIES)}")
+    return CATEGORIES[category].build(int(seed)).normalized()
+
+
+def shape_rng(category: str, seed: int):
+    """The random generator a category module draws its parameters from."""
+    import numpy as np
+    code = sum(ord(c) * 31 ** i for i, c in enumerate(category)) % (2 ** 31)
+    return np.random.default_rng([code, int(seed)])
+
+
+__all__ = ["CATEGORIES", "LABELS", "LABEL_ID", "Part", "Shape", "generate", "shape_rng"]

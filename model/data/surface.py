@@ -1,0 +1,144 @@
+"""From an SDF shape to what the networks learn from: a part-labelled mesh and point samples.
+
+All coordinates are canonical (the shape fits in [-0.9, 0.9]^3); meshes live on the
+grid over [-1, 1]^3.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import zoom
+from skimage.measure import marching_cubes
+
+from .shapes.sdf import Shape
+
+F = np.float32
+BOX = 1.0  # meshing grid spans [-BOX, BOX]^3
+
+
+@dataclass
+class Mesh:
+    """Triangle mesh with one part index per face (index into the shape's parts, -1: none)."""
+    vertices: np.ndarray   # (V, 3) float32
+    faces: np.ndarray      # (F, 3) int32
+    face_part: np.ndarray  # (F,) int16
+
+    def face_normals(self) -> np.ndarray:
+        v = self.vertices[self.faces]
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+    def face_areas(self) -> np.ndarray:
+        v = self.vertices[self.faces]
+        return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+
+    def subset(self, face_mask: np.ndarray) -> "Mesh":
+        return Mesh(self.vertices, self.faces[face_mask], self.face_part[face_mask])
+
+
+def grid_points(res: int) -> np.ndarray:
+    """Nodes of the res^3 meshing grid over [-BOX, BOX]^3, (res^3, 3), x slowest."""
+    axis = np.linspace(-BOX, BOX, res, dtype=F)
+    return np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+
+
+def grid_levels(res: int, coarsest: int = 17) -> list[int]:
+    """Nested grid sizes from `coarsest` to `res` (each 2^k + 1, so every coarse node is a fine node)."""
+    if res < coarsest or (res - 1) & (res - 2):
+        raise ValueError(f"grid size must be 2^k + 1 and at least {coarsest}, got {res}")
+    levels = [res]
+    while levels[-1] > coarsest:
+        levels.append((levels[-1] - 1) // 2 + 1)
+    return levels[::-1]
+
+
+def refine_field(evaluate, res: int, coarsest: int = 17) -> np.ndarray:
+    """A field (res, res, res) on the grid, exact near its zero level set, coarse beyond.
+
+    Coarse to fine: `evaluate(points (N, 3)) -> (N,)` runs on the whole coarsest grid, then
+    on each finer level only at nodes whose nearest coarser node lies within one coarse
+    cell diagonal of the surface; a distance field is 1-Lipschitz, so the other nodes
+    keep the sign of that coarser node."""
+    levels = grid_levels(res, coarsest)
+    field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
+    for coarse, fine in zip(levels[:-1], levels[1:]):
+        nearest = (np.arange(fine) + 1) // 2  # fine node -> nearest coarse node (ties go up)
+        field = field[np.ix_(nearest, nearest, nearest)]
+        band = 2 * BOX / (coarse - 1) * np.sqrt(3.0)
+        near = np.abs(field) < band
+        axis = np.linspace(-BOX, BOX, fine, dtype=F)
+        idx = np.nonzero(near)
+        points = np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1)
+        field[idx] = evaluate(points)
+    return field
+
+
+def sdf_grid(shape: Shape, res: int = 129) -> np.ndarray:
+    """Shape SDF on the res^3 grid (res = 2^k + 1), exact near the surface."""
+    return refine_field(lambda p: shape.sdf(p, cull=0.25), res)
+
+
+def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes on a field sampled on the [-BOX, BOX]^3 grid -> (vertices, faces).
+
+    Faces wind counter-clockwise seen from outside for an SDF (negative inside)."""
+    res = field.shape[0]
+    step = 2 * BOX / (res - 1)
+    verts, faces, _, _ = marching_cubes(field, level, spacing=(step, step, step), allow_degenerate=False)
+    return (verts - BOX).astype(F), faces[:, ::-1].astype(np.int32).copy()
+
+
+def shape_mesh(shape: Shape, res: int = 129) -> Mesh:
+    """Part-labelled mesh of a shape: each face belongs to the part nearest its centroid."""
+    verts, faces = field_mesh(sdf_grid(shape, res))
+    centroids = verts[faces].mean(1)
+    face_part = np.argmin(shape.part_sdf(centroids, cull=0.1), axis=1).astype(np.int16)
+    return Mesh(verts, faces, face_part)
+
+
+def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area-uniform surface points (count, 3), their unit normals (count, 3) and part indices (count,)."""
+    areas = mesh.face_areas()
+    face = rng.choice(len(areas), size=count, p=areas / areas.sum())
+    u, v = rng.random(count, dtype=F), rng.random(count, dtype=F)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    tri = mesh.vertices[mesh.faces[face]]
+    points = tri[:, 0] + u[:, None] * (tri[:, 1] - tri[:, 0]) + v[:, None] * (tri[:, 2] - tri[:, 0])
+    return points.astype(F), mesh.face_normals()[face].astype(F), mesh.face_part[face]
+
+
+@dataclass
+class ShapeSamples:
+    """What one shape contributes to the corpus, all canonical coordinates."""
+    uniform_points: np.ndarray   # (U, 3) in [-1, 1]^3
+    uniform_sdf: np.ndarray      # (U,)
+    near_points: np.ndarray      # (N, 3) surface points jittered by N(0, sigma^2)
+    near_sdf: np.ndarray         # (N,)
+    surface_points: np.ndarray   # (S, 3)
+    surface_normals: np.ndarray  # (S, 3) unit, outward
+    surface_part: np.ndarray     # (S,) part index
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Compact on-disk form: float16 positions and distances (1e-3 precision in [-1, 1]
+        is far below the meshing step), uint8 part indices."""
+        out = {k: v.astype(np.float16) for k, v in vars(self).items() if v.dtype.kind == "f"}
+        out["surface_part"] = self.surface_part.astype(np.uint8)
+        return out
+
+
+def sample_shape(shape: Shape, mesh: Mesh, rng: np.random.Generator, uniform: int = 8192,
+                 near: int = 16384, surface: int = 8192, sigmas: tuple[float, ...] = (0.01, 0.04)) -> ShapeSamples:
+    """Occupancy samples (uniform and near-surface, with exact SDF) and labelled surface points."""
+    uniform_points = rng.uniform(-BOX, BOX, size=(uniform, 3)).astype(F)
+    base, _, _ = surface_samples(mesh, near, rng)
+    sigma = np.array(sigmas, F)[rng.integers(0, len(sigmas), near)]
+    near_points = np.clip(base + rng.normal(size=base.shape).astype(F) * sigma[:, None], -BOX, BOX)
+    surface_points, surface_normals, _ = surface_samples(mesh, surface, rng)
+    # the owning part of a surface point is the part nearest to it, not the face's label
+    surface_part = np.argmin(shape.part_sdf(surface_points, cull=0.1), axis=1)
+    return ShapeSamples(
+        uniform_points, shape.sdf(uniform_points), near_points, shape.sdf(near_points),
+        surface_points, surface_normals, surface_part.astype(np.int16),
+    )
