@@ -6,17 +6,24 @@ Each category module has `FAMILIES` (names) and `build(seed) -> Shape` in raw un
 """
 from __future__ import annotations
 
-from . import airplanes, chairs, lamps
+import importlib
+
 from .sdf import LABEL_ID, LABELS, Part, Shape
 
-CATEGORIES = {"chair": chairs, "lamp": lamps, "airplane": airplanes}
+CATEGORIES = ("chair", "lamp", "airplane")
+_MODULES = {"chair": "chairs", "lamp": "lamps", "airplane": "airplanes"}
+
+
+def category_module(category: str):
+    """The generator module of a category (FAMILIES, build)."""
+    if category not in _MODULES:
+        raise ValueError(f"unknown category {category!r}; expected one of {list(CATEGORIES)}")
+    return importlib.import_module(f"{__name__}.{_MODULES[category]}")
 
 
 def generate(category: str, seed: int) -> Shape:
     """The shape (category, seed), normalized to the canonical frame."""
-    if category not in CATEGORIES:
-        raise ValueError(f"unknown category {category!r}; expected one of {sorted(CATEGORIES)}")
-    return CATEGORIES[category].build(int(seed)).normalized()
+    return category_module(category).build(int(seed)).normalized()
 
 
 def shape_rng(category: str, seed: int):
@@ -26,4 +33,4 @@ def shape_rng(category: str, seed: int):
     return np.random.default_rng([code, int(seed)])
 
 
-__all__ = ["CATEGORIES", "LABELS", "LABEL_ID", "Part", "Shape", "generate", "shape_rng"]
+__all__ = ["CATEGORIES", "category_module", "LABELS", "LABEL_ID", "Part", "Shape", "generate", "shape_rng"]

@@ -1,0 +1,185 @@
+"""Depth, normal and part-id maps of a triangle mesh from perspective cameras, on the CPU.
+
+A z-buffer rasterizer in torch: every face is projected, the pixels of its screen
+bounding box are tested with edge functions, and `scatter_reduce(amin)` on a key that
+packs (depth, face index) keeps the nearest face per pixel. Faces are grouped by the
+size of their bounding box so that a mesh of tens of thousands of faces at 256x256
+costs tens of milliseconds. Works on any mesh: corpus shapes, decoded shapes, imports.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .surface import Mesh
+
+F = np.float32
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera looking at `target`. Angles in degrees; azimuth 0 looks at the
+    object's front (camera on +z), positive azimuth turns the camera towards +x;
+    elevation lifts it above the horizon."""
+    azimuth: float = 30.0
+    elevation: float = 20.0
+    distance: float = 2.6
+    fov: float = 40.0  # vertical field of view
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def eye(self) -> np.ndarray:
+        az, el = np.deg2rad(self.azimuth), np.deg2rad(self.elevation)
+        d = np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)], F)
+        return np.asarray(self.target, F) + self.distance * d
+
+    def world_to_camera(self) -> np.ndarray:
+        """(4, 4): world -> camera coordinates (x right, y up, looking down -z)."""
+        eye, target = self.eye, np.asarray(self.target, F)
+        forward = target - eye
+        forward /= np.linalg.norm(forward)
+        up = np.array([0, 1, 0], F) if abs(forward[1]) < 0.999 else np.array([0, 0, -1], F)
+        right = np.cross(forward, up)
+        right /= np.linalg.norm(right)
+        true_up = np.cross(right, forward)
+        m = np.eye(4, dtype=F)
+        m[:3, :3] = np.stack([right, true_up, -forward])
+        m[:3, 3] = -m[:3, :3] @ eye
+        return m
+
+
+@dataclass
+class Render:
+    """Maps of one view, (H, W) each; depth is the distance along the view axis, inf off the shape."""
+    depth: np.ndarray    # (H, W) float32
+    normal: np.ndarray   # (H, W, 3) float32, camera space, unit, facing the camera; 0 off the shape
+    part: np.ndarray     # (H, W) int16, part index of the visible face, -1 off the shape
+    camera: Camera
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.part >= 0
+
+
+def vertex_normals(mesh: Mesh) -> np.ndarray:
+    """Area-weighted vertex normals (V, 3)."""
+    v = mesh.vertices[mesh.faces]
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    out = np.zeros_like(mesh.vertices)
+    for k in range(3):
+        np.add.at(out, mesh.faces[:, k], n)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+
+
+def _size_bins(extent: torch.Tensor) -> list[tuple[int, torch.Tensor]]:
+    """Faces grouped by the side of their pixel bounding box: (box side, face indices)."""
+    bins, lo = [], 0
+    for side in (2, 4, 8, 16, 32, 64, 128, 256, 512, 1024):
+        sel = torch.nonzero((extent >= lo) & (extent < side)).flatten()
+        if len(sel):
+            bins.append((side, sel))
+        lo = side
+    return bins
+
+
+def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True) -> Render:
+    """Rasterize `mesh` from `camera` at size x size pixels."""
+    with torch.no_grad():
+        return _render(mesh, camera, size, smooth)
+
+
+def render_views(mesh: Mesh, cameras: list[Camera], size: int = 256, smooth: bool = True) -> list[Render]:
+    return [render(mesh, c, size, smooth) for c in cameras]
+
+
+def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool) -> Render:
+    H = W = size
+    view = torch.from_numpy(camera.world_to_camera())
+    verts = torch.from_numpy(np.ascontiguousarray(mesh.vertices, F))
+    cam = verts @ view[:3, :3].T + view[:3, 3]
+    z = -cam[:, 2]  # positive in front of the camera
+    focal = 0.5 * H / np.tan(np.deg2rad(camera.fov) / 2)
+    zc = z.clamp_min(1e-4)
+    px = torch.stack([W / 2 + focal * cam[:, 0] / zc - 0.5, H / 2 - focal * cam[:, 1] / zc - 0.5], -1)
+
+    faces = torch.from_numpy(mesh.faces.astype(np.int64))
+    keep = (z[faces] > 1e-3).all(1)
+    tri = px[faces]                                   # (F, 3, 2)
+    lo = tri.min(1).values.floor()
+    hi = tri.max(1).values.ceil()
+    keep &= (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < W) & (lo[:, 1] < H)
+    face_ids = torch.nonzero(keep).flatten()
+    extent = (hi - lo)[face_ids].max(1).values
+
+    depth_scale = float(2 ** 36) / max(float(z.max()) * 1.01, 1e-3)
+    zbuf = torch.full((H * W,), torch.iinfo(torch.int64).max, dtype=torch.int64)
+    for side, sel in _size_bins(extent):
+        f = face_ids[sel]
+        for chunk in torch.split(f, max(1, 2_000_000 // (side * side))):
+            _raster_chunk(chunk, tri, lo, z, faces, side, H, W, depth_scale, zbuf)
+
+    hit = zbuf != torch.iinfo(torch.int64).max
+    face_of = torch.full((H * W,), -1, dtype=torch.int64)
+    face_of[hit] = zbuf[hit] & ((1 << 24) - 1)
+    depth = torch.full((H * W,), float("inf"))
+    part = torch.full((H * W,), -1, dtype=torch.int16)
+    normal = torch.zeros((H * W, 3))
+    if hit.any():
+        fh = face_of[hit]
+        pix = torch.nonzero(hit).flatten()
+        p = torch.stack([(pix % W).float(), (pix // W).float()], -1)
+        bary = _barycentric(tri[fh], p)
+        inv_z = (bary / z[faces[fh]]).sum(1)           # 1/z is affine in screen space
+        depth[hit] = 1.0 / inv_z
+        part[hit] = torch.from_numpy(mesh.face_part.astype(np.int16))[fh]
+        if smooth:
+            vn = torch.from_numpy(vertex_normals(mesh)) @ view[:3, :3].T
+            w = bary / z[faces[fh]] / inv_z[:, None]     # perspective-correct weights
+            n = (vn[faces[fh]] * w[:, :, None]).sum(1)
+        else:
+            v = cam[faces[fh]]
+            n = torch.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], dim=1)
+        n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        # show the side that faces the camera (thin or open surfaces are seen from both sides)
+        point = torch.stack([(p[:, 0] + 0.5 - W / 2) / focal, -(p[:, 1] + 0.5 - H / 2) / focal, -torch.ones(len(p))], -1)
+        n = torch.where(((n * point).sum(1) > 0)[:, None], -n, n)
+        normal[hit] = n
+    return Render(depth.reshape(H, W).numpy(), normal.reshape(H, W, 3).numpy(),
+                  part.reshape(H, W).numpy(), camera)
+
+
+def _barycentric(tri: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Screen-space barycentric coordinates (N, 3) of points p (N, 2) in triangles tri (N, 3, 2)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = torch.where(den.abs() < 1e-12, torch.full_like(den, 1e-12), den)
+    wb = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    wc = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    return torch.stack([1 - wb - wc, wb, wc], -1)
+
+
+def _raster_chunk(f, tri, lo, z, faces, side, H, W, depth_scale, zbuf):
+    """Test the side x side pixels of each face's box; write (depth, face) keys to zbuf."""
+    off = torch.arange(side)
+    oy, ox = torch.meshgrid(off, off, indexing="ij")
+    px = lo[f, 0, None] + ox.flatten()[None]            # (n, side^2)
+    py = lo[f, 1, None] + oy.flatten()[None]
+    t = tri[f]                                          # (n, 3, 2)
+    n, k = px.shape
+    pts = torch.stack([px, py], -1).reshape(-1, 2)
+    bary = _barycentric(t.repeat_interleave(k, 0), pts)
+    inside = (bary >= -1e-6).all(1) & (px.flatten() >= 0) & (px.flatten() < W) & (py.flatten() >= 0) & (py.flatten() < H)
+    if not inside.any():
+        return
+    face = f.repeat_interleave(k)[inside]
+    inv_z = (bary[inside] / z[faces[face]]).sum(1)
+    key = (depth_scale / inv_z).long().clamp(0, 2 ** 38) << 24 | face
+    pix = (py.flatten()[inside] * W + px.flatten()[inside]).long()
+    zbuf.scatter_reduce_(0, pix, key, reduce="amin")
+
+
+def orbit_cameras(azimuths, elevations, distance: float = 2.6, fov: float = 40.0) -> list[Camera]:
+    return [Camera(float(a), float(e), distance, fov) for a, e in zip(azimuths, elevations)]
