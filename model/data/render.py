@@ -63,16 +63,6 @@ class Render:
         return self.part >= 0
 
 
-def vertex_normals(mesh: Mesh) -> np.ndarray:
-    """Area-weighted vertex normals (V, 3)."""
-    v = mesh.vertices[mesh.faces]
-    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    out = np.zeros_like(mesh.vertices)
-    for k in range(3):
-        np.add.at(out, mesh.faces[:, k], n)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
-
-
 def _size_bins(extent: torch.Tensor) -> list[tuple[int, torch.Tensor]]:
     """Faces grouped by the side of their pixel bounding box: (box side, face indices)."""
     bins, lo = [], 0
@@ -135,7 +125,7 @@ def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool) -> Render:
         depth[hit] = 1.0 / inv_z
         part[hit] = torch.from_numpy(mesh.face_part.astype(np.int16))[fh]
         if smooth:
-            vn = torch.from_numpy(vertex_normals(mesh)) @ view[:3, :3].T
+            vn = torch.from_numpy(mesh.vertex_normals()) @ view[:3, :3].T
             w = bary / z[faces[fh]] / inv_z[:, None]     # perspective-correct weights
             n = (vn[faces[fh]] * w[:, :, None]).sum(1)
         else:
@@ -163,21 +153,27 @@ def _barycentric(tri: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
 
 def _raster_chunk(f, tri, lo, z, faces, side, H, W, depth_scale, zbuf):
     """Test the side x side pixels of each face's box; write (depth, face) keys to zbuf."""
-    off = torch.arange(side)
-    oy, ox = torch.meshgrid(off, off, indexing="ij")
-    px = lo[f, 0, None] + ox.flatten()[None]            # (n, side^2)
-    py = lo[f, 1, None] + oy.flatten()[None]
-    t = tri[f]                                          # (n, 3, 2)
-    n, k = px.shape
-    pts = torch.stack([px, py], -1).reshape(-1, 2)
-    bary = _barycentric(t.repeat_interleave(k, 0), pts)
-    inside = (bary >= -1e-6).all(1) & (px.flatten() >= 0) & (px.flatten() < W) & (py.flatten() >= 0) & (py.flatten() < H)
+    off = torch.arange(side, dtype=torch.float32)
+    px = lo[f, 0, None] + off.repeat(side)[None]            # (n, side^2) pixel columns
+    py = lo[f, 1, None] + off.repeat_interleave(side)[None]  # (n, side^2) pixel rows
+    t = tri[f]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    # barycentric weights of b and c are affine in (x, y): w = gx * x + gy * y + g0
+    v0, v1 = b - a, c - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = torch.where(den.abs() < 1e-12, torch.full_like(den, 1e-12), den)
+    dx, dy = px - a[:, 0, None], py - a[:, 1, None]
+    wb = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
+    wc = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
+    wa = 1 - wb - wc
+    inside = (wa >= -1e-6) & (wb >= -1e-6) & (wc >= -1e-6) & (px >= 0) & (px < W) & (py >= 0) & (py < H)
     if not inside.any():
         return
-    face = f.repeat_interleave(k)[inside]
-    inv_z = (bary[inside] / z[faces[face]]).sum(1)
-    key = (depth_scale / inv_z).long().clamp(0, 2 ** 38) << 24 | face
-    pix = (py.flatten()[inside] * W + px.flatten()[inside]).long()
+    row, _ = torch.nonzero(inside, as_tuple=True)
+    zf = z[faces[f]]                                    # (n, 3)
+    inv_z = wa[inside] / zf[row, 0] + wb[inside] / zf[row, 1] + wc[inside] / zf[row, 2]
+    key = (depth_scale / inv_z).long().clamp(0, 2 ** 38) << 24 | f[row]
+    pix = (py[inside] * W + px[inside]).long()
     zbuf.scatter_reduce_(0, pix, key, reduce="amin")
 
 

@@ -23,6 +23,16 @@ class Mesh:
     vertices: np.ndarray   # (V, 3) float32
     faces: np.ndarray      # (F, 3) int32
     face_part: np.ndarray  # (F,) int16
+    normals: np.ndarray | None = None  # (V, 3) area-weighted vertex normals, made on first use
+
+    def vertex_normals(self) -> np.ndarray:
+        if self.normals is None:
+            n = np.cross(*(self.vertices[self.faces[:, k]] - self.vertices[self.faces[:, 0]] for k in (1, 2)))
+            out = np.zeros_like(self.vertices)
+            for k in range(3):
+                np.add.at(out, self.faces[:, k], n)
+            self.normals = out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+        return self.normals
 
     def face_normals(self) -> np.ndarray:
         v = self.vertices[self.faces]
@@ -34,7 +44,7 @@ class Mesh:
         return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
 
     def subset(self, face_mask: np.ndarray) -> "Mesh":
-        return Mesh(self.vertices, self.faces[face_mask], self.face_part[face_mask])
+        return Mesh(self.vertices, self.faces[face_mask], self.face_part[face_mask], self.vertex_normals())
 
 
 def grid_points(res: int) -> np.ndarray:
@@ -92,8 +102,7 @@ def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.nd
 def shape_mesh(shape: Shape, res: int = 129) -> Mesh:
     """Part-labelled mesh of a shape: each face belongs to the part nearest its centroid."""
     verts, faces = field_mesh(sdf_grid(shape, res))
-    centroids = verts[faces].mean(1)
-    face_part = np.argmin(shape.part_sdf(centroids, cull=0.1), axis=1).astype(np.int16)
+    face_part = nearest_part(shape)(verts[faces].mean(1)).astype(np.int16)
     return Mesh(verts, faces, face_part)
 
 
@@ -128,17 +137,21 @@ class ShapeSamples:
         return out
 
 
-def sample_shape(shape: Shape, mesh: Mesh, rng: np.random.Generator, uniform: int = 8192,
+def sample_shape(sdf, part_of, mesh: Mesh, rng: np.random.Generator, uniform: int = 8192,
                  near: int = 16384, surface: int = 8192, sigmas: tuple[float, ...] = (0.01, 0.04)) -> ShapeSamples:
-    """Occupancy samples (uniform and near-surface, with exact SDF) and labelled surface points."""
+    """Occupancy samples (uniform and near-surface, with their SDF) and labelled surface points.
+
+    `sdf(points) -> (N,)` and `part_of(points) -> (N,)` part indices describe the shape;
+    `mesh` is its surface."""
     uniform_points = rng.uniform(-BOX, BOX, size=(uniform, 3)).astype(F)
     base, _, _ = surface_samples(mesh, near, rng)
     sigma = np.array(sigmas, F)[rng.integers(0, len(sigmas), near)]
     near_points = np.clip(base + rng.normal(size=base.shape).astype(F) * sigma[:, None], -BOX, BOX)
     surface_points, surface_normals, _ = surface_samples(mesh, surface, rng)
-    # the owning part of a surface point is the part nearest to it, not the face's label
-    surface_part = np.argmin(shape.part_sdf(surface_points, cull=0.1), axis=1)
-    return ShapeSamples(
-        uniform_points, shape.sdf(uniform_points), near_points, shape.sdf(near_points),
-        surface_points, surface_normals, surface_part.astype(np.int16),
-    )
+    return ShapeSamples(uniform_points, sdf(uniform_points), near_points, sdf(near_points),
+                        surface_points, surface_normals, part_of(surface_points).astype(np.int16))
+
+
+def nearest_part(shape: Shape):
+    """part_of for a procedural shape: the part with the smallest SDF owns a point."""
+    return lambda p: np.argmin(shape.part_sdf(p, cull=0.1), axis=1)

@@ -173,7 +173,9 @@ def _back(parts: Parts, rng, seat: Seat, kind: str, lean: float, height: float):
         parts.add("back", *posts, top_rail, *slats)
     elif kind == "rails":
         n = int(rng.integers(2, 5))
-        rails = [panel(rail_h * 0.7, total * (0.35 + 0.65 * (i + 1) / n) - rail_h * 0.35, width, thick * 0.8) for i in range(n)]
+        spacing = total * 0.65 / n
+        rail = min(rail_h, spacing * rng.uniform(0.3, 0.6))  # leave real gaps between rails
+        rails = [panel(rail, total * 0.35 + spacing * (i + 1) - rail / 2, width, thick * 0.8) for i in range(n)]
         parts.add("back", *posts, *rails)
     else:  # open frame: posts, top rail, bottom rail, nothing between
         parts.add("back", *posts, panel(rail_h, total - rail_h / 2), panel(rail_h * 0.6, total * 0.3))

@@ -327,13 +327,16 @@ class Shape:
         distance, which is all a mesher needs and far cheaper."""
         raw = self._raw(p)
         out = np.empty((len(raw), len(self.parts)), F)
+        columns = raw.T.copy()  # contiguous x, y, z for the box tests
         for j, part in enumerate(self.parts):
             if cull is None:
                 out[:, j] = part.node.sdf(raw) * self.scale
                 continue
             lo, hi = part.node.bounds()
             margin = cull / self.scale
-            near = np.all((raw >= lo - margin) & (raw <= hi + margin), axis=1)
+            near = (columns[0] >= lo[0] - margin) & (columns[0] <= hi[0] + margin)
+            for k in (1, 2):
+                near &= (columns[k] >= lo[k] - margin) & (columns[k] <= hi[k] + margin)
             out[:, j] = cull
             if near.any():
                 out[near, j] = np.minimum(part.node.sdf(raw[near]) * self.scale, cull)

@@ -1,0 +1,351 @@
+"""The five sketch styles of the corpus, the one sketch normalization, and augmentation.
+
+Images are uint8 (H, W): 255 is paper, 0 is ink. Strokes are polylines (K, 2) in pixel
+coordinates (x right, y down). Every style takes a `Render` (depth, normals, part ids of
+one view); `outline` is also what the app uses to put a decoded shape back on the canvas.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .render import Render
+
+F = np.float32
+STYLES = ("shaded", "outline", "partial", "abstract", "freehand")
+SIZE = 256
+MARGIN = 0.06  # fraction of the normalized image left empty on each side
+
+
+# ---------------------------------------------------------------- normalization
+
+@dataclass(frozen=True)
+class Box:
+    """A square window of a source image: top-left corner and side, in pixels."""
+    x0: float
+    y0: float
+    side: float
+
+    def points(self, pts: np.ndarray, size: int = SIZE) -> np.ndarray:
+        """Source pixel coordinates (K, 2) -> normalized image coordinates."""
+        return (np.asarray(pts, F) - [self.x0, self.y0]) * (size / self.side)
+
+
+def ink_box(ink: np.ndarray, margin: float = MARGIN) -> Box:
+    """The square, centred on the ink's bounding box, that holds it with `margin` to spare.
+
+    `ink` is a bool mask (H, W) of what is drawn (or the shape's silhouette)."""
+    ys, xs = np.nonzero(ink)
+    if len(xs) == 0:
+        raise ValueError("the sketch is blank: there is no ink to normalize")
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    side = max(x1 - x0, y1 - y0, 1) / (1 - 2 * margin)
+    return Box(float((x0 + x1 - side) / 2), float((y0 + y1 - side) / 2), float(side))
+
+
+def normalize(image: np.ndarray, box: Box | None = None, size: int = SIZE) -> np.ndarray:
+    """Centre the sketch, crop its empty border, pad to a square and resize to size x size.
+
+    `image` is grayscale uint8 (dark ink on light paper) of any size, or RGB(A); `box`
+    (by default the ink's) lets a partial sketch share the window of its full sketch."""
+    image = to_gray(image)
+    if box is None:
+        box = ink_box(image < 200)
+    s = size / box.side
+    warp = np.array([[s, 0, -box.x0 * s], [0, s, -box.y0 * s]], F)
+    flags = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    return cv2.warpAffine(image, warp, (size, size), flags=flags, borderValue=255)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """uint8 grayscale (H, W) from gray, RGB or RGBA (transparent pixels become paper)."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        image = np.clip(image, 0, 255).astype(np.uint8)
+    if image.ndim == 2:
+        return image
+    if image.shape[2] == 4:
+        alpha = image[..., 3:4].astype(F) / 255
+        rgb = image[..., :3].astype(F) * alpha + 255 * (1 - alpha)
+        image = rgb.astype(np.uint8)
+    return cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY)
+
+
+# ---------------------------------------------------------------- styles
+
+def shaded(r: Render, light=(-0.4, 0.6, 0.7)) -> np.ndarray:
+    """(i) Volumetric render: Lambert shading with a soft ambient term, dark silhouette edge."""
+    l = np.asarray(light, F)
+    l /= np.linalg.norm(l)
+    lambert = np.clip(r.normal @ l, 0, 1)
+    rim = np.clip(r.normal[..., 2], 0, 1) ** 0.3  # darker where the surface turns away
+    value = 40 + 200 * (0.25 + 0.75 * lambert) * rim
+    return np.where(r.mask, value, 255).astype(np.uint8)
+
+
+def outline_edges(r: Render, sigma: float = 1.2, low: float = 12, high: float = 30,
+                  crease_deg: float | None = 50.0) -> np.ndarray:
+    """Edge map (H, W) bool of a view: Gaussian-blurred depth -> Canny, the paper's outline,
+    plus creases where the normal turns by more than `crease_deg` between neighbours."""
+    d = r.depth
+    mask = r.mask
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    near, far = float(d[mask].min()), float(d[mask].max())
+    span = max(far - near, 1e-6)
+    # background sits a little behind the farthest point, so the silhouette is the strongest
+    # edge; Canny runs on float gradients of the blurred depth (no 8-bit staircase edges)
+    depth = np.where(mask, (d - near) / span * 0.8, 1.0).astype(F)
+    img = cv2.GaussianBlur(depth * 255, (0, 0), sigma)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
+    q = 8.0  # int16 gradients with 1/8 sub-level precision
+    edges = cv2.Canny(np.clip(gx * q, -32767, 32767).astype(np.int16), np.clip(gy * q, -32767, 32767).astype(np.int16),
+                      low * q, high * q, L2gradient=True) > 0
+    if crease_deg is not None:
+        edges |= _creases(r, crease_deg)
+    return cv2.ximgproc.thinning(edges.astype(np.uint8) * 255) > 0
+
+
+def _creases(r: Render, crease_deg: float, min_pixels: int = 8) -> np.ndarray:
+    """Pixels where the (lightly blurred) normal turns by more than `crease_deg` between
+    neighbours on one surface; specks shorter than `min_pixels` are meshing noise."""
+    mask = r.mask
+    weight = cv2.GaussianBlur(mask.astype(F), (0, 0), 0.8)
+    n = cv2.GaussianBlur(r.normal * mask[..., None], (0, 0), 0.8) / np.maximum(weight, 1e-6)[..., None]
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
+    cos = np.cos(np.deg2rad(crease_deg))
+    d = np.where(mask, r.depth, 1e6)
+    same = np.abs(np.diff(d, axis=1)) < 0.02, np.abs(np.diff(d, axis=0)) < 0.02
+    crease = np.zeros_like(mask)
+    crease[:, 1:] |= (np.sum(n[:, 1:] * n[:, :-1], -1) < cos) & same[0]
+    crease[1:, :] |= (np.sum(n[1:] * n[:-1], -1) < cos) & same[1]
+    crease &= cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(crease.astype(np.uint8), connectivity=8)
+    return (stats[:, cv2.CC_STAT_AREA] >= min_pixels)[labels] & crease
+
+
+def draw_edges(edges: np.ndarray, width: float = 1.5) -> np.ndarray:
+    """Edge map -> ink image with strokes about `width` pixels wide, anti-aliased."""
+    ink = edges.astype(F)
+    if width > 1:
+        ink = cv2.GaussianBlur(cv2.dilate(ink, np.ones((2, 2), np.uint8), iterations=max(int(width) - 1, 0))
+                               if width >= 2 else ink, (0, 0), 0.5 * width)
+        ink = np.clip(ink * 2.5, 0, 1)
+    return (255 * (1 - ink)).astype(np.uint8)
+
+
+def outline(r: Render, width: float = 1.5, **kw) -> np.ndarray:
+    """(ii) Outline sketch of a view."""
+    return draw_edges(outline_edges(r, **kw), width)
+
+
+def partial(mesh, camera, keep: np.ndarray, width: float = 1.5, size: int = SIZE) -> tuple[np.ndarray, Render]:
+    """(iii) Partial outline: the outline of the shape with only the parts where `keep`
+    (P,) is true, so hidden surfaces behind the removed parts appear as they would."""
+    from .render import render
+
+    r = render(mesh.subset(keep[mesh.face_part]), camera, size)
+    return outline(r, width), r
+
+
+def trace(edges: np.ndarray, min_length: int = 6) -> list[np.ndarray]:
+    """Thin edge map -> polylines (K, 2) float (x, y), following 8-connected pixel chains.
+
+    Chains start at end points, then at junctions, then anywhere on loops; each pixel
+    belongs to one chain."""
+    ys, xs = np.nonzero(edges)
+    if len(xs) == 0:
+        return []
+    H, W = edges.shape
+    index = -np.ones((H + 2, W + 2), np.int64)
+    index[ys + 1, xs + 1] = np.arange(len(xs))
+    offsets = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+    nbr = np.stack([index[ys + 1 + dy, xs + 1 + dx] for dy, dx in offsets], 1)  # (N, 8)
+    degree = (nbr >= 0).sum(1)
+    visited = np.zeros(len(xs), bool)
+    order = np.concatenate([np.nonzero(degree == 1)[0], np.nonzero(degree > 2)[0], np.nonzero(degree == 2)[0]])
+    neighbours = [row[row >= 0].tolist() for row in nbr]
+    chains = []
+    for start in order:
+        if visited[start]:
+            continue
+        chain = [start]
+        visited[start] = True
+        cur = start
+        while True:
+            nxt = [j for j in neighbours[cur] if not visited[j]]
+            if not nxt:
+                break
+            # prefer 4-connected steps, which keeps the chain on the thin line
+            nxt.sort(key=lambda j: abs(xs[j] - xs[cur]) + abs(ys[j] - ys[cur]))
+            cur = nxt[0]
+            visited[cur] = True
+            chain.append(cur)
+        if len(chain) >= min_length:
+            chains.append(np.stack([xs[chain], ys[chain]], 1).astype(F))
+    return chains
+
+
+def smooth_polyline(pts: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """Chaikin corner cutting, keeping the end points."""
+    for _ in range(iterations):
+        if len(pts) < 3:
+            return pts
+        q = 0.75 * pts[:-1] + 0.25 * pts[1:]
+        r = 0.25 * pts[:-1] + 0.75 * pts[1:]
+        pts = np.concatenate([pts[:1], np.stack([q, r], 1).reshape(-1, 2), pts[-1:]])
+    return pts
+
+
+def resample(pts: np.ndarray, step: float) -> np.ndarray:
+    """The polyline resampled at equal arc length `step`."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0], np.cumsum(seg)])
+    if s[-1] < 1e-6:
+        return pts[:1]
+    t = np.linspace(0, s[-1], max(int(s[-1] / step), 1) + 1)
+    return np.stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])], 1).astype(F)
+
+
+def length(pts: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def draw_strokes(strokes: list[np.ndarray], size: int | tuple[int, int], widths=None,
+                 darkness=None) -> np.ndarray:
+    """Polylines -> ink image; `widths` per stroke, scalar or per point; `darkness` in [0, 1]."""
+    h, w = (size, size) if isinstance(size, int) else size
+    scale = 4  # draw 4x larger and shrink: cheap anti-aliasing with sub-pixel widths
+    ink = np.zeros((h * scale, w * scale), F)
+    for i, s in enumerate(strokes):
+        wi = 1.5 if widths is None else widths[i]
+        wi = np.broadcast_to(np.asarray(wi, F), (len(s),))
+        di = 1.0 if darkness is None else float(darkness[i])
+        p = np.round(np.asarray(s) * scale + scale / 2).astype(np.int32)
+        if len(p) == 1:
+            cv2.circle(ink, tuple(p[0]), max(int(wi[0] * scale / 2), 1), di, -1)
+        for k in range(len(p) - 1):
+            cv2.line(ink, tuple(p[k]), tuple(p[k + 1]), di, max(int(round(wi[k] * scale)), 1), cv2.LINE_8)
+    ink = cv2.resize(ink, (w, h), interpolation=cv2.INTER_AREA)
+    return (255 * (1 - np.clip(ink, 0, 1))).astype(np.uint8)
+
+
+def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(iv) Abstract sketch: about `strokes` long smooth strokes that carry the outline.
+
+    Traced outline chains are simplified hard, split at sharp corners, and the longest
+    pieces are kept and smoothed; the stroke width is drawn at random. Returns the image
+    and the strokes (pixel coordinates of the view)."""
+    pieces = []
+    for chain in trace(outline_edges(r, crease_deg=None), min_length=10):
+        simple = cv2.approxPolyDP(chain.reshape(-1, 1, 2), epsilon=rng.uniform(2.0, 4.0), closed=False).reshape(-1, 2)
+        pieces.extend(_split_at_corners(simple.astype(F), max_turn_deg=75))
+    pieces.sort(key=length, reverse=True)
+    n = int(np.clip(rng.normal(strokes, 1.5), 4, 12))
+    chosen = [smooth_polyline(resample(p, 6.0), 3) + rng.normal(0, 0.6, (1, 2)).astype(F) for p in pieces[:n]]
+    width = rng.uniform(1.2, 4.0)
+    return draw_strokes(chosen, r.depth.shape, [width] * len(chosen)), chosen
+
+
+def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
+    """Cut a polyline where it turns by more than `max_turn_deg`; the pieces share the corner."""
+    if len(pts) < 3:
+        return [pts]
+    d = np.diff(pts, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    turn = np.degrees(np.arccos(np.clip(np.sum(d[:-1] * d[1:], 1), -1, 1)))
+    bounds = np.r_[0, np.nonzero(turn > max_turn_deg)[0] + 1, len(pts) - 1]
+    return [pts[a:b + 1] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(v) Freehand-like sketch: the outline redrawn by an unsteady hand.
+
+    Each traced stroke gets a low-frequency wobble, may overshoot its ends, may break
+    into pieces with gaps, and is drawn with uneven pressure (width and darkness)."""
+    H, W = r.depth.shape
+    strokes, widths, darkness = [], [], []
+    base_width = rng.uniform(1.0, 2.5)
+    drift = _smooth_field(rng, (H, W), amplitude=rng.uniform(0.5, 3.0), scale=W / 3)
+    for chain in trace(outline_edges(r, crease_deg=rng.choice([None, 50.0])), min_length=8):
+        pts = resample(smooth_polyline(cv2.approxPolyDP(chain.reshape(-1, 1, 2), 1.0, False).reshape(-1, 2).astype(F), 2), 3.0)
+        if len(pts) < 2:
+            continue
+        for piece in _break(pts, rng):
+            if len(piece) < 2:
+                continue
+            piece = _overshoot(piece, rng)
+            piece = _wobble(piece, rng)
+            xi = np.clip(piece[:, 0].astype(int), 0, W - 1)
+            yi = np.clip(piece[:, 1].astype(int), 0, H - 1)
+            piece = piece + drift[yi, xi]
+            t = np.linspace(0, np.pi, len(piece))
+            pressure = 0.6 + 0.4 * np.sin(t) ** rng.uniform(0.3, 1.0)  # lighter at the ends
+            strokes.append(piece)
+            widths.append(base_width * pressure * rng.uniform(0.8, 1.2))
+            darkness.append(rng.uniform(0.6, 1.0))
+    return draw_strokes(strokes, (H, W), widths, darkness), strokes
+
+
+def _smooth_field(rng, shape, amplitude: float, scale: float) -> np.ndarray:
+    """A smooth random 2D displacement field (H, W, 2) of about `amplitude` pixels."""
+    h, w = shape
+    coarse = rng.normal(0, 1, (max(int(h / scale), 2), max(int(w / scale), 2), 2)).astype(F)
+    return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC) * amplitude
+
+
+def _wobble(pts: np.ndarray, rng) -> np.ndarray:
+    """Offset along the stroke normal by a sum of two slow sines."""
+    d = np.gradient(pts, axis=0)
+    normal = np.stack([-d[:, 1], d[:, 0]], 1) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    s = np.arange(len(pts)) * 3.0
+    off = sum(rng.uniform(0.3, 1.5) * np.sin(2 * np.pi * s / rng.uniform(30, 120) + rng.uniform(0, 6.3)) for _ in range(2))
+    return (pts + normal * off[:, None]).astype(F)
+
+
+def _overshoot(pts: np.ndarray, rng) -> np.ndarray:
+    """Extend one or both ends along their tangent, as a quick hand does."""
+    out = [pts]
+    for end, sign in ((0, -1), (-1, 1)):
+        if rng.random() < 0.4:
+            tangent = pts[end] - pts[end + (1 if end == 0 else -1)] if len(pts) > 1 else np.zeros(2, F)
+            tangent = tangent / max(np.linalg.norm(tangent), 1e-9)
+            extra = pts[end] + tangent * rng.uniform(2, 8)
+            out.insert(0 if end == 0 else len(out), extra[None])
+    return np.concatenate(out).astype(F)
+
+
+def _break(pts: np.ndarray, rng) -> list[np.ndarray]:
+    """Split a long stroke at random places, leaving small gaps."""
+    if len(pts) < 12 or rng.random() < 0.5:
+        return [pts]
+    cuts = np.sort(rng.choice(np.arange(4, len(pts) - 4), size=min(int(rng.integers(1, 3)), len(pts) // 8), replace=False))
+    pieces, start = [], 0
+    for c in cuts:
+        pieces.append(pts[start:c])
+        start = c + int(rng.integers(1, 3))
+    pieces.append(pts[start:])
+    return pieces
+
+
+# ---------------------------------------------------------------- augmentation
+
+def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.08, flip: float = 0.5,
+            width: tuple[int, int] = (-1, 1)) -> np.ndarray:
+    """Training-time augmentation of a normalized sketch: random perspective warp,
+    horizontal flip, stroke width change (erode or dilate the ink by up to one pixel)."""
+    h, w = image.shape
+    src = np.array([[0, 0], [w, 0], [w, h], [0, h]], F)
+    dst = src + rng.uniform(-perspective, perspective, (4, 2)).astype(F) * [w, h]
+    out = cv2.warpPerspective(image, cv2.getPerspectiveTransform(src, dst), (w, h), borderValue=255)
+    if rng.random() < flip:
+        out = out[:, ::-1]
+    k = int(rng.integers(width[0], width[1] + 1))
+    if k > 0:
+        out = cv2.erode(out, np.ones((2, 2), np.uint8))  # erode the paper = dilate the ink
+    elif k < 0:
+        out = cv2.dilate(out, np.ones((2, 2), np.uint8))
+    return np.ascontiguousarray(out)
