@@ -63,28 +63,36 @@ class Render:
         return self.part >= 0
 
 
-def _size_bins(extent: torch.Tensor) -> list[tuple[int, torch.Tensor]]:
-    """Faces grouped by the side of their pixel bounding box: (box side, face indices)."""
-    bins, lo = [], 0
-    for side in (2, 4, 8, 16, 32, 64, 128, 256, 512, 1024):
-        sel = torch.nonzero((extent >= lo) & (extent < side)).flatten()
-        if len(sel):
-            bins.append((side, sel))
-        lo = side
+SIDES = (2, 4, 8, 16, 32, 64, 128, 256, 512, 4096)
+
+
+def _size_bins(extent: torch.Tensor) -> list[tuple[int, int, torch.Tensor]]:
+    """Faces grouped by the width and height of their pixel bounding box, each rounded up
+    to one of SIDES: (width, height, face indices). Tight bins waste few pixel tests."""
+    sides = torch.tensor(SIDES)
+    bw = torch.bucketize(extent[:, 0] + 1, sides)  # a box spans extent + 1 pixel centres
+    bh = torch.bucketize(extent[:, 1] + 1, sides)
+    key = bw * len(SIDES) + bh
+    bins = []
+    for k in torch.unique(key).tolist():
+        bins.append((SIDES[k // len(SIDES)], SIDES[k % len(SIDES)], torch.nonzero(key == k).flatten()))
     return bins
 
 
-def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True) -> Render:
-    """Rasterize `mesh` from `camera` at size x size pixels."""
+def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True, two_sided: bool = False) -> Render:
+    """Rasterize `mesh` from `camera` at size x size pixels.
+
+    Faces turned away from the camera are skipped unless `two_sided`: on a closed mesh
+    (marching cubes gives one) they are always hidden, and skipping them halves the work."""
     with torch.no_grad():
-        return _render(mesh, camera, size, smooth)
+        return _render(mesh, camera, size, smooth, two_sided)
 
 
-def render_views(mesh: Mesh, cameras: list[Camera], size: int = 256, smooth: bool = True) -> list[Render]:
-    return [render(mesh, c, size, smooth) for c in cameras]
+def render_views(mesh: Mesh, cameras: list[Camera], size: int = 256, **kw) -> list[Render]:
+    return [render(mesh, c, size, **kw) for c in cameras]
 
 
-def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool) -> Render:
+def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool) -> Render:
     H = W = size
     view = torch.from_numpy(camera.world_to_camera())
     verts = torch.from_numpy(np.ascontiguousarray(mesh.vertices, F))
@@ -97,18 +105,20 @@ def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool) -> Render:
     faces = torch.from_numpy(mesh.faces.astype(np.int64))
     keep = (z[faces] > 1e-3).all(1)
     tri = px[faces]                                   # (F, 3, 2)
+    if not two_sided:  # counter-clockwise seen from outside = clockwise in y-down pixels
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        keep &= e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] < 0
     lo = tri.min(1).values.floor()
     hi = tri.max(1).values.ceil()
     keep &= (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < W) & (lo[:, 1] < H)
     face_ids = torch.nonzero(keep).flatten()
-    extent = (hi - lo)[face_ids].max(1).values
+    extent = (hi - lo)[face_ids].clamp(0, 4095)
 
     depth_scale = float(2 ** 36) / max(float(z.max()) * 1.01, 1e-3)
     zbuf = torch.full((H * W,), torch.iinfo(torch.int64).max, dtype=torch.int64)
-    for side, sel in _size_bins(extent):
-        f = face_ids[sel]
-        for chunk in torch.split(f, max(1, 2_000_000 // (side * side))):
-            _raster_chunk(chunk, tri, lo, z, faces, side, H, W, depth_scale, zbuf)
+    for bw, bh, sel in _size_bins(extent):
+        for chunk in torch.split(face_ids[sel], max(1, 2_000_000 // (bw * bh))):
+            _raster_chunk(chunk, tri, lo, z, faces, bw, bh, H, W, depth_scale, zbuf)
 
     hit = zbuf != torch.iinfo(torch.int64).max
     face_of = torch.full((H * W,), -1, dtype=torch.int64)
@@ -151,11 +161,10 @@ def _barycentric(tri: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     return torch.stack([1 - wb - wc, wb, wc], -1)
 
 
-def _raster_chunk(f, tri, lo, z, faces, side, H, W, depth_scale, zbuf):
-    """Test the side x side pixels of each face's box; write (depth, face) keys to zbuf."""
-    off = torch.arange(side, dtype=torch.float32)
-    px = lo[f, 0, None] + off.repeat(side)[None]            # (n, side^2) pixel columns
-    py = lo[f, 1, None] + off.repeat_interleave(side)[None]  # (n, side^2) pixel rows
+def _raster_chunk(f, tri, lo, z, faces, bw, bh, H, W, depth_scale, zbuf):
+    """Test the bw x bh pixels of each face's box; write (depth, face) keys to zbuf."""
+    px = lo[f, 0, None] + torch.arange(bw, dtype=torch.float32).repeat(bh)[None]            # (n, bw * bh)
+    py = lo[f, 1, None] + torch.arange(bh, dtype=torch.float32).repeat_interleave(bw)[None]
     t = tri[f]
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     # barycentric weights of b and c are affine in (x, y): w = gx * x + gy * y + g0

@@ -233,12 +233,19 @@ def draw_strokes(strokes: list[np.ndarray], size: int | tuple[int, int], widths=
     return (255 * (1 - np.clip(ink, 0, 1))).astype(np.uint8)
 
 
-def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.ndarray, list[np.ndarray]]:
+def _canvas(r: Render, strokes: list[np.ndarray], box: Box | None):
+    """Strokes and image size to draw on: the view's pixels, or the normalized window `box`."""
+    if box is None:
+        return strokes, r.depth.shape
+    return [box.points(s) for s in strokes], (SIZE, SIZE)
+
+
+def abstract(r: Render, rng: np.random.Generator, strokes: int = 8, box: Box | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """(iv) Abstract sketch: about `strokes` long smooth strokes that carry the outline.
 
     Traced outline chains are simplified hard, split at sharp corners, and the longest
     pieces are kept and smoothed; the stroke width is drawn at random. Returns the image
-    and the strokes (pixel coordinates of the view)."""
+    and the strokes, drawn in the view's pixels or, given `box`, normalized into it."""
     pieces = []
     for chain in trace(outline_edges(r, crease_deg=None), min_length=10):
         simple = cv2.approxPolyDP(chain.reshape(-1, 1, 2), epsilon=rng.uniform(2.0, 4.0), closed=False).reshape(-1, 2)
@@ -247,7 +254,8 @@ def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.
     n = int(np.clip(rng.normal(strokes, 1.5), 4, 12))
     chosen = [smooth_polyline(resample(p, 6.0), 3) + rng.normal(0, 0.6, (1, 2)).astype(F) for p in pieces[:n]]
     width = rng.uniform(1.2, 4.0)
-    return draw_strokes(chosen, r.depth.shape, [width] * len(chosen)), chosen
+    chosen, size = _canvas(r, chosen, box)
+    return draw_strokes(chosen, size, [width] * len(chosen)), chosen
 
 
 def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
@@ -261,7 +269,7 @@ def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
     return [pts[a:b + 1] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+def freehand(r: Render, rng: np.random.Generator, box: Box | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """(v) Freehand-like sketch: the outline redrawn by an unsteady hand.
 
     Each traced stroke gets a low-frequency wobble, may overshoot its ends, may break
@@ -287,7 +295,8 @@ def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.n
             strokes.append(piece)
             widths.append(base_width * pressure * rng.uniform(0.8, 1.2))
             darkness.append(rng.uniform(0.6, 1.0))
-    return draw_strokes(strokes, (H, W), widths, darkness), strokes
+    strokes, size = _canvas(r, strokes, box)
+    return draw_strokes(strokes, size, widths, darkness), strokes
 
 
 def _smooth_field(rng, shape, amplitude: float, scale: float) -> np.ndarray:
@@ -339,7 +348,7 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
     horizontal flip, stroke width change (erode or dilate the ink by up to one pixel)."""
     h, w = image.shape
     src = np.array([[0, 0], [w, 0], [w, h], [0, h]], F)
-    dst = src + rng.uniform(-perspective, perspective, (4, 2)).astype(F) * [w, h]
+    dst = (src + rng.uniform(-perspective, perspective, (4, 2)) * [w, h]).astype(F)
     out = cv2.warpPerspective(image, cv2.getPerspectiveTransform(src, dst), (w, h), borderValue=255)
     if rng.random() < flip:
         out = out[:, ::-1]

@@ -92,18 +92,31 @@ def sdf_grid(shape: Shape, res: int = 129) -> np.ndarray:
 def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Marching cubes on a field sampled on the [-BOX, BOX]^3 grid -> (vertices, faces).
 
-    Faces wind counter-clockwise seen from outside for an SDF (negative inside)."""
+    For a field negative inside (an SDF), faces wind counter-clockwise seen from outside."""
     res = field.shape[0]
     step = 2 * BOX / (res - 1)
     verts, faces, _, _ = marching_cubes(field, level, spacing=(step, step, step), allow_degenerate=False)
-    return (verts - BOX).astype(F), faces[:, ::-1].astype(np.int32).copy()
+    return (verts - BOX).astype(F), faces.astype(np.int32)
 
 
-def shape_mesh(shape: Shape, res: int = 129) -> Mesh:
-    """Part-labelled mesh of a shape: each face belongs to the part nearest its centroid."""
+def shape_mesh(shape: Shape, res: int = 129, max_faces: int | None = None) -> Mesh:
+    """Part-labelled mesh of a shape: each face belongs to the part nearest its centroid.
+
+    With `max_faces`, the marching-cubes mesh is decimated (quadric error) to about that
+    many faces first; far fewer faces render much faster and look the same at 256^2."""
     verts, faces = field_mesh(sdf_grid(shape, res))
+    if max_faces is not None and len(faces) > max_faces:
+        verts, faces = decimate(verts, faces, max_faces)
     face_part = nearest_part(shape)(verts[faces].mean(1)).astype(np.int16)
     return Mesh(verts, faces, face_part)
+
+
+def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric-error decimation to about `max_faces` faces (fast-simplification)."""
+    import fast_simplification
+
+    v, f = fast_simplification.simplify(verts, faces, 1.0 - max_faces / len(faces))
+    return v.astype(F), f.astype(np.int32)
 
 
 def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

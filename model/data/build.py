@@ -1,0 +1,228 @@
+"""`sens data build`: the corpus of (sketch, shape) pairs, parallel, resumable, deterministic.
+
+Layout of a corpus folder:
+    corpus.json       the CorpusConfig it was built with
+    manifest.jsonl    one JSON object per shape: id, category, seed, family, part labels
+                      and instances, views (camera of each), sketches (view, style, parts present)
+    shapes/<id>.npz   samples (float16 points and SDF, uint8 part ids) and the sketches as
+                      PNG bytes (`sketch_png` blob cut by `sketch_offsets`)
+A shape's file is written atomically and its manifest line after it, so an interrupted
+build resumes where it stopped and never reads a half-written file.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import sketch as S
+from .render import Camera, render
+from .shapes import generate, shape_rng
+from .surface import Mesh, nearest_part, sample_shape, shape_mesh
+
+PAPER_COUNTS = {"chair": 6755, "lamp": 833, "airplane": 1775}
+
+
+@dataclass
+class CorpusConfig:
+    counts: dict[str, int] = field(default_factory=lambda: dict(PAPER_COUNTS))
+    first_seed: int = 0              # seeds first_seed .. first_seed + count - 1; held-out sets use another range
+    views: int = 4
+    styles_per_view: int = 2         # drawn at random per view without repetition; 5 = every style
+    styles: tuple[str, ...] = S.STYLES
+    mesh_resolution: int = 129       # 2^k + 1 grid nodes over [-1, 1]^3
+    mesh_faces: int = 16000          # decimation target of the mesh that is rendered and sampled
+    render_size: int = 256
+    uniform_samples: int = 8192
+    near_samples: int = 16384
+    surface_samples: int = 8192
+    azimuth: tuple[float, float] = (-75.0, 75.0)   # degrees, 0 = front
+    elevation: tuple[float, float] = (0.0, 35.0)
+    distance: tuple[float, float] = (3.2, 3.8)
+    fov: tuple[float, float] = (32.0, 45.0)
+
+    @classmethod
+    def quick(cls) -> "CorpusConfig":
+        """A small corpus for tests and smoke runs: every style of every view."""
+        return cls(counts={"chair": 6, "lamp": 3, "airplane": 3}, views=2, styles_per_view=5,
+                   uniform_samples=2048, near_samples=4096, surface_samples=2048)
+
+    @classmethod
+    def load(cls, path: Path) -> "CorpusConfig":
+        data = json.loads(Path(path).read_text())
+        for key in ("azimuth", "elevation", "distance", "fov", "styles"):
+            data[key] = tuple(data[key])
+        return cls(**data)
+
+
+def shape_id(category: str, seed: int) -> str:
+    return f"{category}_{seed:06d}"
+
+
+def view_cameras(config: CorpusConfig, rng: np.random.Generator) -> list[Camera]:
+    """Views spread over the azimuth range (one per sector, jittered), random elevation and lens."""
+    lo, hi = config.azimuth
+    edges = np.linspace(lo, hi, config.views + 1)
+    return [Camera(float(rng.uniform(edges[i], edges[i + 1])), float(rng.uniform(*config.elevation)),
+                   float(rng.uniform(*config.distance)), float(rng.uniform(*config.fov)))
+            for i in range(config.views)]
+
+
+def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng, size: int):
+    """The sketches of one view, each normalized to 256x256 in the window of the full view.
+
+    Yields (style, image, present (P,) bool)."""
+    r = render(mesh, camera, size)
+    if not r.mask.any():
+        return
+    box = S.ink_box(r.mask)
+    everything = np.ones(n_parts, bool)
+    for style in styles:
+        present = everything
+        if style == "shaded":
+            image = S.normalize(S.shaded(r), box)
+        elif style == "outline":
+            image = S.normalize(S.outline(r, width=rng.uniform(1.0, 2.0)), box)
+        elif style == "partial":
+            present = _parts_to_keep(n_parts, rng)
+            image = S.normalize(S.partial(mesh, camera, present, width=rng.uniform(1.0, 2.0), size=size)[0], box)
+        elif style == "abstract":
+            image = S.abstract(r, rng, box=box)[0]
+        elif style == "freehand":
+            image = S.freehand(r, rng, box=box)[0]
+        else:
+            raise ValueError(f"unknown sketch style {style!r}")
+        if (image < 200).any():
+            yield style, image, present
+
+
+def _parts_to_keep(n_parts: int, rng) -> np.ndarray:
+    """A random part subset with at least one part kept and, when there are two, one removed."""
+    keep = rng.random(n_parts) > rng.uniform(0.2, 0.6)
+    keep[rng.integers(n_parts)] = True
+    if n_parts > 1 and keep.all():
+        keep[rng.choice(np.nonzero(keep)[0])] = False
+    return keep
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_sketches(arrays) -> list[np.ndarray]:
+    """The sketches stored in a shape file, as uint8 (256, 256) images."""
+    blob, off = arrays["sketch_png"], arrays["sketch_offsets"]
+    return [cv2.imdecode(blob[off[i]:off[i + 1]], cv2.IMREAD_GRAYSCALE) for i in range(len(off) - 1)]
+
+
+def build_entry(sid: str, category: str, seed: int | None, family: str, labels: list[str], instances: list[int],
+                mesh: Mesh, sdf, part_of, config: CorpusConfig, rng) -> tuple[dict, dict]:
+    """Samples and sketches of one shape -> (manifest entry, arrays for its .npz)."""
+    samples = sample_shape(sdf, part_of, mesh, rng, config.uniform_samples, config.near_samples, config.surface_samples)
+    cameras = view_cameras(config, rng)
+    pngs, entries = [], []
+    # a partial sketch needs a part to remove
+    choices = [s for s in config.styles if s != "partial" or len(labels) > 1]
+    for v, camera in enumerate(cameras):
+        styles = list(rng.choice(choices, size=min(config.styles_per_view, len(choices)), replace=False))
+        for style, image, present in sketch_view(mesh, camera, styles, len(labels), rng, config.render_size):
+            pngs.append(encode_png(image))
+            entries.append({"view": v, "style": str(style), "present": np.nonzero(present)[0].tolist()})
+    offsets = np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)
+    arrays = samples.arrays()
+    arrays["sketch_png"] = np.frombuffer(b"".join(pngs), np.uint8)
+    arrays["sketch_offsets"] = offsets
+    entry = {"id": sid, "category": category, "seed": seed, "family": family, "labels": labels,
+             "instances": instances, "views": [asdict(c) for c in cameras], "sketches": entries}
+    return entry, arrays
+
+
+def build_shape(category: str, seed: int, config: CorpusConfig) -> tuple[dict, dict]:
+    shape = generate(category, seed)
+    mesh = shape_mesh(shape, config.mesh_resolution, config.mesh_faces)
+    rng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
+    return build_entry(shape_id(category, seed), category, seed, shape.family, shape.labels,
+                       [p.instance for p in shape.parts], mesh, shape.sdf, nearest_part(shape), config, rng)
+
+
+def save_entry(out: Path, entry: dict, arrays: dict) -> None:
+    """Write shapes/<id>.npz atomically."""
+    path = out / "shapes" / f"{entry['id']}.npz"
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def read_manifest(out: Path) -> list[dict]:
+    """Manifest entries whose shape file exists (a torn last line is ignored)."""
+    path = Path(out) / "manifest.jsonl"
+    if not path.exists():
+        return []
+    entries = []
+    for line in path.read_text().splitlines():
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if (Path(out) / "shapes" / f"{entry['id']}.npz").exists():
+            entries.append(entry)
+    return entries
+
+
+def _init_worker():
+    import torch
+    torch.set_num_threads(1)  # one process per core
+
+
+def _work(job):
+    category, seed, config = job
+    entry, arrays = build_shape(category, seed, config)
+    return entry, arrays
+
+
+def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bool = True) -> dict:
+    """Build (or resume) the corpus in `out`; returns throughput figures."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    (out / "shapes").mkdir(parents=True, exist_ok=True)
+    config_path = out / "corpus.json"
+    if config_path.exists() and CorpusConfig.load(config_path) != config:
+        raise ValueError(f"{out} holds a corpus built with another config; use a new folder")
+    config_path.write_text(json.dumps(asdict(config), indent=1))
+    done = {e["id"] for e in read_manifest(out)}
+    jobs = [(c, s, config) for c, n in config.counts.items() for s in range(config.first_seed, config.first_seed + n)
+            if shape_id(c, s) not in done]
+    start, sketches = time.time(), 0
+    with open(out / "manifest.jsonl", "a") as manifest:
+        if workers > 1:
+            pool = get_context("spawn").Pool(workers, initializer=_init_worker)
+            results = pool.imap_unordered(_work, jobs, chunksize=1)
+        else:
+            _init_worker()
+            pool, results = None, map(_work, jobs)
+        try:
+            for entry, arrays in tqdm(results, total=len(jobs), disable=not progress, desc="shapes", unit="shape"):
+                save_entry(out, entry, arrays)
+                manifest.write(json.dumps(entry) + "\n")
+                manifest.flush()
+                sketches += len(entry["sketches"])
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+    seconds = time.time() - start
+    return {"shapes": len(jobs), "skipped": len(done), "sketches": sketches, "seconds": seconds,
+            "sketches_per_second": sketches / seconds if seconds > 0 else 0.0}

@@ -1,0 +1,583 @@
+"""Procedural lamps: six structural families, each with continuous parameters.
+
+Raw units are metres, +y up, the front (where a desk, reading or arc lamp throws its
+light) faces +z, and every lamp is symmetric about x = 0. Standing lamps rest on y = 0;
+pendants and chandeliers hang from a ceiling canopy at their top, their lowest point
+near y = 0.
+
+Families:
+  floor       tall pole on a disc, square, domed or tripod base; drum, empire or bell
+              shade, an up-lighting bowl (torchiere) or a gooseneck reading head
+  arc         heavy base, a pole arching forward, a shade hanging from its end
+  desk        small base, two or three arm segments (one rod, twin rods or flat bars)
+              with hinge or ball joints, a cone, dome or can head aimed down and forward
+  table       vase, ball, gourd, column or cone body, a short neck, a shade over a bulb
+  pendant     ceiling canopy, one cord and shade, or a bar or disc canopy with 3-5 drops
+  chandelier  canopy, rod, central column, 3-6 curved arms carrying candles or shades
+
+Shades are open shells (`Lathe` of a profile curve) whose wall is at least 4 mm and
+about 1.2 % of the lamp's largest size, and rods at least 1.2 % in diameter, so that
+nothing vanishes when the longest side is scaled to 1.8 and meshed at 129^3.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import shape_rng
+from .sdf import (F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, Slab, Tube, Union, curve,
+                  frame_from_axis, rotation)
+
+FAMILIES = ("floor", "arc", "desk", "table", "pendant", "chandelier")
+
+OPEN_SHADES = ("drum", "empire", "coolie", "bell")   # open at the top: hung on spokes from a hub
+CLOSED_SHADES = ("dome", "cone", "can", "globe")      # closed at the top, hung from it
+
+
+@dataclass
+class Lathe(Node):
+    """Surface of revolution about local y of a profile polyline (K, 2) of (radius, height).
+
+    With `thickness` > 0 the profile curve itself is thickened into a wall (an open shell
+    such as a lamp shade). With thickness 0 the profile must start and end on the axis
+    (radius 0) and the region it closes with the axis is revolved into a solid.
+    The profile must not cross itself. Exact: the distance to a surface of revolution is
+    the distance in its half plane."""
+    profile: np.ndarray
+    thickness: float = 0.0
+
+    def __post_init__(self):
+        self.profile = np.asarray(self.profile, F)
+
+    def sdf(self, p):
+        # radius and height as separate columns: this loop is the hot path of lamp meshing
+        qr, qy = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2), p[:, 1]
+        best = np.full(len(p), np.inf, F)
+        inside = np.zeros(len(p), bool)
+        for (ar, ay), (br, by) in zip(self.profile[:-1].tolist(), self.profile[1:].tolist()):
+            er, ey = br - ar, by - ay
+            dr, dy = qr - ar, qy - ay
+            t = np.clip((dr * er + dy * ey) * (1.0 / max(er * er + ey * ey, 1e-12)), 0.0, 1.0)
+            dr -= t * er
+            dy -= t * ey
+            np.minimum(best, dr * dr + dy * dy, out=best)
+            if self.thickness <= 0 and ey != 0:
+                # crossing number along +radius; the closing edge on the axis is never crossed
+                crosses = (ay > qy) != (by > qy)
+                inside ^= crosses & (qr < ar + (qy - ay) * (er / ey))
+        best = np.sqrt(best)
+        if self.thickness > 0:
+            return best - F(self.thickness * 0.5)
+        return np.where(inside, -best, best).astype(F)
+
+    def bounds(self):
+        t = self.thickness * 0.5
+        r = float(self.profile[:, 0].max()) + t
+        return (np.array([-r, self.profile[:, 1].min() - t, -r], F),
+                np.array([r, self.profile[:, 1].max() + t, r], F))
+
+
+class Parts:
+    """Collects parts, numbering instances of each label."""
+
+    def __init__(self):
+        self.parts: list[Part] = []
+
+    def add(self, label: str, *nodes: Node, blend: float = 0.0):
+        instance = sum(p.label == label for p in self.parts)
+        node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
+        self.parts.append(Part(label, instance, node))
+
+
+@dataclass
+class Sizes:
+    """Minimum sizes that survive meshing, from the lamp's largest dimension."""
+    wall: float   # shade wall thickness
+    rod: float    # radius of the thinnest rods (cords, spokes)
+
+    @classmethod
+    def of(cls, extent: float) -> "Sizes":
+        return cls(max(0.004, 0.012 * extent), max(0.003, 0.0065 * extent))
+
+
+def _u(rng, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _pick(rng, options, p=None) -> str:
+    return str(rng.choice(options, p=p))
+
+
+def _around(angle: float, radius: float, y: float) -> np.ndarray:
+    """Point at `radius` from the y axis, `angle` from +z towards +x, height y."""
+    return np.array([radius * np.sin(angle), y, radius * np.cos(angle)], F)
+
+
+def _symmetric_angles(n: int, staggered: bool) -> np.ndarray:
+    """n evenly spaced angles about y whose set is mirror symmetric about x = 0."""
+    return (np.arange(n) + (0.5 if staggered else 0.0)) * 2 * np.pi / n
+
+
+def _rod_y(radius: float, y0: float, y1: float) -> Node:
+    """A vertical cylinder on the y axis from height y0 to y1."""
+    return Cylinder(radius, (y1 - y0) / 2).at([0, (y0 + y1) / 2, 0])
+
+
+def _down_frame(direction) -> np.ndarray:
+    """Rotation taking a shade's local -y (from its top towards its opening) onto `direction`."""
+    return frame_from_axis(-np.asarray(direction, F))
+
+
+# ---------------------------------------------------------------- shades and bulbs
+
+def _shade_profile(kind: str, r: float, h: float, rng) -> np.ndarray:
+    """Profile (K, 2) of a shade whose opening (radius r) is at y = 0 and top at y = h,
+    from the rim up. Closed kinds end on the axis."""
+    if kind in ("drum", "empire", "coolie"):
+        top = {"drum": _u(rng, 0.82, 1.0), "empire": _u(rng, 0.45, 0.68), "coolie": _u(rng, 0.14, 0.3)}[kind]
+        return np.array([[r, 0], [r * top, h]], F)
+    if kind == "bell":
+        top = _u(rng, 0.4, 0.6)
+        flare = _u(rng, 0.0, 0.12)
+        return curve(np.array([[r, 0], [r * (0.86 - flare), 0.18 * h], [r * (top + 0.08), 0.62 * h], [r * top, h]], F), 7)
+    if kind == "dome":
+        # a quarter ellipse, fuller (squarer) or flatter with `power`
+        power = _u(rng, 0.6, 1.0)
+        a = np.linspace(0, np.pi / 2, 8)
+        return np.stack([r * np.cos(a) ** power, h * np.sin(a) ** power], -1).astype(F)
+    if kind == "cone":
+        top = _u(rng, 0.1, 0.25)
+        return np.array([[r, 0], [r * top, h], [0, h]], F)
+    if kind == "can":
+        return np.array([[r, 0], [r * _u(rng, 0.85, 1.0), h], [0, h]], F)
+    if kind == "globe":
+        # a sphere of radius g with a round opening of radius r at the bottom
+        g = r / _u(rng, 0.45, 0.7)
+        c = np.sqrt(g * g - r * r)
+        a = np.linspace(-np.arcsin(c / g), np.pi / 2, 9)
+        return np.stack([g * np.cos(a), c + g * np.sin(a)], -1).astype(F)
+    raise ValueError(kind)
+
+
+@dataclass
+class ShadeGeom:
+    node: Node            # in the shade's frame: opening centred at the origin, top up
+    profile: np.ndarray   # (K, 2) radius and height, rim first
+    wall: float
+
+    @property
+    def height(self) -> float:
+        return float(self.profile[:, 1].max())
+
+    def hanging_bulb(self, r: float, shape: str = "pear") -> Node:
+        """A bulb of radius r hanging from the inside of the top, in the shade's frame. Its
+        socket is long enough for the glass to hang clear of a narrow top (a glass that
+        plugged the neck of a cone would seal off a void)."""
+        open_part = self.profile[self.profile[:, 0] > 1e-6]
+        order = np.argsort(open_part[:, 1])
+
+        def inner(depth):  # inner radius of the wall this far below the top
+            return np.interp(self.height - depth, open_part[order, 1], open_part[order, 0]) - self.wall
+
+        neck = 0.0
+        while neck < self.height * 0.6 and min(inner(neck + 0.7 * r), inner(neck + 1.9 * r) / 1.25) < r:
+            neck += 0.25 * r
+        return _bulb(r, False, shape, neck).at([0, self.height, 0])
+
+
+def _shade(kind: str, r: float, h: float, sizes: Sizes, rng, hub_y: float | None = None) -> ShadeGeom:
+    """A hollow shade. Open-topped kinds get three spokes from a hub on the axis at
+    `hub_y` (default: the top) to the top rim, which is how they are carried."""
+    profile = _shade_profile(kind, r, h, rng)
+    top = profile[-1]
+    nodes: list[Node] = [Lathe(profile, sizes.wall)]
+    if kind in OPEN_SHADES:
+        hub = np.array([0, top[1] if hub_y is None else hub_y, 0], F)
+        spoke = max(sizes.rod, sizes.wall * 0.6)
+        nodes += [Capsule(hub, _around(a, float(top[0]), float(top[1])), spoke) for a in _symmetric_angles(3, True)]
+        nodes.append(Ellipsoid(np.full(3, spoke * 2.2, F)).at(hub))
+    node = nodes[0] if len(nodes) == 1 else Union(nodes)
+    return ShadeGeom(node, profile, sizes.wall)
+
+
+def _bulb(r: float, up: bool, shape: str = "pear", neck: float = 0.0) -> Node:
+    """A bulb with its socket end at the origin, growing along +y (up) or -y: a pear
+    (ellipsoid on a neck), a globe or a candle flame. `neck` lengthens the socket."""
+    s = 1.0 if up else -1.0
+    if shape == "candle":
+        return Union([Cylinder(r * 0.55, r * 0.6).at([0, s * r * 0.6, 0]),
+                      Ellipsoid(np.array([r * 0.7, r * 1.6, r * 0.7], F)).at([0, s * r * 2.5, 0])], r * 0.3)
+    radii = np.array([r, r * 1.15, r], F) if shape == "pear" else np.full(3, r, F)
+    socket = r * 0.45 + neck / 2
+    return Union([Cylinder(r * 0.45, socket).at([0, s * socket, 0]),
+                  Ellipsoid(radii).at([0, s * (neck + r * 0.7 + radii[1]), 0])], r * 0.3)
+
+
+# ---------------------------------------------------------------- bases
+
+def _floor_base(parts: Parts, rng, kind: str, size: float) -> float:
+    """A standing base centred on the y axis; returns the height of its top."""
+    thick = _u(rng, 0.018, 0.05) * size / 1.6
+    if kind == "disc":
+        parts.add("lamp_base", Slab(size * 0.12, size * 0.12, thick / 2, size * 0.12, thick * 0.4).at([0, thick / 2, 0]))
+    elif kind == "square":
+        a = size * _u(rng, 0.08, 0.12)
+        parts.add("lamp_base", Slab(a, a, thick / 2, a * _u(rng, 0.05, 0.4), thick * 0.3).at([0, thick / 2, 0]))
+    else:  # domed: a low solid of revolution
+        r = size * _u(rng, 0.1, 0.14)
+        rise = r * _u(rng, 0.15, 0.4)
+        prof = np.concatenate([[[0, 0], [r, 0]], curve(np.array([[r, thick * 0.5], [r * 0.6, thick * 0.5 + rise * 0.8],
+                                                                  [0, thick * 0.5 + rise]], F), 7)])
+        parts.add("lamp_base", Lathe(prof))
+        thick = thick * 0.5 + rise
+    return thick
+
+
+# ---------------------------------------------------------------- families
+
+def _floor(parts: Parts, rng) -> dict:
+    height = _u(rng, 1.4, 1.85)
+    base_kind = _pick(rng, ["disc", "square", "domed", "tripod"], p=[0.35, 0.2, 0.2, 0.25])
+    head = _pick(rng, ["drum", "empire", "bell", "torchiere", "reading"], p=[0.25, 0.25, 0.15, 0.15, 0.2])
+    sizes = Sizes.of(height)
+    pole_r = max(sizes.rod * 1.2, _u(rng, 0.01, 0.02))
+    params = {"height": height, "base": base_kind, "head": head, "pole_radius": pole_r}
+
+    if base_kind == "tripod":
+        hub = height * _u(rng, 0.3, 0.6)
+        spread = _u(rng, 0.2, 0.32)
+        leg_r = max(sizes.rod * 1.2, _u(rng, 0.011, 0.018))
+        legs = [Capsule([0, hub, 0], _around(a, spread, leg_r), leg_r) for a in _symmetric_angles(3, False) + np.pi]
+        parts.add("lamp_base", *legs, Ellipsoid(np.full(3, leg_r * 2, F)).at([0, hub, 0]), blend=leg_r)
+        pole_from = hub
+        params |= {"tripod_hub": hub, "tripod_spread": spread}
+    else:
+        pole_from = _floor_base(parts, rng, base_kind, height) - 0.005
+
+    if head in ("drum", "empire", "bell"):
+        r = _u(rng, 0.16, 0.26)
+        h = r * _u(rng, 0.9, 1.5) if head != "drum" else r * _u(rng, 0.7, 1.3)
+        socket = h * _u(rng, 0.25, 0.5)
+        shade = _shade(head, r, h, sizes, rng, hub_y=socket)
+        y0 = height - shade.height
+        parts.add("pole", _rod_y(pole_r, pole_from, y0 + socket))
+        parts.add("shade", shade.node.at([0, y0, 0]))
+        parts.add("bulb", _bulb(min(0.035, r * 0.3), True).at([0, y0 + socket, 0]))
+        params |= {"shade_radius": r, "shade_height": h}
+    elif head == "torchiere":
+        r = _u(rng, 0.15, 0.24)
+        depth = r * _u(rng, 0.35, 0.8)
+        bowl = curve(np.array([[0, 0], [r * 0.35, depth * 0.12], [r * 0.75, depth * 0.5], [r, depth]], F), 7)
+        y0 = height - depth
+        parts.add("pole", _rod_y(pole_r, pole_from, y0 + sizes.wall))
+        parts.add("shade", Lathe(bowl, sizes.wall * 1.2).at([0, y0, 0]))
+        parts.add("bulb", _bulb(min(0.035, r * 0.25), True, "globe").at([0, y0, 0]))
+        params |= {"shade_radius": r, "shade_height": depth}
+    else:  # reading: a gooseneck bends the top of the pole forward over a small down-lighting head
+        reach = _u(rng, 0.15, 0.35)
+        rise = _u(rng, 0.05, 0.15)
+        y_top = height - rise - 0.05
+        parts.add("pole", _rod_y(pole_r, pole_from, y_top + pole_r))
+        neck = curve(np.array([[0, y_top, 0], [0, y_top + rise, reach * 0.3], [0, y_top + rise * 0.8, reach * 0.8],
+                               [0, y_top + rise * 0.3, reach]], F), 8)
+        parts.add("lamp_arm", Tube(neck, pole_r * 0.8))
+        aim = np.deg2rad(_u(rng, 55, 85))
+        direction = np.array([0, -np.sin(aim), np.cos(aim)], F)
+        r = _u(rng, 0.06, 0.1)
+        shade = _shade(_pick(rng, ["cone", "dome", "can"]), r, r * _u(rng, 0.9, 1.6), sizes, rng)
+        R = _down_frame(direction)
+        place = neck[-1] - R @ np.array([0, shade.height, 0], F)
+        parts.add("shade", shade.node.at(place, R))
+        parts.add("bulb", shade.hanging_bulb(r * 0.4).at(place, R))
+        params |= {"shade_radius": r, "neck_reach": reach, "aim_deg": float(np.rad2deg(aim))}
+    return params
+
+
+def _arc(parts: Parts, rng) -> dict:
+    top = _u(rng, 1.7, 2.15)
+    reach = _u(rng, 0.8, 1.6)
+    end_y = _u(rng, 1.15, 1.6)
+    sizes = Sizes.of(max(top, reach + 0.4))
+    pole_r = max(sizes.rod * 1.2, _u(rng, 0.011, 0.02))
+    base_kind = _pick(rng, ["disc", "block"])
+    style = _pick(rng, ["bow", "bent"])
+    if base_kind == "disc":
+        r = _u(rng, 0.16, 0.24)
+        thick = _u(rng, 0.03, 0.07)
+        parts.add("lamp_base", Slab(r, r, thick / 2, r, thick * 0.3).at([0, thick / 2, 0]))
+    else:  # a marble block, deeper than wide
+        hx, hy, hz = _u(rng, 0.1, 0.16), _u(rng, 0.12, 0.25), _u(rng, 0.14, 0.22)
+        parts.add("lamp_base", RoundBox(np.array([hx, hy, hz], F), 0.02).at([0, hy, 0]))
+        thick = 2 * hy
+    if style == "bow":
+        control = [[0, thick - 0.01, 0], [0, top * 0.55, -0.02 * reach], [0, top * 0.92, 0.2 * reach],
+                   [0, top, 0.55 * reach], [0, (top + end_y) / 2 + 0.05, 0.9 * reach], [0, end_y, reach]]
+    else:  # bent: straight up, a straight diagonal forward, a short drop
+        knee = top * _u(rng, 0.55, 0.8)
+        control = [[0, thick - 0.01, 0], [0, knee, 0], [0, top, reach * 0.85], [0, end_y, reach]]
+    path = curve(np.array(control, F), 12) if style == "bow" else np.array(control, F)
+    parts.add("pole", Tube(path, pole_r))
+    kind = _pick(rng, ["dome", "cone", "drum", "globe"], p=[0.45, 0.25, 0.2, 0.1])
+    r = _u(rng, 0.16, 0.25) if kind != "globe" else _u(rng, 0.06, 0.1)
+    shade = _shade(kind, r, r * _u(rng, 0.5, 0.9) if kind != "drum" else r * _u(rng, 0.6, 1.0), sizes, rng)
+    place = np.array([0, end_y - shade.height, reach], F)
+    parts.add("shade", shade.node.at(place))
+    parts.add("bulb", shade.hanging_bulb(min(0.04, r * 0.3)).at(place))
+    return {"base": base_kind, "arc": style, "top": top, "reach": reach, "end_height": end_y, "shade": kind,
+            "shade_radius": r, "pole_radius": pole_r}
+
+
+def _desk(parts: Parts, rng) -> dict:
+    n_seg = int(rng.choice([2, 3], p=[0.6, 0.4]))
+    arm_style = _pick(rng, ["single", "twin", "bar"])
+    joint_style = _pick(rng, ["hinge", "ball"])
+    lengths = [_u(rng, 0.24, 0.4), _u(rng, 0.22, 0.38)] + ([_u(rng, 0.06, 0.12)] if n_seg == 3 else [])
+    sizes = Sizes.of(sum(lengths[:2]) * 0.9)
+    arm_r = max(sizes.rod * 1.1, _u(rng, 0.006, 0.012))
+    gap = _u(rng, 0.012, 0.022)  # half distance between twin rods
+    joint_r = arm_r * _u(rng, 1.5, 2.2) if arm_style != "twin" else arm_r * 1.6
+
+    base_r = _u(rng, 0.07, 0.11)
+    base_t = _u(rng, 0.015, 0.04)
+    square = rng.random() < 0.35
+    # joint positions in the yz plane: up from the base (tilted), then forward, then a short drop
+    lean = np.deg2rad(_u(rng, -30, 15))            # first segment, from vertical (+: forward)
+    aim = np.deg2rad(_u(rng, 45, 90))              # head axis, below horizontal
+    shade_kind = _pick(rng, ["cone", "dome", "can"])
+    shade_r = _u(rng, 0.045, 0.08)
+    shade_h = shade_r * (_u(rng, 0.9, 1.7) if shade_kind != "dome" else _u(rng, 0.6, 1.0))
+    j0 = np.array([0, base_t + joint_r * 0.8, -base_r * _u(rng, 0.0, 0.5)], F)
+    riser = _rod_y(base_r * 0.3, base_t - 0.005, j0[1]).at([0, 0, j0[2]])
+    parts.add("lamp_base", Slab(base_r, base_r, base_t / 2, base_r * (0.15 if square else 1.0), base_t * 0.4)
+              .at([0, base_t / 2, 0]), riser)
+    j1 = j0 + lengths[0] * np.array([0, np.cos(lean), np.sin(lean)], F)
+    # lowest allowed end joint: the head must clear the desk
+    clear = 0.02 + shade_h * np.sin(aim) + shade_r * np.cos(aim) + (lengths[2] if n_seg == 3 else 0.0)
+    lift_min = np.arcsin(np.clip((clear - j1[1]) / lengths[1], -1, 1))
+    lift = max(np.deg2rad(_u(rng, -25, 40)), lift_min)
+    joints = [j0, j1, j1 + lengths[1] * np.array([0, np.sin(lift), np.cos(lift)], F)]
+    direction = np.array([0, -np.sin(aim), np.cos(aim)], F)
+    if n_seg == 3:
+        neck = np.deg2rad(_u(rng, 30, 90))
+        joints.append(joints[-1] + lengths[2] * np.array([0, -np.sin(neck), np.cos(neck)], F))
+
+    for a, b in zip(joints[:-1], joints[1:]):
+        axis = b - a
+        if arm_style == "single":
+            parts.add("lamp_arm", Capsule(a, b, arm_r))
+        elif arm_style == "twin":
+            parts.add("lamp_arm", *[Capsule(a + [sx * gap, 0, 0], b + [sx * gap, 0, 0], arm_r) for sx in (-1, 1)])
+        else:
+            bar = RoundBox(np.array([arm_r * 1.8, float(np.linalg.norm(axis)) / 2, arm_r], F), arm_r * 0.5)
+            parts.add("lamp_arm", bar.at((a + b) / 2, frame_from_axis(axis)))
+    width = (gap + arm_r * 1.5) if arm_style == "twin" else arm_r * 2.2
+    for j in joints[:-1]:
+        if joint_style == "hinge":
+            parts.add("joint", Cylinder(joint_r, width).at(j, rotation(roll=np.pi / 2)))
+        else:
+            parts.add("joint", Ellipsoid(np.array([width, joint_r, joint_r], F) * 1.1).at(j))
+    # the head hangs from the last joint by its top
+    shade = _shade(shade_kind, shade_r, shade_h, sizes, rng)
+    R = _down_frame(direction)
+    end = joints[-1]
+    parts.add("joint", Ellipsoid(np.full(3, joint_r * 1.1, F)).at(end))
+    place = end - R @ np.array([0, shade.height - sizes.wall, 0], F)
+    parts.add("shade", shade.node.at(place, R))
+    parts.add("bulb", shade.hanging_bulb(shade_r * 0.4).at(place, R))
+    return {"segments": n_seg, "arm": arm_style, "joint": joint_style, "lengths": [float(x) for x in lengths],
+            "lean_deg": float(np.rad2deg(lean)), "lift_deg": float(np.rad2deg(lift)), "aim_deg": float(np.rad2deg(aim)),
+            "shade": shade_kind, "shade_radius": shade_r, "shade_height": shade_h, "arm_radius": arm_r}
+
+
+def _table_body(parts: Parts, rng, kind: str, hb: float, rb: float) -> None:
+    """The body standing on the table, from y = 0 to hb, widest radius about rb."""
+    if kind == "vase":
+        belly = _u(rng, 0.35, 0.65)
+        neck = _u(rng, 0.25, 0.5)
+        foot = _u(rng, 0.45, 0.8)
+        side = curve(np.array([[rb * foot, 0], [rb, hb * belly], [rb * (neck + 0.15), hb * 0.85], [rb * neck, hb]], F), 9)
+        parts.add("lamp_base", Lathe(np.concatenate([[[0, 0]], side, [[0, hb]]])))
+    elif kind == "ball":
+        foot_h = hb * _u(rng, 0.04, 0.12)
+        r = (hb - foot_h) / 2 * 1.05
+        parts.add("lamp_base", Ellipsoid(np.full(3, r, F)).at([0, hb - r, 0]),
+                  Cylinder(r * _u(rng, 0.6, 0.9), foot_h / 2 + 0.005, 0.004).at([0, foot_h / 2, 0]), blend=0.02)
+    elif kind == "gourd":
+        k = _u(rng, 0.5, 0.8)                   # upper bulge relative to the lower
+        r1 = hb / (1.8 + 1.7 * k)               # the bulges overlap by 0.3 of the upper radius
+        r2 = r1 * k
+        parts.add("lamp_base", Ellipsoid(np.array([r1, r1 * 0.9, r1], F)).at([0, r1 * 0.9, 0]),
+                  Ellipsoid(np.full(3, r2, F)).at([0, hb - r2, 0]), blend=r2 * 0.6)
+    elif kind == "column":
+        plinth = _u(rng, 0.015, 0.03)
+        w = rb * _u(rng, 0.35, 0.6)
+        post = (RoundBox(np.array([w, hb / 2, w], F), w * 0.2) if rng.random() < 0.5
+                else Cylinder(w, hb / 2, w * 0.1)).at([0, hb / 2, 0])
+        parts.add("lamp_base", post, Slab(rb, rb, plinth / 2, rb * _u(rng, 0.2, 1.0), plinth * 0.3).at([0, plinth / 2, 0]))
+    else:  # cone: a tapered solid, wide at the foot
+        top = _u(rng, 0.2, 0.5)
+        parts.add("lamp_base", Lathe(np.array([[0, 0], [rb, 0], [rb, 0.01], [rb * top, hb], [0, hb]], F)))
+
+
+def _table(parts: Parts, rng) -> dict:
+    body = _pick(rng, ["vase", "ball", "gourd", "column", "cone"])
+    shade_kind = _pick(rng, ["drum", "empire", "bell", "coolie", "dome"], p=[0.28, 0.28, 0.16, 0.12, 0.16])
+    hb = _u(rng, 0.2, 0.42)
+    rb = hb * _u(rng, 0.25, 0.45)
+    neck_h = _u(rng, 0.03, 0.12) if shade_kind != "dome" else _u(rng, 0.12, 0.3)
+    r = max(rb * 1.4, _u(rng, 0.12, 0.21))
+    h = {"coolie": r * _u(rng, 0.4, 0.65), "dome": r * _u(rng, 0.45, 0.75)}.get(shade_kind, r * _u(rng, 0.75, 1.2))
+    sizes = Sizes.of(max(hb + neck_h + h, 2 * r))
+    neck_r = max(sizes.rod * 1.2, _u(rng, 0.008, 0.016))
+    _table_body(parts, rng, body, hb, rb)
+
+    socket = hb + neck_h
+    if shade_kind == "dome":
+        # mushroom lamp: the stem carries the dome at its crown, the bulb hangs inside
+        shade = _shade("dome", r, h, sizes, rng)
+        y0 = socket - shade.height
+        parts.add("pole", _rod_y(neck_r, hb - 0.01, socket))
+        parts.add("shade", shade.node.at([0, y0, 0]))
+        parts.add("bulb", shade.hanging_bulb(min(0.03, r * 0.25), "globe").at([0, y0, 0]))
+    else:
+        inside = h * _u(rng, 0.3, 0.55)          # socket height above the shade's rim
+        y0 = max(socket - inside, hb + 0.01)
+        shade = _shade(shade_kind, r, h, sizes, rng, hub_y=socket - y0)
+        parts.add("pole", _rod_y(neck_r, hb - 0.01, socket))
+        parts.add("shade", shade.node.at([0, y0, 0]))
+        parts.add("bulb", _bulb(min(0.03, r * 0.25), True).at([0, socket, 0]))
+    return {"body": body, "body_height": hb, "body_radius": rb, "neck_height": neck_h, "shade": shade_kind,
+            "shade_radius": r, "shade_height": h}
+
+
+def _drop(parts: Parts, rng, top: np.ndarray, length: float, kind: str, r: float, h: float, sizes: Sizes,
+          bulb: bool = True) -> None:
+    """A cord from `top` down `length`, a shade hanging from its end (opening down)."""
+    shade = _shade(kind, r, h, sizes, rng)
+    end = top - [0, length, 0]
+    place = end - [0, shade.height - sizes.wall * 0.5, 0]
+    parts.add("cord", Capsule(top + [0, 0.005, 0], end, sizes.rod))
+    parts.add("shade", shade.node.at(place))
+    if bulb:
+        parts.add("bulb", shade.hanging_bulb(min(0.035, r * 0.35), "pear" if kind != "globe" else "globe").at(place))
+
+
+def _pendant(parts: Parts, rng) -> dict:
+    layout = _pick(rng, ["single", "bar", "disc"], p=[0.55, 0.25, 0.2])
+    kind = _pick(rng, ["dome", "cone", "globe", "drum", "bell", "can"], p=[0.25, 0.15, 0.15, 0.15, 0.15, 0.15])
+    canopy_t = _u(rng, 0.02, 0.05)
+    if layout == "single":
+        r = _u(rng, 0.1, 0.28) if kind != "globe" else _u(rng, 0.06, 0.14)
+        h = r * (_u(rng, 0.5, 0.9) if kind in ("dome", "cone") else _u(rng, 0.6, 1.2))
+        length = _u(rng, 0.25, 1.0)
+        total = length + h * 1.5 + canopy_t
+        sizes = Sizes.of(max(total, 2 * r))
+        top = np.array([0, total - canopy_t, 0], F)
+        canopy_r = _u(rng, 0.05, 0.08)
+        parts.add("canopy", Cylinder(canopy_r, canopy_t / 2, canopy_t * 0.3).at(top + [0, canopy_t / 2, 0]))
+        _drop(parts, rng, top, length, kind, r, h, sizes, True)
+        return {"layout": layout, "shade": kind, "shade_radius": r, "shade_height": h, "cord_length": length}
+
+    n = int(rng.integers(3, 6))
+    r = _u(rng, 0.07, 0.14) if kind != "globe" else _u(rng, 0.05, 0.09)
+    h = r * _u(rng, 0.6, 1.1)
+    base_len = _u(rng, 0.25, 0.7)
+    stagger = _u(rng, 0.0, 0.5) if rng.random() < 0.6 else 0.0   # varied drop lengths, mirror symmetric
+    if layout == "bar":
+        spacing = r * 2 * _u(rng, 1.15, 1.8)
+        xs = (np.arange(n) - (n - 1) / 2) * spacing
+        points = [np.array([x, 0, 0], F) for x in xs]
+        span = max(abs(x) for x in xs) + r
+        canopy = Slab(span + 0.03, _u(rng, 0.04, 0.07), canopy_t / 2, 0.03, canopy_t * 0.3)
+        ranks = np.abs(xs) / max(abs(xs).max(), 1e-6)
+    else:
+        ring = r * _u(rng, 1.3, 2.0) / np.sin(np.pi / n)
+        points = [_around(a, ring, 0) for a in _symmetric_angles(n, False)]
+        span = ring + r
+        canopy = Cylinder(ring + _u(rng, 0.03, 0.08), canopy_t / 2, canopy_t * 0.3)
+        ranks = np.array([abs(np.cos(a / 2)) for a in _symmetric_angles(n, False)])
+    lengths = base_len * (1 + stagger * (ranks - 0.5))
+    total = float(lengths.max()) + h * 1.5 + canopy_t
+    sizes = Sizes.of(max(total, 2 * span))
+    top_y = total - canopy_t
+    parts.add("canopy", canopy.at([0, top_y + canopy_t / 2, 0]))
+    for p, length in zip(points, lengths):
+        _drop(parts, rng, p + [0, top_y, 0], float(length), kind, r, h, sizes)
+    return {"layout": layout, "shade": kind, "drops": n, "shade_radius": r, "shade_height": h,
+            "cord_length": base_len, "stagger": stagger}
+
+
+def _chandelier(parts: Parts, rng) -> dict:
+    n = int(rng.integers(3, 7))
+    ends = _pick(rng, ["candle", "shade_up", "shade_down"])
+    reach = _u(rng, 0.22, 0.42)
+    rod = _u(rng, 0.15, 0.5)
+    body_h = _u(rng, 0.2, 0.4)
+    body_r = _u(rng, 0.03, 0.06)
+    arm_y = body_h * _u(rng, 0.25, 0.55)       # arms leave the body this high above its foot
+    total = rod + body_h + 0.2
+    sizes = Sizes.of(max(total, 2 * reach + 0.2))
+    arm_r = max(sizes.rod * 1.2, _u(rng, 0.007, 0.012))
+    canopy_t = _u(rng, 0.02, 0.04)
+    foot = 0.08
+    top = foot + body_h + rod
+    parts.add("canopy", Cylinder(_u(rng, 0.05, 0.09), canopy_t / 2, canopy_t * 0.3).at([0, top + canopy_t / 2, 0]))
+    parts.add("cord", _rod_y(max(sizes.rod, arm_r * 0.8), top - rod - 0.01, top))
+    # central column: a turned profile (heights increasing, so it never folds), widest at
+    # the knop where the arms meet it, ending in a finial below
+    knop = foot + arm_y
+    top_y = foot + body_h
+    column = curve(np.array([[0.001, foot - 0.04], [body_r * 0.6, foot], [body_r * 1.6, knop],
+                             [body_r * 0.7, knop + 0.4 * (top_y - knop)], [body_r, knop + 0.8 * (top_y - knop)],
+                             [body_r * 0.6, top_y], [0.001, top_y + 0.01]], F), 10)
+    parts.add("pole", Lathe(np.concatenate([[[0, foot - 0.04]], column, [[0, top_y + 0.01]]])))
+
+    up = ends != "shade_down"
+    drop = _u(rng, 0.02, 0.1)
+    rise = _u(rng, 0.05, 0.15) if up else -_u(rng, 0.02, 0.08)
+    with_bulbs = ends == "candle" or 3 + 3 * n <= 16
+    kind = _pick(rng, ["drum", "empire", "bell"]) if ends == "shade_up" else _pick(rng, ["dome", "bell", "cone"])
+    r = _u(rng, 0.045, 0.08)
+    h = r * _u(rng, 0.9, 1.3)
+    for a in _symmetric_angles(n, rng.random() < 0.5):
+        # an S-curve in the arm's vertical plane: out from the knop, dipping, up (or down) to its cup
+        path = curve(np.array([_around(a, body_r, knop), _around(a, reach * 0.45, knop - drop),
+                               _around(a, reach * 0.9, knop - drop * 0.5), _around(a, reach, knop + rise)], F), 7)
+        cup = path[-1]
+        cup_h = 0.03 if up else 0.0
+        nodes = [Tube(path, arm_r)]
+        if up:
+            nodes.append(Cylinder(arm_r * 2.2, cup_h / 2, 0.003).at(cup + [0, cup_h / 2, 0]))
+        parts.add("lamp_arm", *nodes)
+        if ends == "candle":
+            parts.add("bulb", _bulb(r * 0.3, True, "candle").at(cup + [0, cup_h, 0]))
+            continue
+        if up:
+            # a small shade over the bulb, carried by spokes from the top of its cup
+            inside = h * 0.3
+            shade = _shade(kind, r, h, sizes, rng, hub_y=inside)
+            parts.add("shade", shade.node.at(cup + [0, cup_h - inside, 0]))
+            if with_bulbs:
+                parts.add("bulb", _bulb(min(r * 0.35, 0.03), True).at(cup + [0, cup_h, 0]))
+        else:
+            shade = _shade(kind, r, h, sizes, rng)
+            place = cup - [0, shade.height - sizes.wall * 0.5, 0]
+            parts.add("shade", shade.node.at(place))
+            if with_bulbs:
+                parts.add("bulb", shade.hanging_bulb(min(r * 0.35, 0.03)).at(place))
+    return {"arms": n, "ends": ends, "reach": reach, "rod_length": rod, "body_height": body_h, "body_radius": body_r,
+            "shade": kind if ends != "candle" else "none", "shade_radius": r, "arm_radius": arm_r}
+
+
+_BUILDERS = {"floor": _floor, "arc": _arc, "desk": _desk, "table": _table, "pendant": _pendant,
+             "chandelier": _chandelier}
+
+
+def build(seed: int) -> Shape:
+    """The lamp of this seed, in raw units (see the module docstring)."""
+    rng = shape_rng("lamp", seed)
+    family = _pick(rng, FAMILIES, p=[0.2, 0.12, 0.2, 0.2, 0.16, 0.12])
+    parts = Parts()
+    params = {"family": family} | _BUILDERS[family](parts, rng)
+    return Shape("lamp", seed, family, parts.parts, blend=0.008, params=params)

@@ -1,0 +1,141 @@
+"""Renderer and sketch styles: depth is right, outlines sit on the silhouette, the
+normalization is invariant to where and how large the sketch was drawn."""
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from model.data import sketch as S
+from model.data.render import Camera, render
+from model.data.shapes import generate
+from model.data.surface import Mesh, shape_mesh
+
+F = np.float32
+
+
+def sphere_mesh(radius=0.5, center=(0, 0, 0), part=0) -> Mesh:
+    s = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    s.apply_translation(center)
+    return Mesh(s.vertices.astype(F), s.faces.astype(np.int32), np.full(len(s.faces), part, np.int16))
+
+
+def merge(*meshes: Mesh) -> Mesh:
+    offset = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+    return Mesh(np.concatenate([m.vertices for m in meshes]), np.concatenate([m.faces + o for m, o in zip(meshes, offset)]),
+                np.concatenate([m.face_part for m in meshes]))
+
+
+def test_depth_of_a_sphere_is_exact():
+    cam = Camera(azimuth=0, elevation=0, distance=3.0, fov=40)
+    r = render(sphere_mesh(0.5), cam, 256)
+    assert r.depth[128, 128] == pytest.approx(2.5, abs=0.01)   # nearest point of the sphere
+    # silhouette radius: the sphere subtends asin(0.5/3) from the eye
+    focal = 128 / np.tan(np.deg2rad(20))
+    expected = np.pi * (focal * np.tan(np.arcsin(0.5 / 3))) ** 2
+    assert r.mask.sum() == pytest.approx(expected, rel=0.03)
+    assert r.normal[128, 128] == pytest.approx([0, 0, 1], abs=0.02)  # camera space: facing the viewer
+    assert np.isinf(r.depth[0, 0]) and r.part[0, 0] == -1
+
+
+def test_nearer_part_wins_and_azimuth_turns_the_camera():
+    mesh = merge(sphere_mesh(0.3, (0, 0, 0.5), part=1), sphere_mesh(0.3, (0, 0, -0.5), part=2))
+    front = render(mesh, Camera(azimuth=0, elevation=0, distance=3.0))
+    assert front.part[128, 128] == 1                     # the +z sphere hides the other
+    back = render(mesh, Camera(azimuth=180, elevation=0, distance=3.0))
+    assert back.part[128, 128] == 2
+    side = render(mesh, Camera(azimuth=90, elevation=0, distance=3.0))  # camera on +x: +z is to the left
+    left, right = side.part[128, :128], side.part[128, 128:]
+    assert (left == 1).sum() > 20 and (right == 2).sum() > 20 and not (left == 2).any()
+
+
+def test_back_face_culling_changes_nothing_on_a_closed_mesh():
+    mesh = shape_mesh(generate("chair", 2), 65)
+    cam = Camera(30, 20, 3.4)
+    a, b = render(mesh, cam), render(mesh, cam, two_sided=True)
+    assert np.array_equal(a.part, b.part)
+    np.testing.assert_allclose(a.depth[a.mask], b.depth[b.mask], atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def chair_view():
+    mesh = shape_mesh(generate("chair", 7), 129, 16000)
+    return mesh, render(mesh, Camera(35, 20, 3.4))
+
+
+def test_outline_lies_on_the_silhouette(chair_view):
+    _, r = chair_view
+    edges = S.outline_edges(r)
+    mask = r.mask.astype(np.uint8)
+    boundary = (mask - cv2.erode(mask, np.ones((3, 3), np.uint8))) > 0
+    near_edge = cv2.dilate(edges.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert near_edge[boundary].mean() > 0.95          # the silhouette is drawn
+    on_shape = cv2.dilate(mask, np.ones((5, 5), np.uint8)) > 0
+    assert on_shape[edges].all()                      # and nothing is drawn off the shape
+    assert edges.sum() > boundary.sum()               # interior depth edges too
+
+
+def test_every_style_draws_a_normalized_sketch(chair_view):
+    mesh, r = chair_view
+    rng = np.random.default_rng(0)
+    box = S.ink_box(r.mask)
+    keep = np.zeros(mesh.face_part.max() + 1, bool)
+    keep[0] = True
+    images = {
+        "shaded": S.normalize(S.shaded(r), box),
+        "outline": S.normalize(S.outline(r), box),
+        "partial": S.normalize(S.partial(mesh, r.camera, keep)[0], box),
+        "abstract": S.abstract(r, rng, box=box)[0],
+        "freehand": S.freehand(r, rng, box=box)[0],
+    }
+    for name, image in images.items():
+        assert image.shape == (256, 256) and image.dtype == np.uint8, name
+        ink = image < 128
+        assert 50 < ink.sum() < 0.6 * ink.size, name
+    # the partial sketch (the seat alone) has far less ink than the full outline
+    assert (images["partial"] < 128).sum() < 0.6 * (images["outline"] < 128).sum()
+    _, strokes = S.abstract(r, np.random.default_rng(1))
+    assert 4 <= len(strokes) <= 12
+
+
+def test_freehand_differs_from_the_outline_but_follows_it(chair_view):
+    _, r = chair_view
+    box = S.ink_box(r.mask)
+    clean = S.normalize(S.outline(r), box) < 128
+    hand = S.freehand(r, np.random.default_rng(3), box=box)[0] < 128
+    assert (hand != clean).mean() > 0.01
+    near_clean = cv2.dilate(clean.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert near_clean[hand].mean() > 0.85
+
+
+def test_normalization_is_invariant_to_position_and_scale():
+    rng = np.random.default_rng(4)
+    strokes = [np.cumsum(rng.normal(0, 6, (30, 2)), 0).astype(F) for _ in range(6)]
+    images = []
+    for scale, shift, canvas in [(1.0, (40, 60), (300, 400)), (2.5, (200, 30), (700, 900)), (0.7, (5, 5), (200, 200))]:
+        pts = [s * scale + np.array(shift, F) + 100 * scale for s in strokes]
+        images.append(S.normalize(S.draw_strokes(pts, canvas, [2.0 * scale] * len(pts))))
+    for other in images[1:]:
+        assert np.abs(images[0].astype(F) - other).mean() < 6.0
+    ink = images[0] < 128
+    ys, xs = np.nonzero(ink)
+    assert min(xs.min(), ys.min()) >= 8 and max(xs.max(), ys.max()) <= 247   # the margin is kept
+    assert max(xs.max() - xs.min(), ys.max() - ys.min()) > 200                # and the sketch fills the square
+
+
+def test_normalize_accepts_colour_and_rejects_a_blank_page():
+    rgb = np.full((100, 120, 3), 255, np.uint8)
+    cv2.line(rgb, (10, 10), (90, 80), (0, 0, 0), 3)
+    assert S.normalize(rgb).shape == (256, 256)
+    with pytest.raises(ValueError, match="blank"):
+        S.normalize(np.full((64, 64), 255, np.uint8))
+
+
+def test_augmentation_keeps_the_sketch():
+    image = S.normalize(S.draw_strokes([np.array([[20, 20], [200, 220]], F)], (256, 256), [3.0]))
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        out = S.augment(image, rng)
+        assert out.shape == image.shape and out.dtype == np.uint8
+        assert (out < 128).sum() > 0.4 * (image < 128).sum()
+    flipped = S.augment(image, np.random.default_rng(0), perspective=0, flip=1.0, width=(0, 0))
+    np.testing.assert_array_equal(flipped, image[:, ::-1])

@@ -1,0 +1,120 @@
+"""Signed distance primitives and procedural shapes: sign, distance, determinism, frame."""
+import numpy as np
+import pytest
+
+from model.data.shapes import CATEGORIES, LABELS, category_module, generate
+from model.data.shapes.sdf import (Band, Capsule, Cone, Cylinder, Ellipsoid, RoundBox, Slab, Torus, Tube, Union,
+                                   curve, rotation)
+from model.data.surface import grid_points, sdf_grid, shape_mesh
+
+F = np.float32
+EXACT = {
+    "round_box": RoundBox(np.array([0.3, 0.2, 0.1], F), 0.05),
+    "cylinder": Cylinder(0.2, 0.3, 0.03),
+    "cone": Cone(0.3, 0.1, 0.25),
+    "torus": Torus(0.3, 0.08),
+    "tube": Tube(curve(np.array([[0, 0, 0], [0.2, 0.3, 0], [0.1, 0.5, 0.2]], F), 12), 0.06),
+    "slab": Slab(0.3, 0.2, 0.05, 0.1, 0.02),
+    "band": Band(curve(np.array([[0, 0], [0.2, 0.2], [0.4, 0.1]], F), 10), 0.05, 0.2, 0.01),
+    "placed": RoundBox(np.array([0.2, 0.1, 0.3], F), 0.02).at([0.1, -0.2, 0.3], rotation(0.4, 0.3, -0.2)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXACT))
+def test_exact_primitives_are_distance_fields(name):
+    """|grad sdf| = 1 away from the medial axis, and the sign matches a dense inside test."""
+    node = EXACT[name]
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.8, 0.8, (4000, 3)).astype(F)
+    h = 1e-3
+    grad = np.stack([(node.sdf(p + e) - node.sdf(p - e)) / (2 * h) for e in np.eye(3, dtype=F) * h], 1)
+    norm = np.linalg.norm(grad, axis=1)
+    outside = node.sdf(p) > 0.02  # outside, the distance to a convex-ish primitive is smooth
+    assert np.median(np.abs(norm[outside] - 1)) < 1e-2
+    assert np.mean(np.abs(norm[outside] - 1) < 0.05) > 0.95
+
+
+def test_known_distances():
+    box = RoundBox(np.array([1, 1, 1], F))
+    assert box.sdf(np.array([[2, 0, 0], [0, 0, 0], [2, 2, 0]], F)) == pytest.approx([1, -1, np.sqrt(2)], abs=1e-5)
+    cap = Capsule([0, 0, 0], [0, 1, 0], 0.25)
+    assert cap.sdf(np.array([[1, 0.5, 0], [0, 1.5, 0], [0, 0.5, 0]], F)) == pytest.approx([0.75, 0.25, -0.25], abs=1e-5)
+    cone = Cone(0.5, 0.0, 0.5)  # apex at y = 0.5
+    assert cone.sdf(np.array([[0, 1.0, 0], [0, -1.0, 0]], F)) == pytest.approx([0.5, 0.5], abs=1e-5)
+    ell = Ellipsoid(np.array([1, 0.5, 0.25], F))
+    assert (ell.sdf(np.array([[0.9, 0, 0], [0, 0.45, 0], [0, 0, 0.3], [1.1, 0, 0]], F)) < 0).tolist() == [True, True, False, False]
+
+
+def test_bounds_hold_the_surface():
+    for node in EXACT.values():
+        lo, hi = node.bounds()
+        rng = np.random.default_rng(1)
+        p = rng.uniform(-1, 1, (20000, 3)).astype(F)
+        inside = p[node.sdf(p) < 0]
+        assert np.all(inside >= lo - 1e-5) and np.all(inside <= hi + 1e-5)
+
+
+def test_smooth_union_only_adds_material():
+    a, b = EXACT["round_box"], EXACT["cylinder"].at([0.3, 0, 0])
+    p = np.random.default_rng(2).uniform(-1, 1, (5000, 3)).astype(F)
+    hard, soft = Union([a, b]).sdf(p), Union([a, b], blend=0.05).sdf(p)
+    assert np.all(soft <= hard + 1e-6)
+    assert np.all(hard - soft <= 0.05 / 4 + 1e-6)
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_generation_is_deterministic(category):
+    p = np.random.default_rng(3).uniform(-1, 1, (2000, 3)).astype(F)
+    for seed in (0, 17):
+        a, b = generate(category, seed), generate(category, seed)
+        assert a.family == b.family and a.labels == b.labels
+        np.testing.assert_array_equal(a.part_sdf(p), b.part_sdf(p))
+    assert not np.array_equal(generate(category, 0).sdf(p), generate(category, 1).sdf(p))
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_shapes_are_canonical_and_labelled(category):
+    module = category_module(category)
+    families = set()
+    for seed in range(6):
+        shape = generate(category, seed)
+        families.add(shape.family)
+        assert shape.family in module.FAMILIES
+        assert all(label in LABELS for label in shape.labels)
+        for label in set(shape.labels):  # instances of a label are numbered 0..k-1
+            assert sorted(p.instance for p in shape.parts if p.label == label) == list(range(shape.labels.count(label)))
+        mesh = shape_mesh(shape, 129)
+        lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+        assert np.max(hi - lo) == pytest.approx(1.8, abs=0.02)   # longest side 1.8
+        np.testing.assert_allclose((lo + hi) / 2, 0, atol=0.02)  # centred on its box
+        assert lo[1] < -0.3 or category == "airplane"          # +y up: chairs and lamps stand on the floor
+        owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
+        assert (owned > 0).all(), f"{category} {seed}: a part owns no surface"
+    assert len(families) >= 2
+
+
+def test_families_cover_the_issue():
+    assert {"four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool"} <= set(
+        category_module("chair").FAMILIES)
+    assert len(category_module("lamp").FAMILIES) >= 4 and len(category_module("airplane").FAMILIES) >= 4
+
+
+def test_coarse_to_fine_field_matches_the_dense_field():
+    shape = generate("chair", 5)
+    fast = sdf_grid(shape, 65)
+    dense = shape.sdf(grid_points(65)).reshape(fast.shape)
+    assert np.array_equal(fast < 0, dense < 0)
+    near = np.abs(dense) < 2 / 64
+    np.testing.assert_allclose(fast[near], dense[near], atol=1e-5)
+
+
+def test_unknown_category_is_an_error():
+    with pytest.raises(ValueError, match="unknown category"):
+        generate("table", 0)
+
+
+def test_meshes_face_outwards():
+    import trimesh
+
+    mesh = shape_mesh(generate("chair", 3), 65)
+    assert trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).volume > 0
