@@ -72,6 +72,9 @@ def _seat(rng, family: str) -> Seat:
     if family == "box_base" and kind == "round":
         kind = "board"
     width = rng.uniform(0.40, 0.58)
+    if family == "stool":  # stools sit on a small, often round top
+        width = rng.uniform(0.28, 0.42)
+        kind = rng.choice(["round", "round", "cushion", "rounded_rect", "board"])
     depth = width * rng.uniform(0.85, 1.15)
     thickness = {"board": rng.uniform(0.02, 0.045), "cushion": rng.uniform(0.07, 0.13)}.get(kind, rng.uniform(0.03, 0.08))
     height = rng.uniform(0.40, 0.50)

@@ -479,7 +479,7 @@ def _pendant(parts: Parts, rng) -> dict:
         _drop(parts, rng, top, length, kind, r, h, sizes, True)
         return {"layout": layout, "shade": kind, "shade_radius": r, "shade_height": h, "cord_length": length}
 
-    n = int(rng.integers(3, 6))
+    n = int(rng.integers(3, 6 if layout == "bar" else 5))   # five shades in a ring: too much surface to mesh fast
     r = _u(rng, 0.07, 0.14) if kind != "globe" else _u(rng, 0.05, 0.09)
     h = r * _u(rng, 0.6, 1.1)
     base_len = _u(rng, 0.25, 0.7)
@@ -543,7 +543,7 @@ def _chandelier(parts: Parts, rng) -> dict:
     for a in _symmetric_angles(n, rng.random() < 0.5):
         # an S-curve in the arm's vertical plane: out from the knop, dipping, up (or down) to its cup
         path = curve(np.array([_around(a, body_r, knop), _around(a, reach * 0.45, knop - drop),
-                               _around(a, reach * 0.9, knop - drop * 0.5), _around(a, reach, knop + rise)], F), 7)
+                               _around(a, reach * 0.9, knop - drop * 0.5), _around(a, reach, knop + rise)], F), 6)
         cup = path[-1]
         cup_h = 0.03 if up else 0.0
         nodes = [Tube(path, arm_r)]

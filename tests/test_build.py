@@ -1,0 +1,108 @@
+"""Corpus build: deterministic, resumable, compact, readable; mesh import; the CLI."""
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from backend.cli import main
+from model.data.build import CorpusConfig, build_corpus, build_shape, decode_sketches, read_manifest
+from model.data.import_meshes import import_meshes
+from model.data.shapes import generate
+
+SMALL = dict(views=2, styles_per_view=5, uniform_samples=512, near_samples=1024, surface_samples=512)
+
+
+def test_build_shape_is_deterministic_and_compact():
+    config = CorpusConfig(counts={"chair": 1}, **SMALL)
+    (e1, a1), (e2, a2) = build_shape("chair", 11, config), build_shape("chair", 11, config)
+    assert e1 == e2
+    assert a1.keys() == a2.keys()
+    for key in a1:
+        np.testing.assert_array_equal(a1[key], a2[key])
+    assert a1["uniform_points"].dtype == np.float16 and a1["surface_part"].dtype == np.uint8
+    styles = {s["style"] for s in e1["sketches"]}
+    assert styles == {"shaded", "outline", "partial", "abstract", "freehand"}
+    n_parts = len(e1["labels"])
+    for s in e1["sketches"]:
+        present = set(s["present"])
+        assert present <= set(range(n_parts)) and present
+        assert (len(present) < n_parts) == (s["style"] == "partial")
+
+
+def test_samples_agree_with_the_shape():
+    config = CorpusConfig(counts={"chair": 1}, **SMALL)
+    entry, arrays = build_shape("chair", 4, config)
+    shape = generate("chair", 4)
+    pts = arrays["near_points"].astype(np.float32)
+    sdf = shape.sdf(pts)
+    stored = arrays["near_sdf"].astype(np.float32)
+    assert np.mean(np.sign(sdf) == np.sign(stored)) > 0.995   # float16 rounding flips only a hair's breadth
+    assert np.abs(shape.sdf(arrays["surface_points"].astype(np.float32))).max() < 0.02  # on the surface
+    normals = arrays["surface_normals"].astype(np.float32)
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1, atol=0.01)
+    # the uniform samples hold both inside and outside points
+    inside = (arrays["uniform_sdf"] < 0).mean()
+    assert 0.001 < inside < 0.5
+    # every part owns some surface samples (part labels cover the surface)
+    assert set(np.unique(arrays["surface_part"])) == set(range(len(entry["labels"])))
+
+
+def test_corpus_build_resumes_and_skips_done_shapes(tmp_path):
+    config = CorpusConfig(counts={"chair": 2, "lamp": 1}, **SMALL)
+    first = build_corpus(tmp_path, config, workers=1, progress=False)
+    assert first["shapes"] == 3 and first["sketches"] > 0
+    with open(tmp_path / "manifest.jsonl", "a") as f:
+        f.write('{"id": "torn')  # an interrupted write
+    config.counts = {"chair": 3, "lamp": 1}
+    with pytest.raises(ValueError, match="another config"):
+        build_corpus(tmp_path, config, workers=1, progress=False)
+    (tmp_path / "corpus.json").unlink()
+    second = build_corpus(tmp_path, config, workers=1, progress=False)
+    assert second["shapes"] == 1 and second["skipped"] == 3
+    entries = read_manifest(tmp_path)
+    assert sorted(e["id"] for e in entries) == ["chair_000000", "chair_000001", "chair_000002", "lamp_000000"]
+    data = np.load(tmp_path / "shapes" / "chair_000002.npz")
+    images = decode_sketches(data)
+    assert len(images) == len(entries[-1]["sketches"]) and images[0].shape == (256, 256)
+
+
+def test_cli_build_prints_throughput(tmp_path, capsys):
+    assert main(["data", "build", "--config", "quick", "--categories", "airplane", "--count", "1",
+                 "--out", str(tmp_path), "--workers", "1", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "sketch images per second" in out
+    assert json.loads((tmp_path / "corpus.json").read_text())["counts"] == {"airplane": 1}
+
+
+def test_import_meshes_skips_broken_files(tmp_path):
+    src = tmp_path / "meshes"
+    src.mkdir()
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.5))
+    box.apply_translation((5, 5, 5))
+    box.export(src / "box.obj")
+    trimesh.creation.capsule(height=1.0, radius=0.3).export(src / "capsule.ply")
+    (src / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\nthis is not a mesh\n")
+    bowl = trimesh.creation.icosphere(subdivisions=2)
+    bowl.update_faces(bowl.triangles_center[:, 1] < 0.2)  # an open bowl: no inside
+    bowl.export(src / "open.stl")
+    (src / "notes.txt").write_text("ignored")
+    logged = []
+    config = CorpusConfig(counts={}, **SMALL)
+    report = import_meshes(src, tmp_path / "out", config, log=logged.append)
+    assert sorted(report.imported) == ["imported_box", "imported_capsule"]
+    assert set(report.skipped) == {"broken.obj", "open.stl"}
+    assert "watertight" in report.skipped["open.stl"] or "triangles" in report.skipped["open.stl"]
+    assert len(logged) == 2
+    data = np.load(tmp_path / "out" / "shapes" / "imported_box.npz")
+    pts = data["uniform_points"].astype(np.float32)
+    # the box is normalized to the canonical frame: longest side 1.8, centred
+    inside = (np.abs(pts) < [0.9, 0.45, 0.225]).all(1)
+    assert np.mean((data["uniform_sdf"] < 0) == inside) > 0.99
+    surface = data["surface_points"].astype(np.float32)
+    np.testing.assert_allclose(surface.max(0), [0.9, 0.45, 0.225], atol=0.01)
+    entry = read_manifest(tmp_path / "out")[0]
+    assert entry["labels"] == ["unlabelled"] and entry["sketches"]
+    # importing again changes nothing
+    again = import_meshes(src, tmp_path / "out", config, log=logged.append)
+    assert again.imported == []
