@@ -47,10 +47,11 @@ class Mesh:
         return Mesh(self.vertices, self.faces[face_mask], self.face_part[face_mask], self.vertex_normals())
 
 
-def grid_points(res: int) -> np.ndarray:
-    """Nodes of the res^3 meshing grid over [-BOX, BOX]^3, (res^3, 3), x slowest."""
-    axis = np.linspace(-BOX, BOX, res, dtype=F)
-    return np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+def grid_points(res: int, lo=-BOX, hi=BOX) -> np.ndarray:
+    """Nodes of the res^3 grid over the box [lo, hi] (scalars or (3,)), (res^3, 3), x slowest."""
+    lo, hi = np.broadcast_to(np.asarray(lo, F), (3,)), np.broadcast_to(np.asarray(hi, F), (3,))
+    axes = [np.linspace(lo[i], hi[i], res, dtype=F) for i in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
 def grid_levels(res: int, coarsest: int = 17) -> list[int]:
@@ -63,24 +64,23 @@ def grid_levels(res: int, coarsest: int = 17) -> list[int]:
     return levels[::-1]
 
 
-def refine_field(evaluate, res: int, coarsest: int = 17) -> np.ndarray:
-    """A field (res, res, res) on the grid, exact near its zero level set, coarse beyond.
+def refine_field(evaluate, res: int, lo=-BOX, hi=BOX, coarsest: int = 17) -> np.ndarray:
+    """A field (res, res, res) on the grid over [lo, hi], exact near its zero level set, coarse beyond.
 
     Coarse to fine: `evaluate(points (N, 3)) -> (N,)` runs on the whole coarsest grid, then
     on each finer level only at nodes whose nearest coarser node lies within one coarse
     cell diagonal of the surface; a distance field is 1-Lipschitz, so the other nodes
     keep the sign of that coarser node."""
+    lo, hi = np.broadcast_to(np.asarray(lo, F), (3,)), np.broadcast_to(np.asarray(hi, F), (3,))
     levels = grid_levels(res, coarsest)
-    field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
+    field = evaluate(grid_points(levels[0], lo, hi)).reshape((levels[0],) * 3).astype(F)
     for coarse, fine in zip(levels[:-1], levels[1:]):
         nearest = (np.arange(fine) + 1) // 2  # fine node -> nearest coarse node (ties go up)
         field = field[np.ix_(nearest, nearest, nearest)]
-        band = 2 * BOX / (coarse - 1) * np.sqrt(3.0)
-        near = np.abs(field) < band
-        axis = np.linspace(-BOX, BOX, fine, dtype=F)
-        idx = np.nonzero(near)
-        points = np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1)
-        field[idx] = evaluate(points)
+        band = float(np.linalg.norm((hi - lo) / (coarse - 1)))
+        idx = np.nonzero(np.abs(field) < band)
+        axes = [np.linspace(lo[i], hi[i], fine, dtype=F) for i in range(3)]
+        field[idx] = evaluate(np.stack([axes[i][idx[i]] for i in range(3)], -1))
     return field
 
 

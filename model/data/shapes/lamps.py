@@ -32,7 +32,6 @@ from .sdf import (F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, 
 FAMILIES = ("floor", "arc", "desk", "table", "pendant", "chandelier")
 
 OPEN_SHADES = ("drum", "empire", "coolie", "bell")   # open at the top: hung on spokes from a hub
-CLOSED_SHADES = ("dome", "cone", "can", "globe")      # closed at the top, hung from it
 
 
 @dataclass
@@ -98,7 +97,7 @@ class Sizes:
 
     @classmethod
     def of(cls, extent: float) -> "Sizes":
-        return cls(max(0.004, 0.012 * extent), max(0.003, 0.0065 * extent))
+        return cls(max(0.004, 0.012 * extent), max(0.003, 0.0075 * extent))
 
 
 def _u(rng, lo: float, hi: float) -> float:
@@ -132,8 +131,8 @@ def _down_frame(direction) -> np.ndarray:
 # ---------------------------------------------------------------- shades and bulbs
 
 def _shade_profile(kind: str, r: float, h: float, rng) -> np.ndarray:
-    """Profile (K, 2) of a shade whose opening (radius r) is at y = 0 and top at y = h,
-    from the rim up. Closed kinds end on the axis."""
+    """Profile (K, 2) of a shade at most r wide (the opening's radius, but for a globe) with
+    its opening at y = 0 and top at y = h, from the rim up. Closed kinds end on the axis."""
     if kind in ("drum", "empire", "coolie"):
         top = {"drum": _u(rng, 0.82, 1.0), "empire": _u(rng, 0.45, 0.68), "coolie": _u(rng, 0.14, 0.3)}[kind]
         return np.array([[r, 0], [r * top, h]], F)
@@ -152,11 +151,10 @@ def _shade_profile(kind: str, r: float, h: float, rng) -> np.ndarray:
     if kind == "can":
         return np.array([[r, 0], [r * _u(rng, 0.85, 1.0), h], [0, h]], F)
     if kind == "globe":
-        # a sphere of radius g with a round opening of radius r at the bottom
-        g = r / _u(rng, 0.45, 0.7)
-        c = np.sqrt(g * g - r * r)
-        a = np.linspace(-np.arcsin(c / g), np.pi / 2, 9)
-        return np.stack([g * np.cos(a), c + g * np.sin(a)], -1).astype(F)
+        # a sphere of radius r with a round opening at the bottom (h is not used)
+        c = r * np.sqrt(1 - _u(rng, 0.45, 0.7) ** 2)
+        a = np.linspace(-np.arcsin(c / r), np.pi / 2, 9)
+        return np.stack([r * np.cos(a), c + r * np.sin(a)], -1).astype(F)
     raise ValueError(kind)
 
 
@@ -319,7 +317,7 @@ def _arc(parts: Parts, rng) -> dict:
     path = curve(np.array(control, F), 12) if style == "bow" else np.array(control, F)
     parts.add("pole", Tube(path, pole_r))
     kind = _pick(rng, ["dome", "cone", "drum", "globe"], p=[0.45, 0.25, 0.2, 0.1])
-    r = _u(rng, 0.16, 0.25) if kind != "globe" else _u(rng, 0.06, 0.1)
+    r = _u(rng, 0.16, 0.25) if kind != "globe" else _u(rng, 0.12, 0.2)
     shade = _shade(kind, r, r * _u(rng, 0.5, 0.9) if kind != "drum" else r * _u(rng, 0.6, 1.0), sizes, rng)
     place = np.array([0, end_y - shade.height, reach], F)
     parts.add("shade", shade.node.at(place))
@@ -382,7 +380,7 @@ def _desk(parts: Parts, rng) -> dict:
     R = _down_frame(direction)
     end = joints[-1]
     parts.add("joint", Ellipsoid(np.full(3, joint_r * 1.1, F)).at(end))
-    place = end - R @ np.array([0, shade.height - sizes.wall, 0], F)
+    place = end + direction * joint_r * 0.9 - R @ np.array([0, shade.height, 0], F)
     parts.add("shade", shade.node.at(place, R))
     parts.add("bulb", shade.hanging_bulb(shade_r * 0.4).at(place, R))
     return {"segments": n_seg, "arm": arm_style, "joint": joint_style, "lengths": [float(x) for x in lengths],
@@ -451,16 +449,18 @@ def _table(parts: Parts, rng) -> dict:
             "shade_radius": r, "shade_height": h}
 
 
-def _drop(parts: Parts, rng, top: np.ndarray, length: float, kind: str, r: float, h: float, sizes: Sizes,
-          bulb: bool = True) -> None:
-    """A cord from `top` down `length`, a shade hanging from its end (opening down)."""
-    shade = _shade(kind, r, h, sizes, rng)
+def _drop(parts: Parts, top: np.ndarray, length: float, shade: ShadeGeom, bulb: Node, sizes: Sizes) -> None:
+    """A cord from `top` down `length`, a shade and its bulb (both in the shade's frame)
+    hanging from its end."""
     end = top - [0, length, 0]
     place = end - [0, shade.height - sizes.wall * 0.5, 0]
     parts.add("cord", Capsule(top + [0, 0.005, 0], end, sizes.rod))
     parts.add("shade", shade.node.at(place))
-    if bulb:
-        parts.add("bulb", shade.hanging_bulb(min(0.035, r * 0.35), "pear" if kind != "globe" else "globe").at(place))
+    parts.add("bulb", bulb.at(place))
+
+
+def _bulb_shape(kind: str) -> str:
+    return "globe" if kind == "globe" else "pear"
 
 
 def _pendant(parts: Parts, rng) -> dict:
@@ -468,19 +468,19 @@ def _pendant(parts: Parts, rng) -> dict:
     kind = _pick(rng, ["dome", "cone", "globe", "drum", "bell", "can"], p=[0.25, 0.15, 0.15, 0.15, 0.15, 0.15])
     canopy_t = _u(rng, 0.02, 0.05)
     if layout == "single":
-        r = _u(rng, 0.1, 0.28) if kind != "globe" else _u(rng, 0.06, 0.14)
+        r = _u(rng, 0.1, 0.28) if kind != "globe" else _u(rng, 0.1, 0.2)
         h = r * (_u(rng, 0.5, 0.9) if kind in ("dome", "cone") else _u(rng, 0.6, 1.2))
         length = _u(rng, 0.25, 1.0)
-        total = length + h * 1.5 + canopy_t
-        sizes = Sizes.of(max(total, 2 * r))
-        top = np.array([0, total - canopy_t, 0], F)
+        sizes = Sizes.of(max(length + 2 * r + canopy_t, 2 * r))
+        shade = _shade(kind, r, h, sizes, rng)
+        top = np.array([0, length + shade.height, 0], F)
         canopy_r = _u(rng, 0.05, 0.08)
         parts.add("canopy", Cylinder(canopy_r, canopy_t / 2, canopy_t * 0.3).at(top + [0, canopy_t / 2, 0]))
-        _drop(parts, rng, top, length, kind, r, h, sizes, True)
+        _drop(parts, top, length, shade, shade.hanging_bulb(min(0.035, r * 0.35), _bulb_shape(kind)), sizes)
         return {"layout": layout, "shade": kind, "shade_radius": r, "shade_height": h, "cord_length": length}
 
     n = int(rng.integers(3, 6 if layout == "bar" else 5))   # five shades in a ring: too much surface to mesh fast
-    r = _u(rng, 0.07, 0.14) if kind != "globe" else _u(rng, 0.05, 0.09)
+    r = _u(rng, 0.07, 0.14)
     h = r * _u(rng, 0.6, 1.1)
     base_len = _u(rng, 0.25, 0.7)
     stagger = _u(rng, 0.0, 0.5) if rng.random() < 0.6 else 0.0   # varied drop lengths, mirror symmetric
@@ -498,12 +498,13 @@ def _pendant(parts: Parts, rng) -> dict:
         canopy = Cylinder(ring + _u(rng, 0.03, 0.08), canopy_t / 2, canopy_t * 0.3)
         ranks = np.array([abs(np.cos(a / 2)) for a in _symmetric_angles(n, False)])
     lengths = base_len * (1 + stagger * (ranks - 0.5))
-    total = float(lengths.max()) + h * 1.5 + canopy_t
-    sizes = Sizes.of(max(total, 2 * span))
-    top_y = total - canopy_t
+    sizes = Sizes.of(max(float(lengths.max()) + 2 * r + canopy_t, 2 * span))
+    shade = _shade(kind, r, h, sizes, rng)
+    bulb = shade.hanging_bulb(min(0.035, r * 0.35), _bulb_shape(kind))
+    top_y = float(lengths.max()) + shade.height
     parts.add("canopy", canopy.at([0, top_y + canopy_t / 2, 0]))
     for p, length in zip(points, lengths):
-        _drop(parts, rng, p + [0, top_y, 0], float(length), kind, r, h, sizes)
+        _drop(parts, p + [0, top_y, 0], float(length), shade, bulb, sizes)
     return {"layout": layout, "shade": kind, "drops": n, "shade_radius": r, "shade_height": h,
             "cord_length": base_len, "stagger": stagger}
 
@@ -540,6 +541,8 @@ def _chandelier(parts: Parts, rng) -> dict:
     kind = _pick(rng, ["drum", "empire", "bell"]) if ends == "shade_up" else _pick(rng, ["dome", "bell", "cone"])
     r = _u(rng, 0.045, 0.08)
     h = r * _u(rng, 0.9, 1.3)
+    inside = h * 0.3   # an upright shade's spokes meet the top of its cup this far above the rim
+    shade = _shade(kind, r, h, sizes, rng, hub_y=inside if up else None)
     for a in _symmetric_angles(n, rng.random() < 0.5):
         # an S-curve in the arm's vertical plane: out from the knop, dipping, up (or down) to its cup
         path = curve(np.array([_around(a, body_r, knop), _around(a, reach * 0.45, knop - drop),
@@ -554,14 +557,10 @@ def _chandelier(parts: Parts, rng) -> dict:
             parts.add("bulb", _bulb(r * 0.3, True, "candle").at(cup + [0, cup_h, 0]))
             continue
         if up:
-            # a small shade over the bulb, carried by spokes from the top of its cup
-            inside = h * 0.3
-            shade = _shade(kind, r, h, sizes, rng, hub_y=inside)
             parts.add("shade", shade.node.at(cup + [0, cup_h - inside, 0]))
             if with_bulbs:
                 parts.add("bulb", _bulb(min(r * 0.35, 0.03), True).at(cup + [0, cup_h, 0]))
         else:
-            shade = _shade(kind, r, h, sizes, rng)
             place = cup - [0, shade.height - sizes.wall * 0.5, 0]
             parts.add("shade", shade.node.at(place))
             if with_bulbs:

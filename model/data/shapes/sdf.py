@@ -19,8 +19,17 @@ import numpy as np
 F = np.float32
 
 
-def _length(v: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.sqrt(np.sum(v * v, axis=axis))
+def _length(v: np.ndarray) -> np.ndarray:
+    """Row norms of (N, k); einsum is several times faster than a sum over the last axis."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _max_col(v: np.ndarray) -> np.ndarray:
+    """Row maxima of (N, k) for small k, without numpy's slow last-axis reduction."""
+    out = v[:, 0]
+    for k in range(1, v.shape[1]):
+        out = np.maximum(out, v[:, k])
+    return out
 
 
 def rotation(yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
@@ -102,7 +111,7 @@ class RoundBox(Node):
         r = min(self.radius, float(np.min(self.half)) * 0.999)
         q = np.abs(p) - (np.asarray(self.half, F) - r)
         outside = _length(np.maximum(q, 0.0))
-        inside = np.minimum(np.max(q, axis=-1), 0.0)
+        inside = np.minimum(_max_col(q), 0.0)
         return outside + inside - r
 
     def bounds(self):
@@ -120,7 +129,7 @@ class Cylinder(Node):
     def sdf(self, p):
         r = min(self.rounding, self.radius * 0.999, self.half_height * 0.999)
         d = np.stack([_length(p[:, [0, 2]]) - (self.radius - r), np.abs(p[:, 1]) - (self.half_height - r)], -1)
-        return np.minimum(np.max(d, -1), 0.0) + _length(np.maximum(d, 0.0)) - r
+        return np.minimum(_max_col(d), 0.0) + _length(np.maximum(d, 0.0)) - r
 
     def bounds(self):
         h = np.array([self.radius, self.half_height, self.radius], F)
@@ -144,7 +153,7 @@ class Cone(Node):
         t = np.clip(((k1 - q) @ k2) / float(k2 @ k2), 0.0, 1.0)
         cb = q - k1 + t[:, None] * k2
         s = np.where((cb[:, 0] < 0) & (ca[:, 1] < 0), -1.0, 1.0)
-        return (s * np.sqrt(np.minimum(np.sum(ca * ca, -1), np.sum(cb * cb, -1)))).astype(F)
+        return (s * np.sqrt(np.minimum(np.einsum("ij,ij->i", ca, ca), np.einsum("ij,ij->i", cb, cb)))).astype(F)
 
     def bounds(self):
         r = max(self.r_bottom, self.r_top)
@@ -368,21 +377,22 @@ class Shape:
         """The shape with only the parts where `keep` (P,) bool is true."""
         return replace(self, parts=[p for p, k in zip(self.parts, keep) if k])
 
-    def normalized(self, res: int = 64) -> "Shape":
+    def normalized(self, res: int = 65) -> "Shape":
         """The same shape in the canonical frame: centred on its bounding box, longest side 1.8.
 
-        The box is that of the zero level set, measured by marching cubes at `res`^3 over
-        the primitives' bounds (vertices interpolate the SDF, so it is accurate far below
-        one grid step)."""
+        The box is that of the zero level set, measured by marching cubes on a coarse-to-fine
+        `res`^3 grid over the primitives' bounds (vertices interpolate the SDF, so it is
+        accurate far below one grid step)."""
         from skimage.measure import marching_cubes
+
+        from ..surface import refine_field
 
         raw = replace(self, scale=1.0, offset=np.zeros(3, F))
         lo, hi = raw.raw_bounds()
         pad = (hi - lo) * 0.03 + 1e-3
         lo, hi = lo - pad, hi + pad
-        axes = [np.linspace(lo[i], hi[i], res, dtype=F) for i in range(3)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        field = raw.sdf(grid, cull=float(np.max(hi - lo)) / res * 2).reshape(res, res, res)
+        cull = float(np.max(hi - lo)) / 8
+        field = refine_field(lambda p: raw.sdf(p, cull=cull), res, lo, hi)
         if field.min() >= 0:
             raise ValueError(f"{self.category} seed {self.seed}: the shape is empty")
         verts = marching_cubes(field, 0.0, spacing=tuple((hi - lo) / (res - 1)))[0] + lo
@@ -406,9 +416,9 @@ class Slab(Node):
         hx, hz = self.hx - r, self.hz - r
         c = min(self.corner, hx, hz)
         q = np.abs(p[:, [0, 2]]) - np.array([hx - c, hz - c], F)
-        d2 = _length(np.maximum(q, 0.0)) + np.minimum(np.max(q, -1), 0.0) - c
+        d2 = _length(np.maximum(q, 0.0)) + np.minimum(_max_col(q), 0.0) - c
         w = np.stack([d2, np.abs(p[:, 1]) - (self.half_height - r)], -1)
-        return np.minimum(np.max(w, -1), 0.0) + _length(np.maximum(w, 0.0)) - r
+        return np.minimum(_max_col(w), 0.0) + _length(np.maximum(w, 0.0)) - r
 
     def bounds(self):
         h = np.array([self.hx, self.half_height, self.hz], F)
@@ -437,7 +447,7 @@ class Band(Node):
             t = np.clip((ap @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
             np.minimum(best, _length(ap - t[:, None] * ab), out=best)
         w = np.stack([best - (self.thickness * 0.5 - r), np.abs(p[:, 2]) - (self.half_width - r)], -1)
-        return np.minimum(np.max(w, -1), 0.0) + _length(np.maximum(w, 0.0)) - r
+        return np.minimum(_max_col(w), 0.0) + _length(np.maximum(w, 0.0)) - r
 
     def bounds(self):
         t = self.thickness * 0.5
