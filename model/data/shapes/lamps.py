@@ -423,7 +423,7 @@ def _table(parts: Parts, rng) -> dict:
     shade_kind = _pick(rng, ["drum", "empire", "bell", "coolie", "dome"], p=[0.28, 0.28, 0.16, 0.12, 0.16])
     hb = _u(rng, 0.2, 0.42)
     rb = hb * _u(rng, 0.25, 0.45)
-    neck_h = _u(rng, 0.03, 0.12) if shade_kind != "dome" else _u(rng, 0.12, 0.3)
+    neck_h = _u(rng, 0.06, 0.2) if shade_kind != "dome" else _u(rng, 0.12, 0.3)
     r = max(rb * 1.4, _u(rng, 0.12, 0.21))
     h = {"coolie": r * _u(rng, 0.4, 0.65), "dome": r * _u(rng, 0.45, 0.75)}.get(shade_kind, r * _u(rng, 0.75, 1.2))
     sizes = Sizes.of(max(hb + neck_h + h, 2 * r))
@@ -439,7 +439,7 @@ def _table(parts: Parts, rng) -> dict:
         parts.add("shade", shade.node.at([0, y0, 0]))
         parts.add("bulb", shade.hanging_bulb(min(0.03, r * 0.25), "globe").at([0, y0, 0]))
     else:
-        inside = h * _u(rng, 0.3, 0.55)          # socket height above the shade's rim
+        inside = h * _u(rng, 0.2, 0.45)          # socket height above the shade's rim
         y0 = max(socket - inside, hb + 0.01)
         shade = _shade(shade_kind, r, h, sizes, rng, hub_y=socket - y0)
         parts.add("pole", _rod_y(neck_r, hb - 0.01, socket))

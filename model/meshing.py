@@ -1,0 +1,135 @@
+"""From a decoded latent to a part-labelled triangle mesh, fast on a CPU, and mesh export.
+
+Coarse to fine: the occupancy logits are evaluated on a coarse grid, then, level by level,
+only in the cells whose corners disagree (the surface passes through them) and their
+neighbours; marching cubes runs on the finest level. Each face gets the part that the
+decoder's attention gives most weight to at its centroid. Decimation keeps part ids by
+asking the decoder again at the new centroids.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.ndimage import binary_dilation
+
+from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points
+
+F = np.float32
+FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
+
+
+def refine_occupancy(evaluate, res: int, coarsest: int = 33) -> np.ndarray:
+    """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
+
+    `evaluate(points (N, 3)) -> logits (N,)` (positive inside). Thin parts that fall between
+    the nodes of the coarsest grid can be missed, so `coarsest` should resolve them."""
+    levels = grid_levels(res, coarsest)
+    field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
+    for coarse, fine in zip(levels[:-1], levels[1:]):
+        inside = field > 0
+        # a cell is active if its 8 corners disagree; activate its neighbours too
+        corners = [inside[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        any_in, all_in = np.logical_or.reduce(corners), np.logical_and.reduce(corners)
+        cell = binary_dilation(any_in & ~all_in, iterations=1)
+        # fine nodes of active cells: fine index 2c .. 2c+2 for coarse cell c
+        active = np.zeros((fine,) * 3, bool)
+        for i in (0, 1, 2):
+            for j in (0, 1, 2):
+                for k in (0, 1, 2):
+                    active[i:fine - 2 + i:2, j:fine - 2 + j:2, k:fine - 2 + k:2] |= cell
+        nearest = np.arange(fine) // 2
+        out = np.where(field[np.ix_(nearest, nearest, nearest)] > 0, FAR, -FAR).astype(F)
+        idx = np.nonzero(active)
+        axis = np.linspace(-BOX, BOX, fine, dtype=F)
+        if len(idx[0]):
+            out[idx] = evaluate(np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1))
+        field = out
+    return field
+
+
+class LatentMesher:
+    """Meshes latents with a decoder; one instance per decoder, reused across calls."""
+
+    def __init__(self, decoder, chunk: int = 65536):
+        self.decoder = decoder.eval()
+        self.chunk = chunk
+
+    @torch.no_grad()
+    def _prepare(self, z: torch.Tensor, present: torch.Tensor | None):
+        z = z[None] if z.dim() == 2 else z
+        if present is not None:
+            present = present[None] if present.dim() == 1 else present
+        return self.decoder.mix(z.float(), present)
+
+    @torch.no_grad()
+    def _query(self, state, points: np.ndarray, with_parts: bool):
+        mixed, g, present = state
+        logits, parts = [], []
+        for i in range(0, len(points), self.chunk):
+            x = torch.from_numpy(points[i:i + self.chunk])[None]
+            out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
+            if with_parts:
+                logits.append(out[0][0].numpy())
+                parts.append(out[1][0].argmax(-1).numpy())
+            else:
+                logits.append(out[0].numpy())
+        logits = np.concatenate(logits) if logits else np.zeros(0, F)
+        return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
+
+    def occupancy_grid(self, z: torch.Tensor, res: int = 65, present=None, dense: bool = False) -> np.ndarray:
+        state = self._prepare(z, present)
+        if dense:
+            return self._query(state, grid_points(res), False).reshape(res, res, res)
+        return refine_occupancy(lambda p: self._query(state, p, False), res)
+
+    def mesh(self, z: torch.Tensor, res: int = 129, present=None, max_faces: int | None = 8000,
+             dense: bool = False) -> Mesh:
+        """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where
+        `present` (m,) is false are left out. Face part ids index the m slots."""
+        state = self._prepare(z, present)
+        if dense:
+            field = self._query(state, grid_points(res), False).reshape(res, res, res)
+        else:
+            field = refine_occupancy(lambda p: self._query(state, p, False), res)
+        if field.max() <= 0 or field.min() >= 0:
+            return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
+        verts, faces = field_mesh(-field)  # field_mesh expects negative inside
+        if max_faces is not None and len(faces) > max_faces:
+            verts, faces = decimate(verts, faces, max_faces)
+        _, part = self._query(state, verts[faces].mean(1).astype(F), True)
+        return Mesh(verts, faces, part.astype(np.int16))
+
+
+# ---------------------------------------------------------------- export
+
+def part_colours(count: int) -> np.ndarray:
+    """(count, 4) uint8 RGBA: well separated hues, the same for a part index everywhere."""
+    import colorsys
+
+    golden = 0.618033988749895
+    return np.array([[*(int(255 * c) for c in colorsys.hsv_to_rgb((i * golden) % 1.0, 0.55, 0.9)), 255]
+                     for i in range(count)], np.uint8)
+
+
+EXPORT_FORMATS = ("obj", "ply", "glb", "stl")
+
+
+def export_mesh(mesh: Mesh, path: Path | None = None, file_type: str | None = None) -> bytes:
+    """Write a mesh with one colour per part (OBJ, PLY, GLB; STL has no colour) and return
+    its bytes. The format comes from `file_type` or the path's suffix."""
+    import trimesh
+
+    file_type = (file_type or Path(path).suffix.lstrip(".")).lower()
+    if file_type not in EXPORT_FORMATS:
+        raise ValueError(f"unknown mesh format {file_type!r}; expected one of {EXPORT_FORMATS}")
+    if len(mesh.faces) == 0:
+        raise ValueError("the mesh is empty")
+    colours = part_colours(int(mesh.face_part.max()) + 1)[np.maximum(mesh.face_part, 0)]
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, face_colors=colours, process=False)
+    data = tm.export(file_type=file_type)
+    data = data.encode() if isinstance(data, str) else data
+    if path is not None:
+        Path(path).write_bytes(data)
+    return data

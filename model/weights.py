@@ -1,0 +1,69 @@
+"""Weights on disk: safetensors beside a JSON config, never pickle.
+
+Shipped weights are float16 (`save_weights`); training checkpoints keep float32 and the
+optimizer's moments (`save_checkpoint`), all as named tensors plus JSON metadata.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save_weights(tensors: dict[str, torch.Tensor], config: dict, path: Path, half: bool = True) -> None:
+    """`path`.safetensors (float16 unless `half` is false) and `path`.json with the config."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).contiguous().cpu() for k, v in tensors.items()}
+    _atomic(path.with_suffix(".safetensors"), lambda p: save_file(out, str(p)))
+    _atomic(path.with_suffix(".json"), lambda p: p.write_text(json.dumps(config, indent=1)))
+
+
+def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """(tensors as float32, config) from `path`.safetensors and `path`.json."""
+    path = Path(path)
+    weights = path.with_suffix(".safetensors")
+    if not weights.exists():
+        raise FileNotFoundError(f"no weights at {weights}")
+    tensors = {k: v.float() if v.is_floating_point() else v for k, v in load_file(str(weights)).items()}
+    return tensors, json.loads(path.with_suffix(".json").read_text())
+
+
+def optimizer_tensors(optimizer: torch.optim.Optimizer, prefix: str) -> dict[str, torch.Tensor]:
+    """The optimizer's per-parameter state as named tensors (step counts included)."""
+    out = {}
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    for i, p in enumerate(params):
+        for key, value in optimizer.state.get(p, {}).items():
+            out[f"{prefix}.{i}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return out
+
+
+def load_optimizer_tensors(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], prefix: str) -> None:
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    for name, value in tensors.items():
+        if not name.startswith(prefix + "."):
+            continue
+        i, key = name[len(prefix) + 1:].split(".", 1)
+        optimizer.state[params[int(i)]][key] = value.clone()
+
+
+def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    save_weights(tensors, meta, path, half=False)
+
+
+def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict] | None:
+    path = Path(path)
+    if not path.with_suffix(".safetensors").exists():
+        return None
+    tensors = load_file(str(path.with_suffix(".safetensors")))
+    return tensors, json.loads(path.with_suffix(".json").read_text())
