@@ -4,6 +4,10 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens data build         build (or resume) the sketch/shape corpus
     sens data preview       contact sheets of shapes and sketch styles
     sens data import-meshes a folder of real meshes into the corpus format
+    sens train shape        train the part-aware shape decoder
+    sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
+    sens invert MESH        fit part latents to a mesh, decoder frozen
+    sens sample             decode a random plausible shape to a mesh file
 """
 from __future__ import annotations
 
@@ -11,6 +15,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+WEIGHTS = Path(__file__).resolve().parent.parent / "weights"  # the shipped networks
 
 
 def _data_build(args) -> int:
@@ -55,6 +61,73 @@ def _data_import(args) -> int:
     return 0 if report.imported or not report.skipped else 1
 
 
+def _train_shape(args) -> int:
+    from model.train_shape import ShapeTrainConfig, train_shape
+
+    config = ShapeTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else ShapeTrainConfig()
+    for name in ("out", "steps", "batch", "max_shapes", "threads"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    if args.corpora:
+        config.corpora = args.corpora.split(",")
+    last = train_shape(config, progress=not args.quiet)
+    print(json.dumps(last))
+    return 0
+
+
+def _eval_shape(args) -> int:
+    from model.eval_shape import evaluate_shape, markdown
+    from model.shape_space import ShapeSpace
+
+    space = ShapeSpace.load(Path(args.weights))
+    results = evaluate_shape(space, args.per_category, args.heldout, args.invert_steps, args.swaps, args.timings)
+    print(f"command: sens eval shape --weights {args.weights} --per-category {args.per_category} "
+          f"--heldout {args.heldout} --invert-steps {args.invert_steps} --swaps {args.swaps} --timings {args.timings}")
+    print(markdown(results))
+    return 0
+
+
+def _invert(args) -> int:
+    import numpy as np
+
+    from model.data.import_meshes import MeshImportError, load_mesh
+    from model.shape_space import ShapeSpace
+    from model.weights import save_weights
+
+    try:
+        tm = load_mesh(Path(args.mesh))
+    except (MeshImportError, FileNotFoundError) as exc:
+        raise SystemExit(f"sens invert: {args.mesh}: {exc}")
+    rng = np.random.default_rng(0)
+    surface = np.asarray(tm.sample(4096), np.float32)
+    near = surface + rng.normal(0, 0.02, surface.shape).astype(np.float32)
+    points = np.concatenate([rng.uniform(-1, 1, (8192, 3)).astype(np.float32), near])
+    inside = tm.contains(points)
+    space = ShapeSpace.load(Path(args.weights))
+    z = space.invert(points, inside, surface, steps=args.steps)
+    save_weights({"latent": z}, {"source": str(args.mesh), "decoder": str(args.weights)}, Path(args.output).with_suffix(""))
+    print(f"wrote {Path(args.output).with_suffix('.safetensors')}")
+    if args.mesh_out:
+        from model.meshing import export_mesh
+
+        export_mesh(space.mesh(z), Path(args.mesh_out))
+        print(f"wrote {args.mesh_out}")
+    return 0
+
+
+def _sample(args) -> int:
+    import numpy as np
+
+    from model.meshing import export_mesh
+    from model.shape_space import ShapeSpace
+
+    space = ShapeSpace.load(Path(args.weights))
+    z = space.sample(args.category, np.random.default_rng(args.seed))
+    export_mesh(space.mesh(z, res=args.res), Path(args.output))
+    print(f"wrote {args.output}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
@@ -86,6 +159,45 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--views", type=int, default=4)
     i.add_argument("--styles-per-view", type=int, default=2)
     i.set_defaults(run=_data_import)
+
+    decoder_weights = str(WEIGHTS / "shape_decoder")
+    train = top.add_parser("train", help="train a network").add_subparsers(dest="network", required=True)
+    t = train.add_parser("shape", help="the part-aware shape decoder (resumable)")
+    t.add_argument("--config", help="a JSON ShapeTrainConfig (defaults otherwise)")
+    t.add_argument("--corpora", help="comma-separated corpus folders")
+    t.add_argument("--out")
+    t.add_argument("--steps", type=int)
+    t.add_argument("--batch", type=int)
+    t.add_argument("--max-shapes", type=int)
+    t.add_argument("--threads", type=int)
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(run=_train_shape)
+
+    evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
+    e = evaluate.add_parser("shape", help="the shape decoder")
+    e.add_argument("--weights", default=decoder_weights)
+    e.add_argument("--per-category", type=int, default=50)
+    e.add_argument("--heldout", type=int, default=100)
+    e.add_argument("--invert-steps", type=int, default=150)
+    e.add_argument("--swaps", type=int, default=30)
+    e.add_argument("--timings", type=int, default=10)
+    e.set_defaults(run=_eval_shape)
+
+    inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
+    inv.add_argument("mesh")
+    inv.add_argument("-o", "--output", required=True, help="latent.safetensors")
+    inv.add_argument("--weights", default=decoder_weights)
+    inv.add_argument("--steps", type=int, default=300)
+    inv.add_argument("--mesh-out", help="also write the decoded mesh (obj, ply, glb, stl)")
+    inv.set_defaults(run=_invert)
+
+    smp = top.add_parser("sample", help="decode a random plausible shape")
+    smp.add_argument("--category", default="chair")
+    smp.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
+    smp.add_argument("--seed", type=int, default=0)
+    smp.add_argument("--res", type=int, default=129)
+    smp.add_argument("--weights", default=decoder_weights)
+    smp.set_defaults(run=_sample)
     return p
 
 

@@ -27,7 +27,7 @@ class ShapeDecoderConfig:
     heads: int = 4
     mixing_layers: int = 2      # transformer encoder layers over the parts
     frequencies: int = 6        # positional encoding of the query point: sin/cos at 2^0 .. 2^(k-1)
-    hidden: int = 256           # occupancy MLP width
+    hidden: int = 192           # occupancy MLP width (its cost per query point dominates meshing)
     hidden_layers: int = 3
     min_eigenvalue: float = 1e-4  # variance floor of a part Gaussian (canonical units^2)
     symmetric: bool = False     # reflect the field about x = 0

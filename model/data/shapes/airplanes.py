@@ -40,13 +40,13 @@ UPRIGHT = rotation(roll=np.pi / 2)       # a Plate's local x (its span) -> world
 
 @dataclass
 class Plate(Node):
-    """A polygon `outline` (K, 2) in local (x, z) thickened along y into a plate with fully
-    rounded edges: a wing, tail or blade. The half thickness tapers linearly from
-    `half_root` at x = 0 to `half_tip` at x = `span` (constant outside). Where the
-    planform is narrower than the plate is thick, the section becomes a lens.
+    """A flat polygon `outline` (K, 2) in local (x, z) grown by a ball of radius h: a plate
+    of thickness 2h with fully rounded edges (a wing, tail or blade), its outline h
+    beyond the polygon. h tapers linearly from `half_root` at x = 0 to `half_tip` at
+    x = `span` (constant outside). Every section keeps the full thickness, so sharp
+    corners never thin into slivers that meshing would break up.
 
-    The polygon distance and sign are exact; the taper makes the result a close bound
-    (its slope is small), the sign exact."""
+    Exact for a constant h; the taper (a small slope) makes it a close bound, sign exact."""
     outline: np.ndarray
     half_root: float
     half_tip: float
@@ -71,11 +71,11 @@ class Plate(Node):
                 inside ^= ((az > z) != (bz > z)) & (x < ax + (z - az) * (ex / ez))
         d = np.where(inside, -np.sqrt(best), np.sqrt(best))
         h = self.half_root + (self.half_tip - self.half_root) * np.clip(x / self.span, 0.0, 1.0)
-        return (np.hypot(np.maximum(d + h, 0.0), y) - h).astype(F)
+        return (np.hypot(np.maximum(d, 0.0), y) - h).astype(F)
 
     def bounds(self):
-        lo, hi = self.outline.min(0), self.outline.max(0)
         h = max(self.half_root, self.half_tip)
+        lo, hi = self.outline.min(0) - h, self.outline.max(0) + h
         return np.array([lo[0], -h, lo[1]], F), np.array([hi[0], h, hi[1]], F)
 
 
@@ -89,6 +89,10 @@ class Parts:
         instance = sum(p.label == label for p in self.parts)
         node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
         self.parts.append(Part(label, instance, node))
+
+    def rotate(self, R: np.ndarray):
+        """Turn every part about the origin."""
+        self.parts = [Part(p.label, p.instance, p.node.at(np.zeros(3, F), R)) for p in self.parts]
 
     def pair(self, label: str, right: Node):
         """A part on the right (+x) and its mirror image: instances 2k (right), 2k + 1 (left)."""
@@ -126,17 +130,19 @@ class Body:
 
     @classmethod
     def make(cls, length: float, radius: float, nose: float, tail: float, nose_tip: float = 0.15,
-             tail_tip: float = 0.15, upsweep: float = 0.0, droop: float = 0.0, power: float = 1.0) -> "Body":
+             tail_tip: float = 0.15, upsweep: float = 0.0, droop: float = 0.0, power: float = 1.0,
+             ogive: float = 0.5) -> "Body":
         """Nose at z = length / 2. `nose`, `tail`: fractions of the length that taper;
         `nose_tip`, `tail_tip`: end radii relative to `radius`; `upsweep`: how far the tail
         end rises (in radii); `droop`: how far the nose tip sinks; `power` > 1 fills the
-        tail cone out, < 1 thins it."""
+        tail cone out, < 1 thins it; `ogive` 0.5 makes an elliptical (blunt) nose, 1 a
+        pointed one."""
         fn = np.array([0.0, 0.04, 0.13, 0.28, 0.5, 0.75, 1.0])           # nose stations
         ft = np.array([0.25, 0.5, 0.75, 1.0])                             # tail stations
         u = np.concatenate([fn * nose, [nose + (1 - nose - tail) * 0.5], 1 - tail + ft * tail])
         r = np.ones_like(u)
         a = u < nose
-        r[a] = nose_tip + (1 - nose_tip) * np.sqrt(1 - (1 - u[a] / nose) ** 2)
+        r[a] = nose_tip + (1 - nose_tip) * (1 - (1 - u[a] / nose) ** 2) ** ogive
         b = u > 1 - tail
         s = (u[b] - (1 - tail)) / tail
         r[b] = 1 - (1 - tail_tip) * s ** power
@@ -272,22 +278,29 @@ def _propeller(radius: float, blades: int, sizes: Sizes, rng) -> tuple[Node, flo
     spinner_r = radius * _u(rng, 0.14, 0.2)
     spinner = Lathe(np.array([[0, -spinner_r * 0.4], [spinner_r, -spinner_r * 0.4], [spinner_r * 0.95, spinner_r * 0.3],
                               [spinner_r * 0.55, spinner_r * 1.0], [0, spinner_r * 1.5]], F)).at([0, 0, 0], ALONG_Z)
-    chord = max(radius * _u(rng, 0.1, 0.15), sizes.plate * 1.6)
+    h = sizes.plate / 2
+    # a paddle blade along local x, chord along z, drawn h inside its final outline (a Plate grows by h)
+    c = max(radius * _u(rng, 0.055, 0.08) - h, h * 0.6)   # half the widest chord
+    x = radius - h
+    paddle = np.array([[0, 0.6 * c], [0.35 * x, c], [0.8 * x, 0.8 * c], [x, 0.25 * c],
+                       [x, -0.25 * c], [0.8 * x, -0.8 * c], [0.35 * x, -c], [0, -0.6 * c]], F)
+    blade = Plate(paddle, h, h, radius)
     pitch = np.deg2rad(_u(rng, 20, 35))
+    # blade frame: local x radial (world x), chord in the disc plane (world y), thickness along z
+    flat = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], F)
     nodes: list[Node] = [spinner]
     for k in range(blades):
-        blade = Ellipsoid(np.array([chord / 2, radius * 0.5, max(chord * 0.15, sizes.plate / 2)], F))
-        # one blade straight up; each blade twisted by `pitch` about its own axis
-        R = rotation(roll=2 * np.pi * k / blades) @ rotation(yaw=pitch)
-        nodes.append(blade.at(R @ np.array([0, radius * 0.5, 0], F), R))
+        R = rotation(roll=np.pi / 2 + 2 * np.pi * k / blades) @ flat @ rotation(pitch=pitch)
+        nodes.append(blade.at([0, 0, 0], R))
     return Union(nodes, spinner_r * 0.3), spinner_r
 
 
-def _gear_leg(top, ground: float, wheel_r: float, wheels: int, sizes: Sizes, fairing: bool = False) -> Node:
-    """A strut from `top` straight down to an axle wheel_r above the ground, with one wheel
-    (in a streamlined fairing if asked) or two side by side."""
+def _gear_leg(top, ground: float, wheel_r: float, wheels: int, sizes: Sizes, fairing: bool = False,
+              splay: float = 0.0) -> Node:
+    """A strut from `top` down to an axle wheel_r above the ground (`splay` further out
+    in x), with one wheel (in a streamlined fairing if asked) or two side by side."""
     top = np.asarray(top, F)
-    axle = np.array([top[0], ground + wheel_r, top[2]], F)
+    axle = np.array([top[0] + splay, ground + wheel_r, top[2]], F)
     width = max(wheel_r * 0.35, sizes.plate * 0.7)
     strut = max(sizes.rod, wheel_r * 0.15)
     nodes: list[Node] = [Capsule(top, axle, strut)]
@@ -476,13 +489,13 @@ def _intake(length: float, half_w: float, half_h: float, sizes: Sizes) -> Node:
 
 def _fighter(parts: Parts, rng) -> dict:
     length = _u(rng, 14, 20)
-    radius = length * _u(rng, 0.04, 0.055)
+    radius = length * _u(rng, 0.035, 0.045)
     engines = int(rng.choice([1, 2]))
     planform = _pick(rng, ["delta", "swept"], p=[0.4, 0.6])
     semi = length * (_u(rng, 0.26, 0.34) if planform == "delta" else _u(rng, 0.27, 0.36))
     sizes = Sizes.of(max(length, 2 * semi))
     body = Body.make(length, radius, nose=_u(rng, 0.24, 0.34), tail=_u(rng, 0.08, 0.15), nose_tip=0.05,
-                     tail_tip=_u(rng, 0.6, 0.85), droop=_u(rng, 0.0, 0.3))
+                     tail_tip=_u(rng, 0.6, 0.85), droop=_u(rng, 0.0, 0.3), ogive=_u(rng, 0.8, 1.1))
     # the flat lower body that blends fuselage, intakes and wing roots
     width = radius * (_u(rng, 1.4, 1.8) if engines == 2 else _u(rng, 1.2, 1.5))
     front, back = body.nose - length * _u(rng, 0.22, 0.3), body.tail + radius * 0.3
@@ -532,9 +545,15 @@ def _fighter(parts: Parts, rng) -> dict:
     intake_front = body.nose - length * _u(rng, 0.3, 0.4)
     duct = _intake(intake_front - root_le + root_chord * 0.4, radius * _u(rng, 0.45, 0.6), radius * _u(rng, 0.55, 0.8), sizes)
     parts.pair("engine", duct.at([radius * 0.85 + width * 0.1, -radius * 0.2, intake_front]))
-    nozzle_r = radius * (_u(rng, 0.55, 0.75) if engines == 1 else _u(rng, 0.45, 0.55))
-    nozzle = Lathe(np.array([[nozzle_r, 0], [nozzle_r * _u(rng, 0.8, 0.95), nozzle_r * _u(rng, 1.0, 1.6)]], F), sizes.plate)
-    z_noz = body.tail + radius * 0.2
+    # nozzles stick out of the fuselage's rounded end, which reaches r_tail behind its last station
+    r_tail = float(body.r[-1])
+    nozzle_r = r_tail * _u(rng, 1.0, 1.12) if engines == 1 else radius * _u(rng, 0.5, 0.6)
+    # a solid cup (a hollow shell would seal a void against the fuselage's end)
+    n_len, n_end = r_tail + nozzle_r * _u(rng, 0.4, 0.9), nozzle_r * _u(rng, 0.8, 0.95)
+    inner = max(n_end - sizes.plate, n_end * 0.5)
+    nozzle = Lathe(np.array([[0, -nozzle_r * 0.3], [nozzle_r, 0], [n_end, n_len], [inner, n_len], [inner * 0.9, n_len * 0.5],
+                             [0, n_len * 0.5]], F))
+    z_noz = body.tail
     if engines == 1:
         parts.add("engine", nozzle.at([0, 0, z_noz], BACKWARD))
     else:
@@ -608,8 +627,8 @@ def _propeller_plane(parts: Parts, rng) -> dict:
     spec = _tail_spec(rng, _pick(rng, ["conventional", "t"], p=[0.7, 0.3]), radius * _u(rng, 2.2, 3.2),
                       radius * _u(rng, 2.2, 3.2), semi * _u(rng, 0.3, 0.4), chord * _u(rng, 0.6, 0.85), False)
     _tail(parts, rng, body, sizes, spec)
-    parts.add("cockpit", Ellipsoid(np.array([radius * 0.78, radius * 0.55, radius * _u(rng, 1.4, 2.0)], F))
-              .at([0, radius * 0.5, root_z + radius * (0.6 if high else -0.3)]))
+    parts.add("cockpit", Ellipsoid(np.array([radius * 0.82, radius * 0.6, radius * _u(rng, 1.5, 2.2)], F))
+              .at([0, radius * 0.45, root_z + radius * (0.5 if high else -0.6)]))
 
     gear = engines < 4 and rng.random() < (0.6 if engines == 1 else 0.4)
     layout = _pick(rng, ["tricycle", "taildragger"], p=[0.65, 0.35]) if gear else "none"
@@ -617,18 +636,24 @@ def _propeller_plane(parts: Parts, rng) -> dict:
         wheel = radius * _u(rng, 0.28, 0.36)
         ground = min(-radius * _u(rng, 1.5, 1.9), lowest_prop - radius * 0.25)
         fairing = rng.random() < 0.4
-        if high:
-            main = np.array([radius * 1.3, -radius * 0.7, root_z - chord * (0.55 if layout == "tricycle" else 0.05)], F)
+        if high:   # sprung legs splayed out from the lower fuselage
+            main = np.array([radius * 0.6, -radius * 0.7, root_z - chord * (0.55 if layout == "tricycle" else 0.05)], F)
+            splay = radius * _u(rng, 0.9, 1.4)
         else:
             main = wing.point(radius * 1.6, 0.55 if layout == "tricycle" else 0.1, below=wing.half_thickness(radius, sizes))
-        parts.pair("landing_gear", _gear_leg(main, ground, wheel, 1, sizes, fairing))
+            splay = 0.0
+        parts.pair("landing_gear", _gear_leg(main, ground, wheel, 1, sizes, fairing, splay))
         if layout == "tricycle":
             parts.add("landing_gear", _gear_leg([0, body.y[2] - radius * 0.7, body.nose - length * 0.08], ground,
                                                 wheel * 0.8, 1, sizes, fairing))
         else:
+            # a short tail wheel leg; the airplane then sits tail down on both
             z = body.tail + length * 0.06
             yc, rc = body.at(z)
-            parts.add("landing_gear", _gear_leg([0, yc - rc * 0.5, z], ground, wheel * 0.45, 1, sizes))
+            tail_wheel = wheel * 0.45
+            tail_ground = yc - rc - tail_wheel * 1.6
+            parts.add("landing_gear", _gear_leg([0, yc - rc * 0.5, z], tail_ground, tail_wheel, 1, sizes))
+            parts.rotate(rotation(pitch=-np.arctan2(tail_ground - ground, main[2] - z)))
     return {"engines": engines, "length": length, "radius": radius, "span": span, "chord": chord, "taper": taper,
             "high_wing": bool(high), "struts": bool(struts), "blades": blades, "propeller_radius": float(prop_r),
             "tail": spec.kind, "gear": layout}
@@ -680,7 +705,18 @@ def build(seed: int) -> Shape:
     family = _pick(rng, FAMILIES, p=[0.26, 0.14, 0.24, 0.24, 0.12])
     parts = Parts()
     params = {"family": family} | _BUILDERS[family](parts, rng)
-    # rest on the ground: the lowest point of the parts' bounds at y = 0
-    lift = -min(float(p.node.bounds()[0][1]) for p in parts.parts)
-    parts.parts = [Part(p.label, p.instance, p.node.at([0, lift, 0])) for p in parts.parts]
-    return Shape("airplane", seed, family, parts.parts, blend=0.004 * params["span"], params=params)
+    shape = Shape("airplane", seed, family, parts.parts, blend=0.004 * params["span"], params=params)
+    lift = -_lowest(shape)
+    shape.parts = [Part(p.label, p.instance, p.node.at([0, lift, 0])) for p in shape.parts]
+    return shape
+
+
+def _lowest(shape: Shape, n: int = 64) -> float:
+    """Height of the shape's lowest point. From points p on a plane below it, the surface
+    is no lower than p_y + sdf(p) (a nearest surface point is at most sdf(p) above p),
+    and directly under the lowest point that bound is met."""
+    lo, hi = shape.raw_bounds()
+    below = lo[1] - 0.25 * float(np.max(hi - lo))
+    x, z = np.meshgrid(np.linspace(lo[0], hi[0], n, dtype=F), np.linspace(lo[2], hi[2], n, dtype=F))
+    p = np.stack([x.ravel(), np.full(n * n, below, F), z.ravel()], -1)
+    return below + float(shape.sdf(p).min())

@@ -398,9 +398,9 @@ def _table_body(parts: Parts, rng, kind: str, hb: float, rb: float) -> None:
         parts.add("lamp_base", Lathe(np.concatenate([[[0, 0]], side, [[0, hb]]])))
     elif kind == "ball":
         foot_h = hb * _u(rng, 0.04, 0.12)
-        r = (hb - foot_h) / 2 * 1.05
+        r = (hb - foot_h * 0.5) / 2   # the ball sinks into its foot
         parts.add("lamp_base", Ellipsoid(np.full(3, r, F)).at([0, hb - r, 0]),
-                  Cylinder(r * _u(rng, 0.6, 0.9), foot_h / 2 + 0.005, 0.004).at([0, foot_h / 2, 0]), blend=0.02)
+                  Cylinder(r * _u(rng, 0.6, 0.9), foot_h / 2 + 0.005, 0.004).at([0, foot_h / 2 + 0.005, 0]), blend=0.02)
     elif kind == "gourd":
         k = _u(rng, 0.5, 0.8)                   # upper bulge relative to the lower
         r1 = hb / (1.8 + 1.7 * k)               # the bulges overlap by 0.3 of the upper radius

@@ -1,0 +1,107 @@
+"""`sens eval shape`: how good the shipped shape decoder is, per category.
+
+- reconstruction IoU at 64^3 against the exact occupancy of the generator, on training
+  shapes (their shipped latents) and on held-out shapes after inversion;
+- part locality: swap one part latent for the same part of another shape; the share of the
+  changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
+- meshing: p50 time of a 128^3-effective coarse-to-fine mesh, against dense evaluation;
+- decimation: Chamfer distance between the decimated (8k faces) and the full mesh.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from .data.shapes import generate
+from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
+from .shape_space import ShapeSpace
+
+HELDOUT_SEED = 900_000  # far beyond any training seed range
+
+
+def voxel_centres(res: int = 64) -> np.ndarray:
+    axis = (np.arange(res, dtype=np.float32) + 0.5) / res * 2 - 1
+    return np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def chamfer(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean squared nearest-neighbour distance, both ways, summed (the paper's CD)."""
+    return float((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean())
+
+
+def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20, invert_steps: int = 150,
+                   swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
+    rng = np.random.default_rng(seed)
+    grid = voxel_centres(64)
+    results = {}
+    categories = sorted(set(space.latents.categories))
+    for category in categories:
+        rows = [i for i, c in enumerate(space.latents.categories) if c == category]
+        chosen = rng.choice(rows, size=min(per_category, len(rows)), replace=False)
+        train_iou = []
+        for i in chosen:
+            shape_seed = int(space.latents.ids[i].rsplit("_", 1)[1])
+            exact = generate(category, shape_seed).sdf(grid) < 0
+            train_iou.append(iou(space.occupancy(space.latents.z[i], grid) > 0, exact))
+        held_iou = []
+        for k in range(heldout):
+            shape = generate(category, HELDOUT_SEED + k)
+            mesh = shape_mesh(shape, 129, 16000)
+            srng = np.random.default_rng(k)
+            s = sample_shape(shape.sdf, nearest_part(shape), mesh, srng, 8192, 16384, 4096)
+            points = np.concatenate([s.uniform_points, s.near_points])
+            inside = np.concatenate([s.uniform_sdf, s.near_sdf]) < 0
+            z = space.invert(points, inside, s.surface_points, steps=invert_steps, part=s.surface_part,
+                             labels=shape.labels, instances=[p.instance for p in shape.parts])
+            held_iou.append(iou(space.occupancy(z, grid) > 0, shape.sdf(grid) < 0))
+        local = []
+        pool = space.latents.z[rows]
+        for _ in range(swaps):
+            a, b = pool[rng.integers(len(pool))], pool[rng.integers(len(pool))]
+            part = int(rng.integers(space.config.parts))
+            swapped = space.replace_parts(a, b, [part])
+            changed = (space.occupancy(a, grid) > 0) != (space.occupancy(swapped, grid) > 0)
+            if changed.sum() == 0:
+                continue
+            x = torch.from_numpy(grid[changed])[None]
+            near = np.zeros(int(changed.sum()), bool)
+            for z in (a, swapped):
+                g = space.gaussians(z)
+                near |= (g.mahalanobis(x)[0, :, part] < 4.0).numpy()
+            local.append(float(near.mean()))
+        fast, dense, decim = [], [], []
+        for _ in range(timings):
+            z = pool[rng.integers(len(pool))]
+            t = time.perf_counter()
+            small = space.mesher.mesh(z, 129, max_faces=8000)
+            fast.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            full = space.mesher.mesh(z, 129, max_faces=None, dense=True)
+            dense.append(time.perf_counter() - t)
+            if len(small.faces) and len(full.faces):
+                crng = np.random.default_rng(0)
+                decim.append(chamfer(surface_samples(small, 20000, crng)[0], surface_samples(full, 20000, crng)[0]))
+        results[category] = {
+            "train_iou": float(np.mean(train_iou)), "heldout_iou": float(np.mean(held_iou)) if held_iou else float("nan"),
+            "locality": float(np.mean(local)) if local else float("nan"),
+            "mesh_p50_ms": 1000 * float(np.median(fast)), "dense_p50_ms": 1000 * float(np.median(dense)),
+            "speedup": float(np.median(dense) / np.median(fast)), "decimation_cd": float(np.mean(decim)) if decim else float("nan"),
+        }
+        log(f"{category}: {results[category]}")
+    return results
+
+
+def markdown(results: dict[str, dict[str, float]]) -> str:
+    head = "| category | train IoU | held-out IoU (inverted) | part locality | mesh p50 (ms) | dense p50 (ms) | speed-up | decimation CD |"
+    lines = [head, "|" + "---|" * 8]
+    for c, r in results.items():
+        lines.append(f"| {c} | {r['train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
+                     f"{r['mesh_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | {r['decimation_cd']:.2e} |")
+    return "\n".join(lines)

@@ -1,0 +1,142 @@
+"""The trained part latent space and the operations the app needs on it.
+
+    space = ShapeSpace.load("weights/shape_decoder")
+    mesh = space.mesh(z)                      # decode (m, d) part latents to a labelled mesh
+    mesh = space.mesh(z, present=mask)        # some parts left out (partial shapes, completion)
+    z = space.replace_parts(z, other, parts)  # part-based modelling
+    z = space.sample("chair", rng)            # a random plausible shape
+    z = space.interpolate(a, b, t)
+    z = space.invert(points, sdf, surface)    # fit latents to a new shape, decoder frozen
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as Fn
+
+from .data.surface import Mesh
+from .decoder import ShapeDecoder, ShapeDecoderConfig
+from .meshing import LatentMesher
+from .part_encoder import PartEncoder
+from .slots import assign_slots, slot_moments
+from .weights import load_weights
+
+WEIGHTS = Path(__file__).resolve().parent.parent / "weights"
+
+
+@dataclass
+class Latents:
+    """Latents of the training shapes, by id and category."""
+    z: torch.Tensor          # (N, m, d)
+    ids: list[str]
+    categories: list[str]
+
+    def of(self, category: str) -> torch.Tensor:
+        rows = [i for i, c in enumerate(self.categories) if c == category]
+        if not rows:
+            raise ValueError(f"no training shapes of category {category!r}; have {sorted(set(self.categories))}")
+        return self.z[rows]
+
+
+class ShapeSpace:
+    def __init__(self, decoder: ShapeDecoder, encoder: PartEncoder, latents: Latents | None = None):
+        self.decoder, self.encoder, self.latents = decoder.eval(), encoder.eval(), latents
+        self.config: ShapeDecoderConfig = decoder.config
+        self.mesher = LatentMesher(self.decoder)
+
+    @classmethod
+    def load(cls, path: Path = WEIGHTS / "shape_decoder", latents: Path | None = None) -> "ShapeSpace":
+        tensors, meta = load_weights(path)
+        config = ShapeDecoderConfig(**meta["decoder"])
+        decoder, encoder = ShapeDecoder(config), PartEncoder(config)
+        decoder.load_state_dict({k[8:]: v for k, v in tensors.items() if k.startswith("decoder.")})
+        encoder.load_state_dict({k[8:]: v for k, v in tensors.items() if k.startswith("encoder.")})
+        latents_path = Path(latents) if latents else Path(path).with_name("latents")
+        known = None
+        if latents_path.with_suffix(".safetensors").exists():
+            lt, lm = load_weights(latents_path)
+            known = Latents(lt["latents"], lm["ids"], lm["categories"])
+        return cls(decoder, encoder, known)
+
+    # ------------------------------------------------------------ decoding
+
+    def mesh(self, z: torch.Tensor, present=None, res: int = 129, max_faces: int | None = 8000) -> Mesh:
+        """Labelled mesh of part latents z (m, d); `present` (m,) bool leaves parts out."""
+        if present is not None:
+            present = torch.as_tensor(np.asarray(present), dtype=torch.bool)
+            if not present.any():
+                raise ValueError("no part is present: nothing to decode")
+        return self.mesher.mesh(torch.as_tensor(z), res, present, max_faces)
+
+    @torch.no_grad()
+    def occupancy(self, z: torch.Tensor, points: np.ndarray, present=None) -> np.ndarray:
+        """Occupancy logits (N,) of part latents z (m, d) at points (N, 3)."""
+        state = self.mesher._prepare(torch.as_tensor(z), None if present is None else torch.as_tensor(present))
+        return self.mesher._query(state, np.ascontiguousarray(points, np.float32), False)
+
+    @torch.no_grad()
+    def gaussians(self, z: torch.Tensor):
+        return self.decoder.gaussians(torch.as_tensor(z)[None])
+
+    # ------------------------------------------------------------ latent operations
+
+    @staticmethod
+    def replace_parts(z: torch.Tensor, other: torch.Tensor, parts) -> torch.Tensor:
+        """z with the part latents listed in `parts` taken from `other` (part-based modelling)."""
+        parts = list(parts)
+        if any(not 0 <= p < len(z) for p in parts):
+            raise ValueError(f"part ids must lie in 0..{len(z) - 1}, got {parts}")
+        out = z.clone()
+        out[parts] = other[parts]
+        return out
+
+    @staticmethod
+    def interpolate(a: torch.Tensor, b: torch.Tensor, t: float) -> torch.Tensor:
+        return (1 - t) * a + t * b
+
+    def sample(self, category: str, rng: np.random.Generator) -> torch.Tensor:
+        """A random plausible latent: a blend of two training shapes of the category,
+        part by part, with a little noise of the latent spread."""
+        if self.latents is None:
+            raise ValueError("no training latents were shipped with this decoder")
+        pool = self.latents.of(category)
+        a, b = pool[rng.integers(len(pool))], pool[rng.integers(len(pool))]
+        t = torch.from_numpy(rng.uniform(0.0, 1.0, (len(a), 1)).astype(np.float32))
+        noise = torch.from_numpy(rng.normal(0, 0.05, a.shape).astype(np.float32)) * pool.std(0)
+        return (1 - t) * a + t * b + noise
+
+    # ------------------------------------------------------------ inversion
+
+    @torch.no_grad()
+    def encode(self, surface: np.ndarray, part: np.ndarray | None = None, labels=None, instances=None) -> torch.Tensor:
+        """The encoder's latents (m, d) for surface points (S, 3), optionally part-labelled."""
+        m = self.config.parts
+        if part is None:
+            part, labels, instances = np.zeros(len(surface), np.int64), ["unlabelled"], [0]
+        slot, _ = assign_slots(surface, part, labels, instances, m)
+        mean, cov, share = slot_moments(surface, slot, m)
+        t = lambda a: torch.from_numpy(np.asarray(a))[None]
+        return self.encoder(t(surface.astype(np.float32)), t(slot), t(mean), t(cov), t(share))[0]
+
+    def invert(self, points: np.ndarray, inside: np.ndarray, surface: np.ndarray, steps: int = 200,
+               lr: float = 3e-3, part=None, labels=None, instances=None, batch: int = 4096, seed: int = 0) -> torch.Tensor:
+        """Shape inversion: part latents (m, d) that reproduce the occupancy `inside` (N,) bool at
+        `points` (N, 3), starting from the encoder's guess, with the decoder frozen."""
+        z = self.encode(surface, part, labels, instances).clone().requires_grad_(True)
+        x = torch.from_numpy(np.ascontiguousarray(points, np.float32))
+        y = torch.from_numpy(np.asarray(inside, np.float32))
+        opt = torch.optim.Adam([z], lr=lr)
+        gen = torch.Generator().manual_seed(seed)
+        for p in self.decoder.parameters():
+            p.requires_grad_(False)
+        for _ in range(steps):
+            j = torch.randint(0, len(x), (min(batch, len(x)),), generator=gen)
+            logits, _ = self.decoder(z[None], x[j][None])
+            loss = Fn.binary_cross_entropy_with_logits(logits[0], y[j]) + 1e-3 * (z ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return z.detach()
