@@ -65,7 +65,7 @@ def _train_shape(args) -> int:
     from model.train_shape import ShapeTrainConfig, train_shape
 
     config = ShapeTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else ShapeTrainConfig()
-    for name in ("out", "steps", "batch", "max_shapes", "threads"):
+    for name in ("out", "steps", "batch", "max_shapes", "threads", "minutes"):
         if getattr(args, name) is not None:
             setattr(config, name, getattr(args, name))
     if args.corpora:
@@ -170,6 +170,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--batch", type=int)
     t.add_argument("--max-shapes", type=int)
     t.add_argument("--threads", type=int)
+    t.add_argument("--minutes", type=float, help="wall-clock budget; the learning-rate schedule fits into it")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(run=_train_shape)
 

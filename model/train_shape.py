@@ -43,6 +43,7 @@ class ShapeTrainConfig:
     gaussian_weight: float = 1.0
     latent_weight: float = 1e-3
     checkpoint_every: int = 250
+    minutes: float | None = None  # wall-clock budget: the schedule follows whichever of steps and time runs out first
     max_shapes: int | None = None
     threads: int = 2
     seed: int = 0
@@ -116,7 +117,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     nets = [p for n, p in model.named_parameters() if not n.startswith("residual")]
     opt = torch.optim.AdamW(nets, lr=config.lr, weight_decay=0.0)
     residual_opt = (torch.optim.SparseAdam if world == 1 else torch.optim.Adam)(model.residual.parameters(), lr=config.residual_lr)
-    start = 0
+    start, meta_minutes = 0, 0.0
     ckpt = load_checkpoint(out / "checkpoint")
     if ckpt is not None:
         tensors, meta = ckpt
@@ -125,7 +126,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
         load_optimizer_tensors(opt, tensors, "opt")
         load_optimizer_tensors(residual_opt, tensors, "residual_opt")
-        start = meta["step"]
+        start, meta_minutes = meta["step"], meta.get("minutes", 0.0)
     ddp = model
     if world > 1:
         ddp = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -134,8 +135,12 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     last, began = {}, time.time()
     bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress or rank != 0, desc="shape decoder")
     for step in bar:
+        elapsed = (time.time() - began) / 60 + meta_minutes
+        progress = max(step / config.steps, elapsed / config.minutes if config.minutes else 0.0)
+        if progress >= 1.0:
+            break
         # linear warm-up, then cosine decay to a tenth
-        lr_scale = min(1.0, (step + 1) / config.warmup) * (0.1 + 0.45 * (1 + math.cos(math.pi * step / config.steps)))
+        lr_scale = min(1.0, (step + 1) / config.warmup) * (0.1 + 0.45 * (1 + math.cos(math.pi * progress)))
         for group in opt.param_groups:
             group["lr"] = config.lr * lr_scale
         index = torch.randint(0, len(shapes), (config.batch,), generator=generator)
@@ -147,21 +152,27 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         torch.nn.utils.clip_grad_norm_(nets, 1.0)
         opt.step()
         residual_opt.step()
-        last = {k: float(v) for k, v in terms.items()}
+        last = {k: float(v.detach()) for k, v in terms.items()}
         bar.set_postfix(loss=f"{last['loss']:.4f}", iou=f"{last['batch_iou']:.3f}")
         done = step + 1
-        if rank == 0 and (done % 25 == 0 or done == config.steps):
+        minutes = meta_minutes + (time.time() - began) / 60
+        if rank == 0 and done % 25 == 0:
             with open(log_path, "a") as f:
-                f.write(json.dumps({"step": done, "seconds": time.time() - began, **last}) + "\n")
-        if rank == 0 and (done % config.checkpoint_every == 0 or done == config.steps):
-            tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-            tensors.update(optimizer_tensors(opt, "opt"))
-            tensors.update(optimizer_tensors(residual_opt, "residual_opt"))
-            save_checkpoint(out / "checkpoint", tensors, {"step": done, "ids": shapes.ids, "config": asdict(config)})
-            plot_log(log_path, out / "curves.png")
-    if rank == 0:
+                f.write(json.dumps({"step": done, "minutes": minutes, **last}) + "\n")
+        if rank == 0 and done % config.checkpoint_every == 0:
+            _checkpoint(out, model, opt, residual_opt, shapes, config, done, minutes, log_path)
+    if rank == 0 and last:
+        _checkpoint(out, model, opt, residual_opt, shapes, config, done, meta_minutes + (time.time() - began) / 60, log_path)
         export(model, shapes, config, out)
     return last
+
+
+def _checkpoint(out, model, opt, residual_opt, shapes, config, step, minutes, log_path) -> None:
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    tensors.update(optimizer_tensors(opt, "opt"))
+    tensors.update(optimizer_tensors(residual_opt, "residual_opt"))
+    save_checkpoint(out / "checkpoint", tensors, {"step": step, "minutes": minutes, "ids": shapes.ids, "config": asdict(config)})
+    plot_log(log_path, out / "curves.png")
 
 
 def export(model: ShapeModel, shapes: ShapeSet, config: ShapeTrainConfig, out: Path) -> None:

@@ -165,6 +165,20 @@ def save_entry(out: Path, entry: dict, arrays: dict) -> None:
     os.replace(tmp, path)
 
 
+def open_manifest(out: Path):
+    """The manifest, opened for appending; a torn last line (an interrupted write) is ended
+    first, so the next entry starts on a line of its own."""
+    path = Path(out) / "manifest.jsonl"
+    if path.exists() and path.stat().st_size:
+        with open(path, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            torn = f.read(1) != b"\n"
+        if torn:
+            with open(path, "a") as f:
+                f.write("\n")
+    return open(path, "a")
+
+
 def read_manifest(out: Path) -> list[dict]:
     """Manifest entries whose shape file exists (a torn last line is ignored)."""
     path = Path(out) / "manifest.jsonl"
@@ -183,7 +197,12 @@ def read_manifest(out: Path) -> list[dict]:
 
 def _init_worker():
     import torch
-    torch.set_num_threads(1)  # one process per core
+    from threadpoolctl import threadpool_limits
+
+    # one process per core: multithreaded BLAS under contention makes the SDF matrix
+    # products many times slower
+    torch.set_num_threads(1)
+    threadpool_limits(1)
 
 
 def _work(job):
@@ -206,7 +225,7 @@ def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bo
     jobs = [(c, s, config) for c, n in config.counts.items() for s in range(config.first_seed, config.first_seed + n)
             if shape_id(c, s) not in done]
     start, sketches = time.time(), 0
-    with open(out / "manifest.jsonl", "a") as manifest:
+    with open_manifest(out) as manifest:
         if workers > 1:
             pool = get_context("spawn").Pool(workers, initializer=_init_worker)
             results = pool.imap_unordered(_work, jobs, chunksize=1)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import CorpusConfig, build_entry, read_manifest, save_entry
+from .build import CorpusConfig, build_entry, open_manifest, read_manifest, save_entry
 from .surface import Mesh, decimate
 
 F = np.float32
@@ -74,7 +74,7 @@ def import_meshes(src: Path, out: Path, config: CorpusConfig | None = None, cate
     done = {e["id"] for e in read_manifest(out)}
     report = ImportReport([], {})
     files = sorted(p for p in src.iterdir() if p.suffix.lower() in EXTENSIONS)
-    with open(out / "manifest.jsonl", "a") as manifest:
+    with open_manifest(out) as manifest:
         for path in files:
             sid = f"{category}_{path.stem}"
             if sid in done:

@@ -14,12 +14,15 @@ Families:
              side intakes, one or two nozzles, bubble canopy
   propeller  straight high or low wing (struts on some high wings), one nose propeller
              or two or four on wing nacelles, conventional or T-tail, fixed gear on some
-  glider     very long slender wings (maybe polyhedral, with winglets), pod-and-boom
-             fuselage, long canopy, T-tail or conventional tail
+  glider     very long slender double-tapered wings (winglets on some), pod-and-boom
+             fuselage, long canopy, T-tail or conventional tail, a belly wheel on some
 
 Wings, tails and blades are `Plate`s: a planform polygon thickened into a plate with
-fully rounded edges. Everything thin is at least 1.3 % of the largest dimension thick
-(rods 1.5 % across) so it survives scaling the longest side to 1.8 and meshing at 129^3.
+fully rounded edges; fuselages are tubes through stations of varying radius; nacelles
+and spinners are `Lathe`s (solids of revolution, from lamps.py). Everything thin is at
+least 1.3 % of the largest dimension thick (struts 1.5 % across) so it survives scaling
+the longest side to 1.8 and meshing at 129^3. Propellers are not mirror symmetric
+(their blades' pitch has a handedness); everything else is.
 """
 from __future__ import annotations
 
@@ -29,7 +32,8 @@ import numpy as np
 
 from . import shape_rng
 from .lamps import Lathe
-from .sdf import F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, Subtract, Tube, Union, frame_from_axis, rotation
+from .sdf import (F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, Subtract, Tube, Union, frame_from_axis,
+                  rotation)
 
 FAMILIES = ("airliner", "bizjet", "fighter", "propeller", "glider")
 
@@ -95,7 +99,7 @@ class Parts:
         self.parts = [Part(p.label, p.instance, p.node.at(np.zeros(3, F), R)) for p in self.parts]
 
     def pair(self, label: str, right: Node):
-        """A part on the right (+x) and its mirror image: instances 2k (right), 2k + 1 (left)."""
+        """A part on the right (+x), then its mirror image on the left."""
         self.add(label, right)
         self.add(label, right.mirrored_x())
 
@@ -307,7 +311,8 @@ def _gear_leg(top, ground: float, wheel_r: float, wheels: int, sizes: Sizes, fai
     for dx in ([0.0] if wheels == 1 else [-width * 1.2, width * 1.2]):
         nodes.append(Cylinder(wheel_r, width, width * 0.4).at(axle + [dx, 0, 0], UPRIGHT))
     if fairing:
-        nodes.append(Ellipsoid(np.array([width * 1.5, wheel_r * 1.15, wheel_r * 2.0], F)).at(axle + [0, wheel_r * 0.2, 0]))
+        pants = Ellipsoid(np.array([width * 1.5, wheel_r * 1.15, wheel_r * 2.0], F))
+        nodes.append(pants.at(axle + [0, wheel_r * 0.2, 0]))
     return Union(nodes, strut)
 
 
@@ -325,7 +330,8 @@ class TailSpec:
     h_sweep: float     # radians
 
 
-def _tail_spec(rng, kind: str, fin_height: float, fin_root: float, h_span: float, h_root: float, swept: bool) -> TailSpec:
+def _tail_spec(rng, kind: str, fin_height: float, fin_root: float, h_span: float, h_root: float,
+               swept: bool) -> TailSpec:
     fin_sweep = np.deg2rad(_u(rng, 32, 50) if swept else _u(rng, 10, 35))
     taper = _u(rng, 0.55, 0.8) if kind == "t" else _u(rng, 0.3, 0.6)
     h_sweep = np.deg2rad(_u(rng, 22, 38) if swept else _u(rng, 0, 12))
@@ -426,7 +432,8 @@ def _airliner(parts: Parts, rng) -> dict:
         ground = lowest - radius * _u(rng, 0.25, 0.45)
         main = wing.point(radius * 1.3, 0.6, below=wing.half_thickness(radius, sizes))
         parts.pair("landing_gear", _gear_leg(main, ground, wheel, 2, sizes))
-        parts.add("landing_gear", _gear_leg([0, -radius * 0.8, body.nose - length * 0.1], ground, wheel * 0.7, 2, sizes))
+        nose = [0, -radius * 0.8, body.nose - length * 0.1]
+        parts.add("landing_gear", _gear_leg(nose, ground, wheel * 0.7, 2, sizes))
     return {"length": length, "radius": radius, "span": span, "sweep_deg": float(np.rad2deg(sweep)), "chord": chord,
             "taper": taper, "kink": kink, "winglet": winglet, "engines": engines, "engine_radius": engine_r,
             "tail": tail, "fin_height": spec.fin_height, "gear": bool(gear)}
@@ -472,7 +479,8 @@ def _bizjet(parts: Parts, rng) -> dict:
         ground = -radius * _u(rng, 1.5, 1.9)
         main = wing.point(radius * 1.4, 0.55, below=wing.half_thickness(radius, sizes))
         parts.pair("landing_gear", _gear_leg(main, ground, wheel, 1, sizes))
-        parts.add("landing_gear", _gear_leg([0, -radius * 0.8, body.nose - length * 0.1], ground, wheel * 0.7, 1, sizes))
+        nose = [0, -radius * 0.8, body.nose - length * 0.1]
+        parts.add("landing_gear", _gear_leg(nose, ground, wheel * 0.7, 1, sizes))
     return {"length": length, "radius": radius, "span": span, "sweep_deg": float(np.rad2deg(sweep)), "chord": chord,
             "taper": taper, "winglet": winglet, "engine_radius": engine_r, "tail": tail, "gear": bool(gear)}
 
@@ -484,7 +492,7 @@ def _intake(length: float, half_w: float, half_h: float, sizes: Sizes) -> Node:
     if min(half_w, half_h) - wall < sizes.plate * 0.6:
         return duct
     mouth = RoundBox(np.array([half_w - wall, half_h - wall, length * 0.2], F), (min(half_w, half_h) - wall) * 0.3)
-    return Subtract(duct, mouth.at([0, 0, 0]))
+    return Subtract(duct, mouth)
 
 
 def _fighter(parts: Parts, rng) -> dict:
@@ -499,7 +507,8 @@ def _fighter(parts: Parts, rng) -> dict:
     # the flat lower body that blends fuselage, intakes and wing roots
     width = radius * (_u(rng, 1.4, 1.8) if engines == 2 else _u(rng, 1.2, 1.5))
     front, back = body.nose - length * _u(rng, 0.22, 0.3), body.tail + radius * 0.3
-    flat = np.array([[0, front], [width, front - length * 0.2], [width, back], [-width, back], [-width, front - length * 0.2]], F)
+    shoulder = front - length * 0.2
+    flat = np.array([[0, front], [width, shoulder], [width, back], [-width, back], [-width, shoulder]], F)
     thick = radius * _u(rng, 0.45, 0.6)
     parts.add("fuselage", body.node(), Plate(flat, thick, thick, 1.0).at([0, -radius * 0.25, 0]), blend=radius * 0.5)
 
@@ -519,13 +528,15 @@ def _fighter(parts: Parts, rng) -> dict:
     tails = _pick(rng, ["stabilator", "canard", "none"], p=[0.15, 0.45, 0.4] if planform == "delta" else [1, 0, 0])
     if tails == "stabilator":
         h_root = root_chord * _u(rng, 0.45, 0.6) if not strake else length * _u(rng, 0.12, 0.16)
-        half = Wing(_trapezoid(semi * _u(rng, 0.45, 0.6), h_root, _u(rng, 0.25, 0.4), np.deg2rad(_u(rng, 35, 50))), 0.05,
-                    np.array([0, wing_y - radius * 0.1, body.tail + h_root * _u(rng, 0.75, 0.95)], F), np.deg2rad(_u(rng, -8, 0)))
+        outline = _trapezoid(semi * _u(rng, 0.45, 0.6), h_root, _u(rng, 0.25, 0.4), np.deg2rad(_u(rng, 35, 50)))
+        root = np.array([0, wing_y - radius * 0.1, body.tail + h_root * _u(rng, 0.75, 0.95)], F)
+        half = Wing(outline, 0.05, root, np.deg2rad(_u(rng, -8, 0)))
         parts.pair("horizontal_tail", half.node(sizes))
     elif tails == "canard":
         c_root = length * _u(rng, 0.1, 0.15)
-        half = Wing(_trapezoid(semi * _u(rng, 0.35, 0.5), c_root, _u(rng, 0.15, 0.3), np.deg2rad(_u(rng, 45, 58))), 0.05,
-                    np.array([0, radius * 0.35, root_le + c_root * _u(rng, 1.1, 1.6)], F), np.deg2rad(_u(rng, -5, 10)))
+        outline = _trapezoid(semi * _u(rng, 0.35, 0.5), c_root, _u(rng, 0.15, 0.3), np.deg2rad(_u(rng, 45, 58)))
+        root = np.array([0, radius * 0.35, root_le + c_root * _u(rng, 1.1, 1.6)], F)
+        half = Wing(outline, 0.05, root, np.deg2rad(_u(rng, -5, 10)))
         parts.pair("horizontal_tail", half.node(sizes))
 
     fins = int(rng.choice([1, 2], p=[0.5, 0.5] if engines == 2 else [0.85, 0.15]))
@@ -543,7 +554,8 @@ def _fighter(parts: Parts, rng) -> dict:
 
     # side intakes (one each side), and one or two nozzles
     intake_front = body.nose - length * _u(rng, 0.3, 0.4)
-    duct = _intake(intake_front - root_le + root_chord * 0.4, radius * _u(rng, 0.45, 0.6), radius * _u(rng, 0.55, 0.8), sizes)
+    duct_w, duct_h = radius * _u(rng, 0.45, 0.6), radius * _u(rng, 0.55, 0.8)
+    duct = _intake(intake_front - root_le + root_chord * 0.4, duct_w, duct_h, sizes)
     parts.pair("engine", duct.at([radius * 0.85 + width * 0.1, -radius * 0.2, intake_front]))
     # nozzles stick out of the fuselage's rounded end, which reaches r_tail behind its last station
     r_tail = float(body.r[-1])
@@ -551,8 +563,8 @@ def _fighter(parts: Parts, rng) -> dict:
     # a solid cup (a hollow shell would seal a void against the fuselage's end)
     n_len, n_end = r_tail + nozzle_r * _u(rng, 0.4, 0.9), nozzle_r * _u(rng, 0.8, 0.95)
     inner = max(n_end - sizes.plate, n_end * 0.5)
-    nozzle = Lathe(np.array([[0, -nozzle_r * 0.3], [nozzle_r, 0], [n_end, n_len], [inner, n_len], [inner * 0.9, n_len * 0.5],
-                             [0, n_len * 0.5]], F))
+    nozzle = Lathe(np.array([[0, -nozzle_r * 0.3], [nozzle_r, 0], [n_end, n_len], [inner, n_len],
+                             [inner * 0.9, n_len * 0.5], [0, n_len * 0.5]], F))
     z_noz = body.tail
     if engines == 1:
         parts.add("engine", nozzle.at([0, 0, z_noz], BACKWARD))
@@ -568,7 +580,8 @@ def _fighter(parts: Parts, rng) -> dict:
         ground = -radius * _u(rng, 2.0, 2.6)
         main = wing.point(width * 1.2, 0.6, below=wing.half_thickness(width, sizes))
         parts.pair("landing_gear", _gear_leg(main, ground, wheel, 1, sizes))
-        parts.add("landing_gear", _gear_leg([0, -radius * 0.7, body.nose - length * 0.25], ground, wheel * 0.7, 1, sizes))
+        nose = [0, -radius * 0.7, body.nose - length * 0.25]
+        parts.add("landing_gear", _gear_leg(nose, ground, wheel * 0.7, 1, sizes))
     return {"length": length, "radius": radius, "span": 2 * semi, "planform": planform, "strake": bool(strake),
             "root_chord": root_chord, "tails": tails, "fins": fins, "engines": engines, "gear": bool(gear)}
 
@@ -613,16 +626,14 @@ def _propeller_plane(parts: Parts, rng) -> dict:
         # a propeller must clear the fuselage and its neighbour
         room = min([xs[0] - radius * 1.1] + [(b - a) * 0.48 for a, b in zip(xs, xs[1:])])
         prop_r = min(length * _u(rng, 0.08, 0.11), room)
-        props = []
+        lowest_prop = np.inf
         for x in xs:
             le = wing.point(x, 0.0)
             front = le + [0, -pod_r * 0.2 if high else pod_r * 0.15, pod_r * _u(rng, 2.0, 3.0)]
             parts.pair("engine", _pod(front, front[2] - wing.point(x, 1.0)[2] + pod_r, pod_r))
             prop, spinner = _propeller(prop_r, blades, sizes, rng)
-            props.append(prop.at(front + [0, 0, spinner * 0.3]))
-        for p in props:
-            parts.pair("propeller", p)
-        lowest_prop = min(p.t[1] for p in props) - prop_r
+            parts.pair("propeller", prop.at(front + [0, 0, spinner * 0.3]))
+            lowest_prop = min(lowest_prop, front[1] - prop_r)
 
     spec = _tail_spec(rng, _pick(rng, ["conventional", "t"], p=[0.7, 0.3]), radius * _u(rng, 2.2, 3.2),
                       radius * _u(rng, 2.2, 3.2), semi * _u(rng, 0.3, 0.4), chord * _u(rng, 0.6, 0.85), False)
@@ -640,7 +651,8 @@ def _propeller_plane(parts: Parts, rng) -> dict:
             main = np.array([radius * 0.6, -radius * 0.7, root_z - chord * (0.55 if layout == "tricycle" else 0.05)], F)
             splay = radius * _u(rng, 0.9, 1.4)
         else:
-            main = wing.point(radius * 1.6, 0.55 if layout == "tricycle" else 0.1, below=wing.half_thickness(radius, sizes))
+            frac = 0.55 if layout == "tricycle" else 0.1
+            main = wing.point(radius * 1.6, frac, below=wing.half_thickness(radius, sizes))
             splay = 0.0
         parts.pair("landing_gear", _gear_leg(main, ground, wheel, 1, sizes, fairing, splay))
         if layout == "tricycle":
@@ -674,7 +686,8 @@ def _glider(parts: Parts, rng) -> dict:
 
     semi = span / 2
     root = _u(rng, 0.85, 1.25)
-    outline = _double_taper(semi, root, _u(rng, 0.4, 0.6), _u(rng, 0.8, 0.95), _u(rng, 0.32, 0.5), np.deg2rad(_u(rng, -1, 2)))
+    kink, kink_chord, taper = _u(rng, 0.4, 0.6), _u(rng, 0.8, 0.95), _u(rng, 0.32, 0.5)
+    outline = _double_taper(semi, root, kink, kink_chord, taper, np.deg2rad(_u(rng, -1, 2)))
     root_z = body.nose - length * _u(rng, 0.28, 0.34)
     winglet = _u(rng, 0.4, 0.7) if rng.random() < 0.5 else 0.0
     _jet_wing(parts, rng, sizes, outline, 0.14, [0, radius * _u(rng, 0.55, 0.8), root_z], np.deg2rad(_u(rng, 2, 4.5)),

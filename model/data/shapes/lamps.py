@@ -16,7 +16,7 @@ Families:
   chandelier  canopy, rod, central column, 3-6 curved arms carrying candles or shades
 
 Shades are open shells (`Lathe` of a profile curve) whose wall is at least 4 mm and
-about 1.2 % of the lamp's largest size, and rods at least 1.2 % in diameter, so that
+about 1.2 % of the lamp's largest size, and rods at least 1.5 % in diameter, so that
 nothing vanishes when the longest side is scaled to 1.8 and meshed at 129^3.
 """
 from __future__ import annotations
@@ -75,6 +75,38 @@ class Lathe(Node):
         r = float(self.profile[:, 0].max()) + t
         return (np.array([-r, self.profile[:, 1].min() - t, -r], F),
                 np.array([r, self.profile[:, 1].max() + t, r], F))
+
+
+@dataclass
+class Spokes(Node):
+    """`n` straight rods of `radius` from a hub on the y axis at height `hub` out to a ring
+    of radius `ring` at height `top`, at angles (k + 1/2) 2 pi / n from +z towards +x (a set
+    mirror symmetric about x = 0): a shade's spider. Exact and cheap: the nearest rod is
+    the one nearest in angle, so each point is measured to that one only."""
+    n: int
+    hub: float
+    ring: float
+    top: float
+    radius: float
+
+    def sdf(self, p):
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        step = 2 * np.pi / self.n
+        k = np.floor(np.arctan2(x, z) / step).astype(int) % self.n
+        angles = (np.arange(self.n) + 0.5) * step
+        sin, cos = np.sin(angles).astype(F)[k], np.cos(angles).astype(F)[k]
+        u, w = x * sin + z * cos, x * cos - z * sin     # along the nearest rod, and across it
+        v = y - self.hub
+        eu, ev = self.ring, self.top - self.hub
+        t = np.clip((u * eu + v * ev) * (1.0 / (eu * eu + ev * ev)), 0.0, 1.0)
+        u -= t * eu
+        v -= t * ev
+        return np.sqrt(u * u + v * v + w * w) - F(self.radius)
+
+    def bounds(self):
+        r = self.ring + self.radius
+        return (np.array([-r, min(self.hub, self.top) - self.radius, -r], F),
+                np.array([r, max(self.hub, self.top) + self.radius, r], F))
 
 
 class Parts:
@@ -139,7 +171,8 @@ def _shade_profile(kind: str, r: float, h: float, rng) -> np.ndarray:
     if kind == "bell":
         top = _u(rng, 0.4, 0.6)
         flare = _u(rng, 0.0, 0.12)
-        return curve(np.array([[r, 0], [r * (0.86 - flare), 0.18 * h], [r * (top + 0.08), 0.62 * h], [r * top, h]], F), 7)
+        control = [[r, 0], [r * (0.86 - flare), 0.18 * h], [r * (top + 0.08), 0.62 * h], [r * top, h]]
+        return curve(np.array(control, F), 7)
     if kind == "dome":
         # a quarter ellipse, fuller (squarer) or flatter with `power`
         power = _u(rng, 0.6, 1.0)
@@ -160,6 +193,7 @@ def _shade_profile(kind: str, r: float, h: float, rng) -> np.ndarray:
 
 @dataclass
 class ShadeGeom:
+    """A built shade: its node, profile and wall thickness."""
     node: Node            # in the shade's frame: opening centred at the origin, top up
     profile: np.ndarray   # (K, 2) radius and height, rim first
     wall: float
@@ -191,10 +225,8 @@ def _shade(kind: str, r: float, h: float, sizes: Sizes, rng, hub_y: float | None
     top = profile[-1]
     nodes: list[Node] = [Lathe(profile, sizes.wall)]
     if kind in OPEN_SHADES:
-        hub = np.array([0, top[1] if hub_y is None else hub_y, 0], F)
-        spoke = max(sizes.rod, sizes.wall * 0.6)
-        nodes += [Capsule(hub, _around(a, float(top[0]), float(top[1])), spoke) for a in _symmetric_angles(3, True)]
-        nodes.append(Ellipsoid(np.full(3, spoke * 2.2, F)).at(hub))
+        hub = float(top[1]) if hub_y is None else hub_y
+        nodes.append(Spokes(3, hub, float(top[0]), float(top[1]), max(sizes.rod, sizes.wall * 0.6)))
     node = nodes[0] if len(nodes) == 1 else Union(nodes)
     return ShadeGeom(node, profile, sizes.wall)
 
@@ -218,7 +250,8 @@ def _floor_base(parts: Parts, rng, kind: str, size: float) -> float:
     """A standing base centred on the y axis; returns the height of its top."""
     thick = _u(rng, 0.018, 0.05) * size / 1.6
     if kind == "disc":
-        parts.add("lamp_base", Slab(size * 0.12, size * 0.12, thick / 2, size * 0.12, thick * 0.4).at([0, thick / 2, 0]))
+        r = size * _u(rng, 0.09, 0.13)
+        parts.add("lamp_base", Slab(r, r, thick / 2, r, thick * 0.4).at([0, thick / 2, 0]))
     elif kind == "square":
         a = size * _u(rng, 0.08, 0.12)
         parts.add("lamp_base", Slab(a, a, thick / 2, a * _u(rng, 0.05, 0.4), thick * 0.3).at([0, thick / 2, 0]))
@@ -394,7 +427,8 @@ def _table_body(parts: Parts, rng, kind: str, hb: float, rb: float) -> None:
         belly = _u(rng, 0.35, 0.65)
         neck = _u(rng, 0.25, 0.5)
         foot = _u(rng, 0.45, 0.8)
-        side = curve(np.array([[rb * foot, 0], [rb, hb * belly], [rb * (neck + 0.15), hb * 0.85], [rb * neck, hb]], F), 9)
+        control = [[rb * foot, 0], [rb, hb * belly], [rb * (neck + 0.15), hb * 0.85], [rb * neck, hb]]
+        side = curve(np.array(control, F), 9)
         parts.add("lamp_base", Lathe(np.concatenate([[[0, 0]], side, [[0, hb]]])))
     elif kind == "ball":
         foot_h = hb * _u(rng, 0.04, 0.12)
@@ -412,7 +446,8 @@ def _table_body(parts: Parts, rng, kind: str, hb: float, rb: float) -> None:
         w = rb * _u(rng, 0.35, 0.6)
         post = (RoundBox(np.array([w, hb / 2, w], F), w * 0.2) if rng.random() < 0.5
                 else Cylinder(w, hb / 2, w * 0.1)).at([0, hb / 2, 0])
-        parts.add("lamp_base", post, Slab(rb, rb, plinth / 2, rb * _u(rng, 0.2, 1.0), plinth * 0.3).at([0, plinth / 2, 0]))
+        slab = Slab(rb, rb, plinth / 2, rb * _u(rng, 0.2, 1.0), plinth * 0.3)
+        parts.add("lamp_base", post, slab.at([0, plinth / 2, 0]))
     else:  # cone: a tapered solid, wide at the foot
         top = _u(rng, 0.2, 0.5)
         parts.add("lamp_base", Lathe(np.array([[0, 0], [rb, 0], [rb, 0.01], [rb * top, hb], [0, hb]], F)))
@@ -422,10 +457,10 @@ def _table(parts: Parts, rng) -> dict:
     body = _pick(rng, ["vase", "ball", "gourd", "column", "cone"])
     shade_kind = _pick(rng, ["drum", "empire", "bell", "coolie", "dome"], p=[0.28, 0.28, 0.16, 0.12, 0.16])
     hb = _u(rng, 0.2, 0.42)
-    rb = hb * _u(rng, 0.25, 0.45)
+    rb = min(hb * _u(rng, 0.25, 0.42), 0.14)
     neck_h = _u(rng, 0.06, 0.2) if shade_kind != "dome" else _u(rng, 0.12, 0.3)
-    r = max(rb * 1.4, _u(rng, 0.12, 0.21))
-    h = {"coolie": r * _u(rng, 0.4, 0.65), "dome": r * _u(rng, 0.45, 0.75)}.get(shade_kind, r * _u(rng, 0.75, 1.2))
+    r = max(rb * 1.4, _u(rng, 0.12, 0.2))
+    h = {"coolie": r * _u(rng, 0.4, 0.65), "dome": r * _u(rng, 0.45, 0.75)}.get(shade_kind, r * _u(rng, 0.75, 1.1))
     sizes = Sizes.of(max(hb + neck_h + h, 2 * r))
     neck_r = max(sizes.rod * 1.2, _u(rng, 0.008, 0.016))
     _table_body(parts, rng, body, hb, rb)
@@ -449,12 +484,11 @@ def _table(parts: Parts, rng) -> dict:
             "shade_radius": r, "shade_height": h}
 
 
-def _drop(parts: Parts, top: np.ndarray, length: float, shade: ShadeGeom, bulb: Node, sizes: Sizes) -> None:
-    """A cord from `top` down `length`, a shade and its bulb (both in the shade's frame)
-    hanging from its end."""
-    end = top - [0, length, 0]
+def _drop(parts: Parts, anchor: np.ndarray, end: np.ndarray, shade: ShadeGeom, bulb: Node, sizes: Sizes) -> None:
+    """A cord from `anchor` (on the canopy) to `end`, a shade and its bulb (both in the
+    shade's frame) hanging from its end."""
     place = end - [0, shade.height - sizes.wall * 0.5, 0]
-    parts.add("cord", Capsule(top + [0, 0.005, 0], end, sizes.rod))
+    parts.add("cord", Capsule(anchor + [0, 0.005, 0], end, sizes.rod))
     parts.add("shade", shade.node.at(place))
     parts.add("bulb", bulb.at(place))
 
@@ -476,7 +510,8 @@ def _pendant(parts: Parts, rng) -> dict:
         top = np.array([0, length + shade.height, 0], F)
         canopy_r = _u(rng, 0.05, 0.08)
         parts.add("canopy", Cylinder(canopy_r, canopy_t / 2, canopy_t * 0.3).at(top + [0, canopy_t / 2, 0]))
-        _drop(parts, top, length, shade, shade.hanging_bulb(min(0.035, r * 0.35), _bulb_shape(kind)), sizes)
+        bulb = shade.hanging_bulb(min(0.035, r * 0.35), _bulb_shape(kind))
+        _drop(parts, top, top - [0, length, 0], shade, bulb, sizes)
         return {"layout": layout, "shade": kind, "shade_radius": r, "shade_height": h, "cord_length": length}
 
     n = int(rng.integers(3, 6 if layout == "bar" else 5))   # five shades in a ring: too much surface to mesh fast
@@ -487,15 +522,18 @@ def _pendant(parts: Parts, rng) -> dict:
     if layout == "bar":
         spacing = r * 2 * _u(rng, 1.15, 1.8)
         xs = (np.arange(n) - (n - 1) / 2) * spacing
-        points = [np.array([x, 0, 0], F) for x in xs]
+        points = anchors = [np.array([x, 0, 0], F) for x in xs]
         span = max(abs(x) for x in xs) + r
         canopy = Slab(span + 0.03, _u(rng, 0.04, 0.07), canopy_t / 2, 0.03, canopy_t * 0.3)
         ranks = np.abs(xs) / max(abs(xs).max(), 1e-6)
     else:
+        # a round canopy, the cords splaying out from it to a wider ring of shades
         ring = r * _u(rng, 1.3, 2.0) / np.sin(np.pi / n)
+        canopy_r = min(_u(rng, 0.07, 0.14), ring)
         points = [_around(a, ring, 0) for a in _symmetric_angles(n, False)]
+        anchors = [_around(a, canopy_r * 0.6, 0) for a in _symmetric_angles(n, False)]
         span = ring + r
-        canopy = Cylinder(ring + _u(rng, 0.03, 0.08), canopy_t / 2, canopy_t * 0.3)
+        canopy = Cylinder(canopy_r, canopy_t / 2, canopy_t * 0.3)
         ranks = np.array([abs(np.cos(a / 2)) for a in _symmetric_angles(n, False)])
     lengths = base_len * (1 + stagger * (ranks - 0.5))
     sizes = Sizes.of(max(float(lengths.max()) + 2 * r + canopy_t, 2 * span))
@@ -503,8 +541,8 @@ def _pendant(parts: Parts, rng) -> dict:
     bulb = shade.hanging_bulb(min(0.035, r * 0.35), _bulb_shape(kind))
     top_y = float(lengths.max()) + shade.height
     parts.add("canopy", canopy.at([0, top_y + canopy_t / 2, 0]))
-    for p, length in zip(points, lengths):
-        _drop(parts, p + [0, top_y, 0], float(length), shade, bulb, sizes)
+    for anchor, p, length in zip(anchors, points, lengths):
+        _drop(parts, anchor + [0, top_y, 0], p + [0, top_y - length, 0], shade, bulb, sizes)
     return {"layout": layout, "shade": kind, "drops": n, "shade_radius": r, "shade_height": h,
             "cord_length": base_len, "stagger": stagger}
 
@@ -537,7 +575,7 @@ def _chandelier(parts: Parts, rng) -> dict:
     up = ends != "shade_down"
     drop = _u(rng, 0.02, 0.1)
     rise = _u(rng, 0.05, 0.15) if up else -_u(rng, 0.02, 0.08)
-    with_bulbs = ends == "candle" or 3 + 3 * n <= 16
+    with_bulbs = 3 + 3 * n <= 16   # canopy, rod and column, then arm, shade and bulb each: 16 parts at most
     kind = _pick(rng, ["drum", "empire", "bell"]) if ends == "shade_up" else _pick(rng, ["dome", "bell", "cone"])
     r = _u(rng, 0.045, 0.08)
     h = r * _u(rng, 0.9, 1.3)
