@@ -84,8 +84,8 @@ def test_every_style_draws_a_normalized_sketch(chair_view):
         "shaded": S.normalize(S.shaded(r), box),
         "outline": S.normalize(S.outline(r), box),
         "partial": S.normalize(S.partial(mesh, r.camera, keep)[0], box),
-        "abstract": S.abstract(r, rng, box=box)[0],
-        "freehand": S.freehand(r, rng, box=box)[0],
+        "abstract": S.normalize(S.abstract(r, rng)[0], box),
+        "freehand": S.normalize(S.freehand(r, rng)[0], box),
     }
     for name, image in images.items():
         assert image.shape == (256, 256) and image.dtype == np.uint8, name
@@ -101,7 +101,7 @@ def test_freehand_differs_from_the_outline_but_follows_it(chair_view):
     _, r = chair_view
     box = S.ink_box(r.mask)
     clean = S.normalize(S.outline(r), box) < 128
-    hand = S.freehand(r, np.random.default_rng(3), box=box)[0] < 128
+    hand = S.normalize(S.freehand(r, np.random.default_rng(3))[0], box) < 128
     assert (hand != clean).mean() > 0.01
     near_clean = cv2.dilate(clean.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     assert near_clean[hand].mean() > 0.85
@@ -139,3 +139,19 @@ def test_augmentation_keeps_the_sketch():
         assert (out < 128).sum() > 0.4 * (image < 128).sum()
     flipped = S.augment(image, np.random.default_rng(0), perspective=0, flip=1.0, width=(0, 0))
     np.testing.assert_array_equal(flipped, image[:, ::-1])
+
+
+def test_a_framed_render_is_the_normalized_view():
+    from model.data.build import framed_render
+
+    mesh = shape_mesh(generate("airplane", 1), 129, 16000)
+    cam = Camera(40, 25, 3.6, 40)
+    full = render(mesh, cam, 256)
+    framed, window = framed_render(mesh, cam, 256)
+    # the framed silhouette is the normalized full silhouette, at native resolution
+    upscaled = S.normalize(np.where(full.mask, 0, 255).astype(np.uint8))
+    assert np.mean((upscaled < 128) != framed.mask) < 0.02
+    ys, xs = np.nonzero(framed.mask)
+    span = max(xs.max() - xs.min(), ys.max() - ys.min()) + 1
+    assert abs(span - 256 * (1 - 2 * S.MARGIN)) < 6        # fills the square up to the margin
+    assert framed.mask.sum() > 1.5 * full.mask.sum()      # magnified

@@ -28,6 +28,7 @@ from .shapes import generate, shape_rng
 from .surface import Mesh, nearest_part, sample_shape, shape_mesh
 
 PAPER_COUNTS = {"chair": 6755, "lamp": 833, "airplane": 1775}
+VERSION = 2  # bumped whenever the same config would build different files (2: framed renders)
 
 
 @dataclass
@@ -47,6 +48,7 @@ class CorpusConfig:
     elevation: tuple[float, float] = (0.0, 35.0)
     distance: tuple[float, float] = (3.2, 3.8)
     fov: tuple[float, float] = (32.0, 45.0)
+    version: int = VERSION
 
     @classmethod
     def quick(cls) -> "CorpusConfig":
@@ -57,6 +59,7 @@ class CorpusConfig:
     @classmethod
     def load(cls, path: Path) -> "CorpusConfig":
         data = json.loads(Path(path).read_text())
+        data.setdefault("version", 1)
         for key in ("azimuth", "elevation", "distance", "fov", "styles"):
             data[key] = tuple(data[key])
         return cls(**data)
@@ -75,28 +78,43 @@ def view_cameras(config: CorpusConfig, rng: np.random.Generator) -> list[Camera]
             for i in range(config.views)]
 
 
+def framed_render(mesh: Mesh, camera: Camera, size: int = 256, probe: int = 96, **kw):
+    """Render a view framed like a normalized sketch: a quick low-resolution pass finds the
+    silhouette, then the square window around it (with the normalization margin) is
+    rendered at full resolution. Returns (render, window in full-view pixels) or None
+    when the shape is out of sight."""
+    low = render(mesh, camera, probe, smooth=False)
+    if not low.mask.any():
+        return None
+    box = S.ink_box(np.pad(low.mask, 1), margin=S.MARGIN)  # the padding keeps edge pixels inside the box
+    scale = size / probe
+    window = ((box.x0 - 1) * scale, (box.y0 - 1) * scale, box.side * scale)
+    return render(mesh, camera, size, window=window, **kw), window
+
+
 def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng, size: int):
-    """The sketches of one view, each normalized to 256x256 in the window of the full view.
+    """The sketches of one view, each normalized to 256x256 (every style of a view shares
+    the window of the full shape, so partial sketches align with their full sketch).
 
     Yields (style, image, present (P,) bool)."""
-    r = render(mesh, camera, size)
-    if not r.mask.any():
+    framed = framed_render(mesh, camera, size)
+    if framed is None:
         return
-    box = S.ink_box(r.mask)
+    r, window = framed
     everything = np.ones(n_parts, bool)
     for style in styles:
         present = everything
         if style == "shaded":
-            image = S.normalize(S.shaded(r), box)
+            image = S.shaded(r)
         elif style == "outline":
-            image = S.normalize(S.outline(r, width=rng.uniform(1.0, 2.0)), box)
+            image = S.outline(r, width=rng.uniform(1.0, 2.0))
         elif style == "partial":
             present = _parts_to_keep(n_parts, rng)
-            image = S.normalize(S.partial(mesh, camera, present, width=rng.uniform(1.0, 2.0), size=size)[0], box)
+            image = S.partial(mesh, camera, present, width=rng.uniform(1.0, 2.0), size=size, window=window)[0]
         elif style == "abstract":
-            image = S.abstract(r, rng, box=box)[0]
+            image = S.abstract(r, rng)[0]
         elif style == "freehand":
-            image = S.freehand(r, rng, box=box)[0]
+            image = S.freehand(r, rng)[0]
         else:
             raise ValueError(f"unknown sketch style {style!r}")
         if (image < 200).any():

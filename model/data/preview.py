@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 
 from . import sketch as S
-from .build import CorpusConfig, sketch_view, view_cameras
-from .render import Camera, render
+from .build import CorpusConfig, framed_render, sketch_view, view_cameras
+from .render import Camera
 from .shapes import category_module, generate, shape_rng
 from .surface import shape_mesh
 
@@ -73,8 +73,7 @@ def variety_sheet(per_category: int = 12, start: int = 0, categories=("chair", "
         for seed in _seeds(category, per_category, start):
             shape = generate(category, seed)
             mesh = shape_mesh(shape, 129, 16000)
-            r = render(mesh, Camera(azimuth=35, elevation=20, distance=3.5, fov=38))
-            image = S.normalize(S.shaded(r), S.ink_box(r.mask))
+            image = S.shaded(framed_render(mesh, Camera(azimuth=35, elevation=20, distance=3.5, fov=38))[0])
             tiles.append(_label(cv2.resize(image, (TILE, TILE), interpolation=cv2.INTER_AREA), f"{seed} {shape.family}"))
     return _grid(tiles, cols)
 

@@ -79,28 +79,36 @@ def _size_bins(extent: torch.Tensor) -> list[tuple[int, int, torch.Tensor]]:
     return bins
 
 
-def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True, two_sided: bool = False) -> Render:
+def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True, two_sided: bool = False,
+           window: tuple[float, float, float] | None = None) -> Render:
     """Rasterize `mesh` from `camera` at size x size pixels.
 
+    `window` (x0, y0, side), in pixels of the full size x size view, renders only that
+    square, magnified to size x size: a crisp close-up instead of an upscaled crop.
     Faces turned away from the camera are skipped unless `two_sided`: on a closed mesh
     (marching cubes gives one) they are always hidden, and skipping them halves the work."""
     with torch.no_grad():
-        return _render(mesh, camera, size, smooth, two_sided)
+        return _render(mesh, camera, size, smooth, two_sided, window)
 
 
 def render_views(mesh: Mesh, cameras: list[Camera], size: int = 256, **kw) -> list[Render]:
     return [render(mesh, c, size, **kw) for c in cameras]
 
 
-def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool) -> Render:
+def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool, window) -> Render:
     H = W = size
     view = torch.from_numpy(camera.world_to_camera())
     verts = torch.from_numpy(np.ascontiguousarray(mesh.vertices, F))
     cam = verts @ view[:3, :3].T + view[:3, 3]
     z = -cam[:, 2]  # positive in front of the camera
     focal = 0.5 * H / np.tan(np.deg2rad(camera.fov) / 2)
+    cx, cy = W / 2, H / 2  # principal point, continuous pixel coordinates
+    if window is not None:
+        x0, y0, side = window
+        zoom = size / side
+        focal, cx, cy = focal * zoom, (cx - x0) * zoom, (cy - y0) * zoom
     zc = z.clamp_min(1e-4)
-    px = torch.stack([W / 2 + focal * cam[:, 0] / zc - 0.5, H / 2 - focal * cam[:, 1] / zc - 0.5], -1)
+    px = torch.stack([cx + focal * cam[:, 0] / zc - 0.5, cy - focal * cam[:, 1] / zc - 0.5], -1)
 
     faces = torch.from_numpy(mesh.faces.astype(np.int64))
     keep = (z[faces] > 1e-3).all(1)
@@ -143,7 +151,7 @@ def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool
             n = torch.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], dim=1)
         n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
         # show the side that faces the camera (thin or open surfaces are seen from both sides)
-        point = torch.stack([(p[:, 0] + 0.5 - W / 2) / focal, -(p[:, 1] + 0.5 - H / 2) / focal, -torch.ones(len(p))], -1)
+        point = torch.stack([(p[:, 0] + 0.5 - cx) / focal, -(p[:, 1] + 0.5 - cy) / focal, -torch.ones(len(p))], -1)
         n = torch.where(((n * point).sum(1) > 0)[:, None], -n, n)
         normal[hit] = n
     return Render(depth.reshape(H, W).numpy(), normal.reshape(H, W, 3).numpy(),

@@ -142,12 +142,13 @@ def outline(r: Render, width: float = 1.5, **kw) -> np.ndarray:
     return draw_edges(outline_edges(r, **kw), width)
 
 
-def partial(mesh, camera, keep: np.ndarray, width: float = 1.5, size: int = SIZE) -> tuple[np.ndarray, Render]:
+def partial(mesh, camera, keep: np.ndarray, width: float = 1.5, size: int = SIZE, window=None) -> tuple[np.ndarray, Render]:
     """(iii) Partial outline: the outline of the shape with only the parts where `keep`
-    (P,) is true, so hidden surfaces behind the removed parts appear as they would."""
+    (P,) is true, so hidden surfaces behind the removed parts appear as they would.
+    `window` frames it like the full view's render (see `render`)."""
     from .render import render
 
-    r = render(mesh.subset(keep[mesh.face_part]), camera, size)
+    r = render(mesh.subset(keep[mesh.face_part]), camera, size, window=window)
     return outline(r, width), r
 
 
@@ -233,19 +234,12 @@ def draw_strokes(strokes: list[np.ndarray], size: int | tuple[int, int], widths=
     return (255 * (1 - np.clip(ink, 0, 1))).astype(np.uint8)
 
 
-def _canvas(r: Render, strokes: list[np.ndarray], box: Box | None):
-    """Strokes and image size to draw on: the view's pixels, or the normalized window `box`."""
-    if box is None:
-        return strokes, r.depth.shape
-    return [box.points(s) for s in strokes], (SIZE, SIZE)
-
-
-def abstract(r: Render, rng: np.random.Generator, strokes: int = 8, box: Box | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.ndarray, list[np.ndarray]]:
     """(iv) Abstract sketch: about `strokes` long smooth strokes that carry the outline.
 
     Traced outline chains are simplified hard, split at sharp corners, and the longest
     pieces are kept and smoothed; the stroke width is drawn at random. Returns the image
-    and the strokes, drawn in the view's pixels or, given `box`, normalized into it."""
+    and the strokes (pixel coordinates of the view)."""
     pieces = []
     for chain in trace(outline_edges(r, crease_deg=None), min_length=10):
         simple = cv2.approxPolyDP(chain.reshape(-1, 1, 2), epsilon=rng.uniform(2.0, 4.0), closed=False).reshape(-1, 2)
@@ -254,8 +248,7 @@ def abstract(r: Render, rng: np.random.Generator, strokes: int = 8, box: Box | N
     n = int(np.clip(rng.normal(strokes, 1.5), 4, 12))
     chosen = [smooth_polyline(resample(p, 6.0), 3) + rng.normal(0, 0.6, (1, 2)).astype(F) for p in pieces[:n]]
     width = rng.uniform(1.2, 4.0)
-    chosen, size = _canvas(r, chosen, box)
-    return draw_strokes(chosen, size, [width] * len(chosen)), chosen
+    return draw_strokes(chosen, r.depth.shape, [width] * len(chosen)), chosen
 
 
 def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
@@ -269,7 +262,7 @@ def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
     return [pts[a:b + 1] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
-def freehand(r: Render, rng: np.random.Generator, box: Box | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
     """(v) Freehand-like sketch: the outline redrawn by an unsteady hand.
 
     Each traced stroke gets a low-frequency wobble, may overshoot its ends, may break
@@ -295,8 +288,7 @@ def freehand(r: Render, rng: np.random.Generator, box: Box | None = None) -> tup
             strokes.append(piece)
             widths.append(base_width * pressure * rng.uniform(0.8, 1.2))
             darkness.append(rng.uniform(0.6, 1.0))
-    strokes, size = _canvas(r, strokes, box)
-    return draw_strokes(strokes, size, widths, darkness), strokes
+    return draw_strokes(strokes, (H, W), widths, darkness), strokes
 
 
 def _smooth_field(rng, shape, amplitude: float, scale: float) -> np.ndarray:
