@@ -50,11 +50,16 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33) -> np.ndarray:
 
 
 class LatentMesher:
-    """Meshes latents with a decoder; one instance per decoder, reused across calls."""
+    """Meshes latents with a decoder; one instance per decoder, reused across calls.
 
-    def __init__(self, decoder, chunk: int = 65536):
+    `cull`: points farther than sqrt(cull) standard deviations from every part Gaussian are
+    taken as outside without running the network (the Gaussians are tied to the parts'
+    surfaces, so the surface never reaches that far); None evaluates everything."""
+
+    def __init__(self, decoder, chunk: int = 65536, cull: float | None = 25.0):
         self.decoder = decoder.eval()
         self.chunk = chunk
+        self.cull = cull
 
     @torch.no_grad()
     def _prepare(self, z: torch.Tensor, present: torch.Tensor | None):
@@ -62,6 +67,21 @@ class LatentMesher:
         if present is not None:
             present = present[None] if present.dim() == 1 else present
         return self.decoder.mix(z.float(), present)
+
+    @torch.no_grad()
+    def _field(self, state, points: np.ndarray) -> np.ndarray:
+        """Occupancy logits for meshing: the network near the Gaussians, FAR outside elsewhere."""
+        if self.cull is None:
+            return self._query(state, points, False)
+        _, g, present = state
+        out = np.full(len(points), -FAR, F)
+        near = np.zeros(len(points), bool)
+        for i in range(0, len(points), self.chunk):
+            m = g.mahalanobis(torch.from_numpy(points[i:i + self.chunk])[None])[0]
+            near[i:i + self.chunk] = (m.masked_fill(~present[0], float("inf")).min(-1).values < self.cull).numpy()
+        if near.any():
+            out[near] = self._query(state, np.ascontiguousarray(points[near]), False)
+        return out
 
     @torch.no_grad()
     def _query(self, state, points: np.ndarray, with_parts: bool):
@@ -78,12 +98,6 @@ class LatentMesher:
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 
-    def occupancy_grid(self, z: torch.Tensor, res: int = 65, present=None, dense: bool = False) -> np.ndarray:
-        state = self._prepare(z, present)
-        if dense:
-            return self._query(state, grid_points(res), False).reshape(res, res, res)
-        return refine_occupancy(lambda p: self._query(state, p, False), res)
-
     def mesh(self, z: torch.Tensor, res: int = 129, present=None, max_faces: int | None = 8000,
              dense: bool = False) -> Mesh:
         """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where
@@ -92,7 +106,7 @@ class LatentMesher:
         if dense:
             field = self._query(state, grid_points(res), False).reshape(res, res, res)
         else:
-            field = refine_occupancy(lambda p: self._query(state, p, False), res)
+            field = refine_occupancy(lambda p: self._field(state, p), res)
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(-field)  # field_mesh expects negative inside

@@ -98,7 +98,7 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
         def eval(self):
             return self
 
-    mesher = LatentMesher(Ball(net))
+    mesher = LatentMesher(Ball(net), cull=None)  # random Gaussians say nothing about the ball
     z = torch.randn(4, 16)
     full = mesher.mesh(z, 65, max_faces=None)
     small = mesher.mesh(z, 65, max_faces=800)

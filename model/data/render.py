@@ -91,10 +91,6 @@ def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True, two
         return _render(mesh, camera, size, smooth, two_sided, window)
 
 
-def render_views(mesh: Mesh, cameras: list[Camera], size: int = 256, **kw) -> list[Render]:
-    return [render(mesh, c, size, **kw) for c in cameras]
-
-
 def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool, window) -> Render:
     H = W = size
     view = torch.from_numpy(camera.world_to_camera())
@@ -193,6 +189,3 @@ def _raster_chunk(f, tri, lo, z, faces, bw, bh, H, W, depth_scale, zbuf):
     pix = (py[inside] * W + px[inside]).long()
     zbuf.scatter_reduce_(0, pix, key, reduce="amin")
 
-
-def orbit_cameras(azimuths, elevations, distance: float = 2.6, fov: float = 40.0) -> list[Camera]:
-    return [Camera(float(a), float(e), distance, fov) for a, e in zip(azimuths, elevations)]

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import zoom
 from skimage.measure import marching_cubes
 
 from .shapes.sdf import Shape

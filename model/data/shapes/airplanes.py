@@ -31,9 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import shape_rng
-from .lamps import Lathe
-from .sdf import (F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, Subtract, Tube, Union, frame_from_axis,
-                  rotation)
+from .sdf import (F, Capsule, Cylinder, Ellipsoid, Lathe, Node, Part, Parts, RoundBox, Shape, Subtract, Tube, Union,
+                  frame_from_axis, rotation)
 
 FAMILIES = ("airliner", "bizjet", "fighter", "propeller", "glider")
 
@@ -81,27 +80,6 @@ class Plate(Node):
         h = max(self.half_root, self.half_tip)
         lo, hi = self.outline.min(0) - h, self.outline.max(0) + h
         return np.array([lo[0], -h, lo[1]], F), np.array([hi[0], h, hi[1]], F)
-
-
-class Parts:
-    """Collects parts, numbering instances of each label."""
-
-    def __init__(self):
-        self.parts: list[Part] = []
-
-    def add(self, label: str, *nodes: Node, blend: float = 0.0):
-        instance = sum(p.label == label for p in self.parts)
-        node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
-        self.parts.append(Part(label, instance, node))
-
-    def rotate(self, R: np.ndarray):
-        """Turn every part about the origin."""
-        self.parts = [Part(p.label, p.instance, p.node.at(np.zeros(3, F), R)) for p in self.parts]
-
-    def pair(self, label: str, right: Node):
-        """A part on the right (+x), then its mirror image on the left."""
-        self.add(label, right)
-        self.add(label, right.mirrored_x())
 
 
 @dataclass

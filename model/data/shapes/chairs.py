@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sdf import (F, Band, Capsule, Cylinder, Node, Part, RoundBox, Shape, Slab, Torus, Tube,
-                  Union, curve, frame_from_axis, rotation)
+from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab, Torus, Tube, curve,
+                  frame_from_axis, rotation)
 
 FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
 SEATS = ("board", "cushion", "round", "rounded_rect")
@@ -21,18 +21,6 @@ ARMS = ("none", "panel", "bar")
 
 # local z -> world x: extrudes a Band drawn in the (z, y) side profile across the width
 SIDE = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], F).T
-
-
-class Parts:
-    """Collects parts, numbering instances of each label."""
-
-    def __init__(self):
-        self.parts: list[Part] = []
-
-    def add(self, label: str, *nodes: Node, blend: float = 0.0):
-        instance = sum(p.label == label for p in self.parts)
-        node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
-        self.parts.append(Part(label, instance, node))
 
 
 @dataclass

@@ -26,55 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import shape_rng
-from .sdf import (F, Capsule, Cylinder, Ellipsoid, Node, Part, RoundBox, Shape, Slab, Tube, Union, curve,
+from .sdf import (F, Capsule, Cylinder, Ellipsoid, Lathe, Node, Parts, RoundBox, Shape, Slab, Tube, Union, curve,
                   frame_from_axis, rotation)
 
 FAMILIES = ("floor", "arc", "desk", "table", "pendant", "chandelier")
 
 OPEN_SHADES = ("drum", "empire", "coolie", "bell")   # open at the top: hung on spokes from a hub
-
-
-@dataclass
-class Lathe(Node):
-    """Surface of revolution about local y of a profile polyline (K, 2) of (radius, height).
-
-    With `thickness` > 0 the profile curve itself is thickened into a wall (an open shell
-    such as a lamp shade). With thickness 0 the profile must start and end on the axis
-    (radius 0) and the region it closes with the axis is revolved into a solid.
-    The profile must not cross itself. Exact: the distance to a surface of revolution is
-    the distance in its half plane."""
-    profile: np.ndarray
-    thickness: float = 0.0
-
-    def __post_init__(self):
-        self.profile = np.asarray(self.profile, F)
-
-    def sdf(self, p):
-        # radius and height as separate columns: this loop is the hot path of lamp meshing
-        qr, qy = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2), p[:, 1]
-        best = np.full(len(p), np.inf, F)
-        inside = np.zeros(len(p), bool)
-        for (ar, ay), (br, by) in zip(self.profile[:-1].tolist(), self.profile[1:].tolist()):
-            er, ey = br - ar, by - ay
-            dr, dy = qr - ar, qy - ay
-            t = np.clip((dr * er + dy * ey) * (1.0 / max(er * er + ey * ey, 1e-12)), 0.0, 1.0)
-            dr -= t * er
-            dy -= t * ey
-            np.minimum(best, dr * dr + dy * dy, out=best)
-            if self.thickness <= 0 and ey != 0:
-                # crossing number along +radius; the closing edge on the axis is never crossed
-                crosses = (ay > qy) != (by > qy)
-                inside ^= crosses & (qr < ar + (qy - ay) * (er / ey))
-        best = np.sqrt(best)
-        if self.thickness > 0:
-            return best - F(self.thickness * 0.5)
-        return np.where(inside, -best, best).astype(F)
-
-    def bounds(self):
-        t = self.thickness * 0.5
-        r = float(self.profile[:, 0].max()) + t
-        return (np.array([-r, self.profile[:, 1].min() - t, -r], F),
-                np.array([r, self.profile[:, 1].max() + t, r], F))
 
 
 @dataclass
@@ -107,18 +64,6 @@ class Spokes(Node):
         r = self.ring + self.radius
         return (np.array([-r, min(self.hub, self.top) - self.radius, -r], F),
                 np.array([r, max(self.hub, self.top) + self.radius, r], F))
-
-
-class Parts:
-    """Collects parts, numbering instances of each label."""
-
-    def __init__(self):
-        self.parts: list[Part] = []
-
-    def add(self, label: str, *nodes: Node, blend: float = 0.0):
-        instance = sum(p.label == label for p in self.parts)
-        node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
-        self.parts.append(Part(label, instance, node))
 
 
 @dataclass

@@ -267,39 +267,31 @@ class Subtract(Node):
 
 
 @dataclass
-class Intersect(Node):
-    a: Node
-    b: Node
-
-    def sdf(self, p):
-        return np.maximum(self.a.sdf(p), self.b.sdf(p))
-
-    def bounds(self):
-        (la, ha), (lb, hb) = self.a.bounds(), self.b.bounds()
-        return np.maximum(la, lb), np.minimum(ha, hb)
-
-
-@dataclass
-class Shell(Node):
-    """Hollow version of `node`: a wall of the given thickness around its surface."""
-    node: Node
-    thickness: float
-
-    def sdf(self, p):
-        return np.abs(self.node.sdf(p)) - self.thickness * 0.5
-
-    def bounds(self):
-        lo, hi = self.node.bounds()
-        return lo - self.thickness, hi + self.thickness
-
-
-# ---------------------------------------------------------------- parts and shapes
-
-@dataclass
 class Part:
     label: str      # semantic label, one of LABELS
     instance: int   # index among the shape's parts with the same label
     node: Node
+
+
+class Parts:
+    """Collects parts, numbering instances of each label."""
+
+    def __init__(self):
+        self.parts: list[Part] = []
+
+    def add(self, label: str, *nodes: Node, blend: float = 0.0):
+        instance = sum(p.label == label for p in self.parts)
+        node = nodes[0] if len(nodes) == 1 else Union(list(nodes), blend)
+        self.parts.append(Part(label, instance, node))
+
+    def rotate(self, R: np.ndarray):
+        """Turn every part about the origin."""
+        self.parts = [Part(p.label, p.instance, p.node.at(np.zeros(3, F), R)) for p in self.parts]
+
+    def pair(self, label: str, right: Node):
+        """A part on the right (+x), then its mirror image on the left."""
+        self.add(label, right)
+        self.add(label, right.mirrored_x())
 
 
 LABELS = (
@@ -466,3 +458,46 @@ def curve(control: np.ndarray, samples: int = 16) -> np.ndarray:
     p0, p1, p2, p3 = c[i], c[i + 1], c[i + 2], c[i + 3]
     return 0.5 * (2 * p1 + (p2 - p0) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u ** 2
                   + (3 * p1 - p0 - 3 * p2 + p3) * u ** 3)
+
+
+@dataclass
+class Lathe(Node):
+    """Surface of revolution about local y of a profile polyline (K, 2) of (radius, height).
+
+    With `thickness` > 0 the profile curve itself is thickened into a wall (an open shell
+    such as a lamp shade). With thickness 0 the profile must start and end on the axis
+    (radius 0) and the region it closes with the axis is revolved into a solid.
+    The profile must not cross itself. Exact: the distance to a surface of revolution is
+    the distance in its half plane."""
+    profile: np.ndarray
+    thickness: float = 0.0
+
+    def __post_init__(self):
+        self.profile = np.asarray(self.profile, F)
+
+    def sdf(self, p):
+        # radius and height as separate columns: this loop is the hot path of lamp meshing
+        qr, qy = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2), p[:, 1]
+        best = np.full(len(p), np.inf, F)
+        inside = np.zeros(len(p), bool)
+        for (ar, ay), (br, by) in zip(self.profile[:-1].tolist(), self.profile[1:].tolist()):
+            er, ey = br - ar, by - ay
+            dr, dy = qr - ar, qy - ay
+            t = np.clip((dr * er + dy * ey) * (1.0 / max(er * er + ey * ey, 1e-12)), 0.0, 1.0)
+            dr -= t * er
+            dy -= t * ey
+            np.minimum(best, dr * dr + dy * dy, out=best)
+            if self.thickness <= 0 and ey != 0:
+                # crossing number along +radius; the closing edge on the axis is never crossed
+                crosses = (ay > qy) != (by > qy)
+                inside ^= crosses & (qr < ar + (qy - ay) * (er / ey))
+        best = np.sqrt(best)
+        if self.thickness > 0:
+            return best - F(self.thickness * 0.5)
+        return np.where(inside, -best, best).astype(F)
+
+    def bounds(self):
+        t = self.thickness * 0.5
+        r = float(self.profile[:, 0].max()) + t
+        return (np.array([-r, self.profile[:, 1].min() - t, -r], F),
+                np.array([r, self.profile[:, 1].max() + t, r], F))
