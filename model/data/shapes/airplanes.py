@@ -32,7 +32,7 @@ import numpy as np
 
 from . import shape_rng
 from .sdf import (F, Capsule, Cylinder, Ellipsoid, Lathe, Node, Part, Parts, RoundBox, Shape, Subtract, Tube, Union,
-                  frame_from_axis, rotation)
+                  frame_from_axis, polygon_distance, rotation)
 
 FAMILIES = ("airliner", "bizjet", "fighter", "propeller", "glider")
 
@@ -60,19 +60,7 @@ class Plate(Node):
 
     def sdf(self, p):
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
-        best = np.full(len(p), np.inf, F)
-        inside = np.zeros(len(p), bool)
-        v = self.outline.tolist()
-        for (ax, az), (bx, bz) in zip(v, v[1:] + v[:1]):
-            ex, ez = bx - ax, bz - az
-            wx, wz = x - ax, z - az
-            t = np.clip((wx * ex + wz * ez) * (1.0 / max(ex * ex + ez * ez, 1e-12)), 0.0, 1.0)
-            wx -= t * ex
-            wz -= t * ez
-            np.minimum(best, wx * wx + wz * wz, out=best)
-            if ez != 0:  # crossing number along +x
-                inside ^= ((az > z) != (bz > z)) & (x < ax + (z - az) * (ex / ez))
-        d = np.where(inside, -np.sqrt(best), np.sqrt(best))
+        d = polygon_distance(x, z, self.outline, closed=True, fill=True)
         h = self.half_root + (self.half_tip - self.half_root) * np.clip(x / self.span, 0.0, 1.0)
         return (np.hypot(np.maximum(d, 0.0), y) - h).astype(F)
 

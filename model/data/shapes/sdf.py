@@ -460,6 +460,26 @@ def curve(control: np.ndarray, samples: int = 16) -> np.ndarray:
                   + (3 * p1 - p0 - 3 * p2 + p3) * u ** 3)
 
 
+def polygon_distance(u: np.ndarray, v: np.ndarray, vertices: np.ndarray, closed: bool, fill: bool) -> np.ndarray:
+    """Distance (N,) from planar points (u, v), each (N,), to the polyline `vertices` (K, 2),
+    back to its first vertex when `closed`; with `fill`, negative inside (crossing number
+    along +u). Separate coordinate columns: this loop is the hot path of lamp and wing meshing."""
+    best = np.full(len(u), np.inf, F)
+    inside = np.zeros(len(u), bool)
+    pts = np.asarray(vertices).tolist()
+    for (au, av), (bu, bv) in (zip(pts, pts[1:] + pts[:1]) if closed else zip(pts[:-1], pts[1:])):
+        eu, ev = bu - au, bv - av
+        du, dv = u - au, v - av
+        t = np.clip((du * eu + dv * ev) * (1.0 / max(eu * eu + ev * ev, 1e-12)), 0.0, 1.0)
+        du -= t * eu
+        dv -= t * ev
+        np.minimum(best, du * du + dv * dv, out=best)
+        if fill and ev != 0:
+            inside ^= ((av > v) != (bv > v)) & (u < au + (v - av) * (eu / ev))
+    best = np.sqrt(best)
+    return np.where(inside, -best, best) if fill else best
+
+
 @dataclass
 class Lathe(Node):
     """Surface of revolution about local y of a profile polyline (K, 2) of (radius, height).
@@ -476,25 +496,10 @@ class Lathe(Node):
         self.profile = np.asarray(self.profile, F)
 
     def sdf(self, p):
-        # radius and height as separate columns: this loop is the hot path of lamp meshing
         qr, qy = np.sqrt(p[:, 0] ** 2 + p[:, 2] ** 2), p[:, 1]
-        best = np.full(len(p), np.inf, F)
-        inside = np.zeros(len(p), bool)
-        for (ar, ay), (br, by) in zip(self.profile[:-1].tolist(), self.profile[1:].tolist()):
-            er, ey = br - ar, by - ay
-            dr, dy = qr - ar, qy - ay
-            t = np.clip((dr * er + dy * ey) * (1.0 / max(er * er + ey * ey, 1e-12)), 0.0, 1.0)
-            dr -= t * er
-            dy -= t * ey
-            np.minimum(best, dr * dr + dy * dy, out=best)
-            if self.thickness <= 0 and ey != 0:
-                # crossing number along +radius; the closing edge on the axis is never crossed
-                crosses = (ay > qy) != (by > qy)
-                inside ^= crosses & (qr < ar + (qy - ay) * (er / ey))
-        best = np.sqrt(best)
-        if self.thickness > 0:
-            return best - F(self.thickness * 0.5)
-        return np.where(inside, -best, best).astype(F)
+        # the closing edge of a solid profile lies on the axis and is never crossed
+        d = polygon_distance(qr, qy, self.profile, closed=False, fill=self.thickness <= 0)
+        return d - F(self.thickness * 0.5) if self.thickness > 0 else d.astype(F)
 
     def bounds(self):
         t = self.thickness * 0.5

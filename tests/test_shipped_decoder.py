@@ -1,0 +1,86 @@
+"""The shipped shape decoder (weights/shape_decoder.*) decodes real shapes, and the
+operations the app relies on behave."""
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from backend.cli import main
+from model.data.surface import BOX
+from model.meshing import LatentMesher, refine_occupancy
+from model.shape_space import ShapeSpace
+from model.weights import load_weights
+
+
+@pytest.fixture(scope="module")
+def space():
+    return ShapeSpace.load()
+
+
+def test_shipped_weights_are_small_float16(space):
+    from safetensors import safe_open
+
+    from model.shape_space import WEIGHTS
+
+    with safe_open(str(WEIGHTS / "shape_decoder.safetensors"), "pt") as f:
+        assert all(f.get_tensor(k).dtype == torch.float16 for k in f.keys())
+    assert (WEIGHTS / "shape_decoder.safetensors").stat().st_size < 16 * 2 ** 20
+    assert space.latents is not None and set(space.latents.categories) == {"chair", "lamp", "airplane"}
+
+
+def test_training_latents_decode_to_labelled_meshes(space):
+    for category in ("chair", "lamp", "airplane"):
+        z = space.latents.of(category)[0]
+        mesh = space.mesh(z, res=65)
+        assert len(mesh.faces) > 500, category
+        assert np.abs(mesh.vertices).max() <= BOX
+        assert mesh.face_part.min() >= 0 and mesh.face_part.max() < space.config.parts
+        assert len(np.unique(mesh.face_part)) >= 4, category   # several parts show
+
+
+def test_gaussian_culling_does_not_change_the_shape(space):
+    z = space.latents.of("chair")[3]
+    culled, full = LatentMesher(space.decoder), LatentMesher(space.decoder, cull=None)
+    a = refine_occupancy(lambda p: culled._field(culled._prepare(z, None), p), 65)
+    b = refine_occupancy(lambda p: full._field(full._prepare(z, None), p), 65)
+    assert np.mean((a > 0) == (b > 0)) > 0.999
+
+
+def test_leaving_parts_out_removes_their_surface(space):
+    z = space.latents.of("chair")[5]
+    whole = space.mesh(z, res=65, max_faces=None)
+    present = np.ones(space.config.parts, bool)
+    present[np.bincount(whole.face_part, minlength=space.config.parts).argmax()] = False
+    partial = space.mesh(z, res=65, max_faces=None, present=present)
+    assert 0 < len(partial.faces) < len(whole.faces)
+    with pytest.raises(ValueError, match="no part"):
+        space.mesh(z, present=np.zeros(space.config.parts, bool))
+
+
+def test_latent_operations(space):
+    a, b = space.latents.of("chair")[0], space.latents.of("chair")[1]
+    mixed = space.replace_parts(a, b, [2, 3])
+    assert torch.equal(mixed[2:4], b[2:4]) and torch.equal(mixed[:2], a[:2]) and torch.equal(mixed[4:], a[4:])
+    with pytest.raises(ValueError, match="part ids"):
+        space.replace_parts(a, b, [space.config.parts])
+    torch.testing.assert_close(space.interpolate(a, b, 0.0), a)
+    torch.testing.assert_close(space.interpolate(a, b, 1.0), b)
+    z = space.sample("airplane", np.random.default_rng(0))
+    assert torch.isfinite(z).all() and len(space.mesh(z, res=65).faces) > 200
+    with pytest.raises(ValueError, match="category"):
+        space.sample("table", np.random.default_rng(0))
+
+
+def test_cli_invert_and_sample(tmp_path, capsys):
+    box = trimesh.creation.box(extents=(1.0, 0.6, 0.8))
+    box.export(tmp_path / "box.obj")
+    assert main(["invert", str(tmp_path / "box.obj"), "-o", str(tmp_path / "z.safetensors"), "--steps", "40",
+                 "--mesh-out", str(tmp_path / "box_fit.ply")]) == 0
+    tensors, meta = load_weights(tmp_path / "z")
+    assert tensors["latent"].shape == (16, 128) and meta["source"].endswith("box.obj")
+    assert len(trimesh.load(tmp_path / "box_fit.ply").faces) > 100
+    assert main(["sample", "--category", "chair", "-o", str(tmp_path / "chair.obj"), "--res", "65"]) == 0
+    assert len(trimesh.load(tmp_path / "chair.obj", force="mesh").faces) > 100
+    (tmp_path / "bad.obj").write_text("garbage")
+    with pytest.raises(SystemExit, match="bad.obj"):
+        main(["invert", str(tmp_path / "bad.obj"), "-o", str(tmp_path / "x.safetensors")])
