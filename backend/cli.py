@@ -5,6 +5,8 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens data preview       contact sheets of shapes and sketch styles
     sens data import-meshes a folder of real meshes into the corpus format
     sens train shape        train the part-aware shape decoder
+    sens train sketch       train the sketch network on the shape run's latents
+    sens train refine       train the refinement network on the same latents
     sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens sample             decode a random plausible shape to a mesh file
@@ -72,6 +74,31 @@ def _train_shape(args) -> int:
         config.corpora = args.corpora.split(",")
     last = train_shape(config, progress=not args.quiet)
     print(json.dumps(last))
+    return 0
+
+
+def _train_sketch(args) -> int:
+    from model.train_sketch import SketchTrainConfig, train_sketch
+
+    config = SketchTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else SketchTrainConfig()
+    for name in ("latents", "out", "steps", "batch", "threads", "minutes"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    for name in ("corpora", "categories", "styles"):
+        if getattr(args, name):
+            setattr(config, name, getattr(args, name).split(","))
+    print(json.dumps(train_sketch(config, progress=not args.quiet)))
+    return 0
+
+
+def _train_refine(args) -> int:
+    from model.train_sketch import RefineTrainConfig, train_refine
+
+    config = RefineTrainConfig()
+    for name in ("latents", "out", "steps", "minutes", "threads"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    print(json.dumps(train_refine(config, progress=not args.quiet)))
     return 0
 
 
@@ -173,6 +200,29 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--minutes", type=float, help="wall-clock budget; the learning-rate schedule fits into it")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(run=_train_shape)
+
+    k = train.add_parser("sketch", help="the sketch network (resumable)")
+    k.add_argument("--config", help="a JSON SketchTrainConfig (defaults otherwise)")
+    k.add_argument("--latents", help="the shape run's latents (runs/shape/latents)")
+    k.add_argument("--corpora", help="comma-separated corpus folders")
+    k.add_argument("--categories", help="comma-separated; default every category (multi-class)")
+    k.add_argument("--styles", help="comma-separated sketch styles to train on (ablations)")
+    k.add_argument("--out")
+    k.add_argument("--steps", type=int)
+    k.add_argument("--batch", type=int)
+    k.add_argument("--threads", type=int)
+    k.add_argument("--minutes", type=float)
+    k.add_argument("--quiet", action="store_true")
+    k.set_defaults(run=_train_sketch)
+
+    r = train.add_parser("refine", help="the refinement network, on the shape run's latents")
+    r.add_argument("--latents")
+    r.add_argument("--out")
+    r.add_argument("--steps", type=int)
+    r.add_argument("--minutes", type=float)
+    r.add_argument("--threads", type=int)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(run=_train_refine)
 
     evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
     e = evaluate.add_parser("shape", help="the shape decoder")

@@ -1,0 +1,118 @@
+"""The SENS sketch network and the refinement network.
+
+Sketch network (paper section 3.2, DETR-like): a ViT encodes the normalized 256x256 sketch
+(square patches, learnable position encoding); a transformer decoder turns m learnable part
+queries, through self-attention and cross-attention to the patch embeddings, into m part
+latents of the shape decoder and m presence scores (is part i drawn in the sketch).
+
+Refinement network (section 3.4): a bidirectional transformer encoder over the m part
+latents with the selected ones zeroed; it regenerates them from the others.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+
+
+@dataclass
+class SketchNetConfig:
+    image: int = 256
+    patch: int = 32            # 8x8 = 64 tokens: the paper's 16x16 patches cost 5x more per step on a CPU
+    width: int = 192
+    heads: int = 4
+    encoder_layers: int = 4
+    decoder_layers: int = 4
+    parts: int = 16            # m, as the shape decoder
+    latent: int = 128          # d, as the shape decoder
+
+    def save(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=1))
+
+
+def _mlp(width: int, out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, out))
+
+
+class SketchNet(nn.Module):
+    def __init__(self, config: SketchNetConfig):
+        super().__init__()
+        c = self.config = config
+        if c.image % c.patch:
+            raise ValueError(f"image size {c.image} is not a multiple of the patch size {c.patch}")
+        tokens = (c.image // c.patch) ** 2
+        self.patches = nn.Conv2d(1, c.width, c.patch, stride=c.patch)
+        self.position = nn.Parameter(torch.randn(1, tokens, c.width) * 0.02)
+        enc = nn.TransformerEncoderLayer(c.width, c.heads, 4 * c.width, dropout=0.0, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(enc, c.encoder_layers, enable_nested_tensor=False)
+        self.part_queries = nn.Parameter(torch.randn(1, c.parts, c.width) * 0.02)
+        dec = nn.TransformerDecoderLayer(c.width, c.heads, 4 * c.width, dropout=0.0, batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(dec, c.decoder_layers)
+        self.norm = nn.LayerNorm(c.width)
+        self.to_latent = _mlp(c.width, c.latent)
+        self.to_presence = _mlp(c.width, 1)
+
+    def forward(self, sketch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """sketch (B, 1, H, W) float, ink 1 on paper 0 -> part latents (B, m, d), presence logits (B, m)."""
+        tokens = self.patches(sketch).flatten(2).transpose(1, 2) + self.position   # (B, T, w)
+        memory = self.encoder(tokens)
+        queries = self.part_queries.expand(len(sketch), -1, -1)
+        h = self.norm(self.decoder(queries, memory))                                # (B, m, w)
+        return self.to_latent(h), self.to_presence(h).squeeze(-1)
+
+
+def sketch_losses(z_pred, presence_logit, z_true, present, partial) -> dict[str, torch.Tensor]:
+    """The paper's losses. z (B, m, d); present (B, m) bool (which parts the sketch shows);
+    partial (B,) bool. Full sketches: L_full = mean_i |z~_i - z_i|_1. Partial sketches:
+    L_part = sum_i c_i |z~_i - z_i|_1 / |c|_0 and L_cls = mean_i BCE(c~_i, c_i); the presence
+    of a full sketch (every part) is learnt with the same BCE, so c~ means something there too."""
+    per_part = (z_pred - z_true).abs().mean(-1)                                     # (B, m)
+    c = present.float()
+    full = per_part.mean(-1)
+    part = (per_part * c).sum(-1) / c.sum(-1).clamp_min(1)
+    latent = torch.where(partial, part, full).mean()
+    cls = nn.functional.binary_cross_entropy_with_logits(presence_logit, c)
+    return {"loss": latent + cls, "latent": latent, "cls": cls,
+            "full": full[~partial].mean() if (~partial).any() else full.new_zeros(()),
+            "part": part[partial].mean() if partial.any() else part.new_zeros(())}
+
+
+@dataclass
+class RefineNetConfig:
+    parts: int = 16
+    latent: int = 128
+    width: int = 256
+    heads: int = 4
+    layers: int = 4
+
+
+class RefineNet(nn.Module):
+    """Bidirectional transformer over part latents; masked (selected) parts are regenerated."""
+
+    def __init__(self, config: RefineNetConfig):
+        super().__init__()
+        c = self.config = config
+        self.inp = nn.Linear(c.latent, c.width)
+        self.slot = nn.Parameter(torch.randn(1, c.parts, c.width) * 0.02)
+        layer = nn.TransformerEncoderLayer(c.width, c.heads, 4 * c.width, dropout=0.0, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
+        self.out = nn.Sequential(nn.LayerNorm(c.width), nn.Linear(c.width, c.latent))
+
+    def forward(self, z: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """z (B, m, d), mask (B, m) bool (true: regenerate) -> z with the masked parts replaced."""
+        h = self.inp(z * ~mask[..., None]) + self.slot   # the selected parts are zeroed, as in the paper
+        pred = self.out(self.encoder(h))
+        return torch.where(mask[..., None], pred, z)
+
+
+def refine_loss(net: RefineNet, z: torch.Tensor, generator: torch.Generator, low: float = 0.05, high: float = 0.4):
+    """Mask 5-40 % of the parts at random (at least one) and score L1 on the masked ones."""
+    B, m, _ = z.shape
+    share = low + (high - low) * torch.rand(B, 1, generator=generator)
+    mask = torch.rand(B, m, generator=generator) < share
+    mask[torch.arange(B), torch.randint(0, m, (B,), generator=generator)] = True
+    pred = net(z, mask)
+    return ((pred - z).abs().mean(-1) * mask).sum() / mask.sum()

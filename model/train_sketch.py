@@ -1,0 +1,173 @@
+"""`sens train sketch` and `sens train refine`.
+
+The sketch network learns to map corpus sketches (all five styles, augmented on the fly:
+perspective, flip, stroke width) to the part latents the shape decoder's training gave
+their shapes; partial sketches add the presence loss. The refinement network learns to
+regenerate masked part latents from the others, on the same latents.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .data import sketch as S
+from .data.build import read_manifest
+from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
+from .training import TrainingRun, distributed
+from .weights import load_weights, save_weights
+
+
+@dataclass
+class SketchTrainConfig:
+    latents: str = "runs/shape/latents"
+    corpora: list[str] = field(default_factory=lambda: ["data/chair", "data/lamp", "data/airplane"])
+    categories: list[str] | None = None   # None: every category (the multi-class network)
+    styles: list[str] = field(default_factory=lambda: list(S.STYLES))  # an ablation drops "abstract" or "partial"
+    out: str = "runs/sketch"
+    net: SketchNetConfig = field(default_factory=SketchNetConfig)
+    steps: int = 20000
+    minutes: float | None = None
+    batch: int = 32
+    lr: float = 3e-4
+    warmup: int = 200
+    checkpoint_every: int = 250
+    threads: int = 2
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SketchTrainConfig":
+        data = dict(data)
+        data["net"] = SketchNetConfig(**data.get("net", {}))
+        return cls(**data)
+
+
+def ink(image: np.ndarray) -> torch.Tensor:
+    """uint8 sketch (H, W), dark ink on white -> float (1, H, W), ink 1 on paper 0."""
+    return torch.from_numpy(1.0 - image.astype(np.float32) / 255.0)[None]
+
+
+class SketchSet:
+    """Every corpus sketch of the shapes that have latents, with its targets."""
+
+    def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES):
+        tensors, meta = load_weights(latents)
+        self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
+        row_of = {sid: i for i, sid in enumerate(meta["ids"])}
+        self.rows, self.pngs, self.present, self.partial = [], [], [], []
+        for corpus in corpora:
+            for entry in read_manifest(Path(corpus)):
+                row = row_of.get(entry["id"])
+                if row is None or (categories and entry["category"] not in categories):
+                    continue
+                data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
+                blob, off = data["sketch_png"], data["sketch_offsets"]
+                for k, s in enumerate(entry["sketches"]):
+                    if s["style"] not in styles:
+                        continue
+                    self.rows.append(row)
+                    self.pngs.append(blob[off[k]:off[k + 1]].copy())
+                    self.present.append(np.isin(slot_part[row], s["present"]))
+                    self.partial.append(s["style"] == "partial")
+        if not self.rows:
+            raise ValueError("no sketches match the latents, categories and styles asked for")
+        self.rows = torch.tensor(self.rows)
+        self.present = torch.from_numpy(np.stack(self.present))
+        self.partial = torch.tensor(self.partial)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True) -> dict:
+        images = []
+        for i in index.tolist():
+            image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
+            images.append(ink(S.augment(image, rng) if augment else image))
+        return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
+                "partial": self.partial[index]}
+
+
+def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    torch.set_num_threads(config.threads)
+    rank, world, device = distributed()
+    data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles)
+    torch.manual_seed(config.seed)
+    net = SketchNet(config.net).to(device)
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=0.01)
+    run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
+                      [len(data)], asdict(config), rank)
+    model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
+    generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
+    rng = np.random.default_rng([config.seed, rank, run.start])
+    last, done = {}, run.start
+    bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
+               disable=not progress or rank != 0, desc="sketch network")
+    for step in bar:
+        if not run.set_lr(step, {"opt": config.lr}):
+            break
+        index = torch.randint(0, len(data), (config.batch,), generator=generator)
+        batch = {k: v.to(device) for k, v in data.batch(index, rng).items()}
+        z, presence = model(batch["sketch"])
+        terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"])
+        opt.zero_grad(set_to_none=True)
+        terms["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        last = {k: float(v.detach()) for k, v in terms.items()}
+        bar.set_postfix(loss=f"{last['loss']:.4f}")
+        done = step + 1
+        run.after_step(done, last, checkpoint_every=config.checkpoint_every)
+    if rank == 0 and last:
+        run.checkpoint(done)
+        save_weights(net.state_dict(), {"net": asdict(config.net), "trained_with": asdict(config)}, Path(config.out) / "sketch_net")
+    return last
+
+
+@dataclass
+class RefineTrainConfig:
+    latents: str = "runs/shape/latents"
+    out: str = "runs/refine"
+    net: RefineNetConfig = field(default_factory=RefineNetConfig)
+    steps: int = 3000
+    minutes: float | None = None
+    batch: int = 64
+    lr: float = 5e-4
+    warmup: int = 100
+    threads: int = 2
+    seed: int = 0
+
+
+def train_refine(config: RefineTrainConfig, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    torch.set_num_threads(config.threads)
+    tensors, meta = load_weights(Path(config.latents))
+    z = tensors["latents"]
+    config.net.parts, config.net.latent = z.shape[1], z.shape[2]
+    torch.manual_seed(config.seed)
+    net = RefineNet(config.net)
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=0.01)
+    run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
+                      meta["ids"], asdict(config))
+    generator = torch.Generator().manual_seed(config.seed + run.start)
+    last, done = {}, run.start
+    for step in tqdm(range(run.start, config.steps), initial=run.start, total=config.steps, disable=not progress,
+                     desc="refinement network"):
+        if not run.set_lr(step, {"opt": config.lr}):
+            break
+        loss = refine_loss(net, z[torch.randint(0, len(z), (config.batch,), generator=generator)], generator)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        last = {"masked_l1": float(loss.detach())}
+        done = step + 1
+        run.after_step(done, last)
+    if last:
+        run.checkpoint(done)
+        save_weights(net.state_dict(), {"net": asdict(config.net), "trained_with": asdict(config)}, Path(config.out) / "refine_net")
+    return last

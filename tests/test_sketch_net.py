@@ -1,0 +1,73 @@
+"""Sketch and refinement networks on tiny configs: shapes, the paper's losses, learning."""
+import numpy as np
+import pytest
+import torch
+
+from model.sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
+
+TINY = SketchNetConfig(image=64, patch=16, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=4, latent=8)
+
+
+def test_forward_shapes():
+    net = SketchNet(TINY)
+    z, presence = net(torch.rand(3, 1, 64, 64))
+    assert z.shape == (3, 4, 8) and presence.shape == (3, 4)
+    with pytest.raises(ValueError, match="multiple"):
+        SketchNet(SketchNetConfig(image=100, patch=16))
+
+
+def test_partial_loss_ignores_absent_parts():
+    z_true = torch.zeros(2, 4, 8)
+    z_pred = torch.zeros(2, 4, 8)
+    z_pred[:, 3] = 5.0                                   # wrong only on part 3
+    present = torch.tensor([[True, True, True, False], [True, True, True, True]])
+    partial = torch.tensor([True, False])
+    terms = sketch_losses(z_pred, torch.zeros(2, 4), z_true, present, partial)
+    assert terms["part"] == 0                            # part 3 is not in the partial sketch
+    assert terms["full"] == pytest.approx(5.0 / 4)       # the full sketch sees it: mean over parts
+    # the presence loss is the BCE against c: confident right answers cost little
+    logits = torch.where(present, 10.0, -10.0)
+    assert sketch_losses(z_true, logits, z_true, present, partial)["cls"] < 1e-3
+
+
+def test_a_few_steps_lower_the_sketch_loss():
+    torch.manual_seed(0)
+    net = SketchNet(TINY)
+    sketches = (torch.rand(8, 1, 64, 64) > 0.9).float()
+    z_true = torch.randn(8, 4, 8)
+    present = torch.rand(8, 4) > 0.3
+    partial = torch.rand(8) > 0.5
+    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    losses = []
+    for _ in range(40):
+        terms = sketch_losses(*net(sketches), z_true, present, partial)
+        opt.zero_grad()
+        terms["loss"].backward()
+        opt.step()
+        losses.append(terms["loss"].item())
+    assert losses[-1] < 0.8 * losses[0]
+
+
+def test_refinement_keeps_unselected_parts_and_learns():
+    torch.manual_seed(1)
+    net = RefineNet(RefineNetConfig(parts=4, latent=8, width=32, heads=2, layers=1))
+    z = torch.randn(5, 4, 8)
+    mask = torch.tensor([[True, False, False, False]] * 5)
+    out = net(z, mask)
+    assert torch.equal(out[:, 1:], z[:, 1:]) and not torch.equal(out[:, 0], z[:, 0])
+    # the network must not see the selected parts: changing them changes nothing
+    z2 = z.clone()
+    z2[:, 0] += 3.0
+    torch.testing.assert_close(net(z2, mask)[:, 0], out[:, 0])
+    # structured latents (part 0 = - part 1) are learnt
+    base = torch.randn(256, 1, 8)
+    data = torch.cat([base, -base, base * 0.5, torch.randn(256, 1, 8)], 1)
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(0)
+    first = refine_loss(net, data, gen).item()
+    for _ in range(150):
+        loss = refine_loss(net, data[torch.randint(0, 256, (64,), generator=gen)], gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert refine_loss(net, data, gen).item() < 0.8 * first
