@@ -9,6 +9,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens train refine       train the refinement network on the same latents
     sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
     sens invert MESH        fit part latents to a mesh, decoder frozen
+    sens infer SKETCH       sketch image -> part-aware mesh
     sens sample             decode a random plausible shape to a mesh file
 """
 from __future__ import annotations
@@ -142,6 +143,33 @@ def _invert(args) -> int:
     return 0
 
 
+def _infer(args) -> int:
+    import cv2
+
+    from model.meshing import export_mesh
+    from model.pipeline import SketchPipeline, preview
+
+    image = cv2.imread(str(args.sketch), cv2.IMREAD_UNCHANGED) if Path(args.sketch).is_file() else None
+    if image is None:
+        raise SystemExit(f"sens infer: {args.sketch} is not a readable image")
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    try:
+        result = pipe.infer(image)
+        if args.refine:
+            result = pipe.refine(result, [int(p) for p in args.refine.split(",")])
+    except ValueError as exc:
+        raise SystemExit(f"sens infer: {args.sketch}: {exc}")
+    mesh = pipe.mesh(result, res=args.res)
+    export_mesh(mesh, Path(args.output))
+    print(f"wrote {args.output}: {len(mesh.faces)} faces; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
+    if args.preview:
+        cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR))
+        print(f"wrote {args.preview}")
+    return 0
+
+
 def _sample(args) -> int:
     import numpy as np
 
@@ -241,6 +269,16 @@ def parser() -> argparse.ArgumentParser:
     inv.add_argument("--steps", type=int, default=300)
     inv.add_argument("--mesh-out", help="also write the decoded mesh (obj, ply, glb, stl)")
     inv.set_defaults(run=_invert)
+
+    inf = top.add_parser("infer", help="sketch image -> part-aware mesh (the offline pipeline)")
+    inf.add_argument("sketch", help="an image of dark strokes on a light background, any size")
+    inf.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
+    inf.add_argument("--model", default="multi", choices=["multi", "chair"])
+    inf.add_argument("--res", type=int, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
+    inf.add_argument("--refine", help="comma-separated part ids to regenerate from the others")
+    inf.add_argument("--preview", help="PNG of the shape, completed parts (presence < 0.01) in orange")
+    inf.add_argument("--weights", default=str(WEIGHTS))
+    inf.set_defaults(run=_infer)
 
     smp = top.add_parser("sample", help="decode a random plausible shape")
     smp.add_argument("--category", default="chair")

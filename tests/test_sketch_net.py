@@ -1,5 +1,4 @@
 """Sketch and refinement networks on tiny configs: shapes, the paper's losses, learning."""
-import numpy as np
 import pytest
 import torch
 

@@ -1,0 +1,100 @@
+"""The offline SENS pipeline: a sketch image in, a part-labelled mesh out.
+
+    pipe = SketchPipeline.load()                  # shipped weights
+    result = pipe.infer(image)                    # any size, dark strokes on light paper
+    result = pipe.refine(result, parts=[3, 4])    # regenerate some parts from the others
+    mesh = pipe.mesh(result)                      # parts with presence < 0.01 are completions
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .data import sketch as S
+from .data.render import Camera, render
+from .data.surface import Mesh
+from .shape_space import WEIGHTS, ShapeSpace
+from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
+from .weights import load_weights
+
+COMPLETION = 0.01  # below this presence score a part was not drawn: the network completed it
+
+
+@dataclass
+class Result:
+    z: torch.Tensor         # (m, d) part latents
+    presence: np.ndarray    # (m,) presence scores in [0, 1]
+
+    @property
+    def completed(self) -> np.ndarray:
+        """(m,) bool: parts the sketch does not show."""
+        return self.presence < COMPLETION
+
+
+def sketch_input(image: np.ndarray, size: int = S.SIZE) -> torch.Tensor:
+    """Any sketch image -> the network's input (1, 1, size, size): normalized, ink 1 on paper 0."""
+    gray = S.to_gray(image)
+    normalized = S.normalize(gray, size=size)  # raises on a blank page
+    return torch.from_numpy(1.0 - normalized.astype(np.float32) / 255.0)[None, None]
+
+
+def load_sketch_net(path: Path) -> SketchNet:
+    tensors, meta = load_weights(path)
+    net = SketchNet(SketchNetConfig(**meta["net"]))
+    net.load_state_dict(tensors)
+    return net.eval()
+
+
+def load_refine_net(path: Path) -> RefineNet:
+    tensors, meta = load_weights(path)
+    net = RefineNet(RefineNetConfig(**meta["net"]))
+    net.load_state_dict(tensors)
+    return net.eval()
+
+
+class SketchPipeline:
+    def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None):
+        if (sketch_net.config.parts, sketch_net.config.latent) != (space.config.parts, space.config.latent):
+            raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
+        self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
+
+    @classmethod
+    def load(cls, model: str = "multi", weights: Path = WEIGHTS) -> "SketchPipeline":
+        """`model`: "multi" (chairs, lamps, airplanes, no class hint) or "chair"."""
+        weights = Path(weights)
+        refine = weights / "refine_net"
+        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(weights / f"sketch_net_{model}"),
+                   load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None)
+
+    @torch.no_grad()
+    def infer(self, image: np.ndarray) -> Result:
+        z, logits = self.sketch_net(sketch_input(image, self.sketch_net.config.image))
+        return Result(z[0], torch.sigmoid(logits[0]).numpy())
+
+    @torch.no_grad()
+    def refine(self, result: Result, parts) -> Result:
+        """Regenerate the part latents listed in `parts` from the others."""
+        if self.refine_net is None:
+            raise ValueError("no refinement network was loaded")
+        parts = list(parts)
+        m = len(result.z)
+        if not parts or any(not 0 <= p < m for p in parts):
+            raise ValueError(f"parts to refine must be a non-empty subset of 0..{m - 1}, got {parts}")
+        mask = torch.zeros(1, m, dtype=torch.bool)
+        mask[0, parts] = True
+        return replace(result, z=self.refine_net(result.z[None], mask)[0])
+
+    def mesh(self, result: Result, res: int = 129, max_faces: int | None = 8000) -> Mesh:
+        return self.space.mesh(result.z, res=res, max_faces=max_faces)
+
+
+def preview(mesh: Mesh, completed: np.ndarray, camera: Camera = Camera(35, 20, 3.4), size: int = 512) -> np.ndarray:
+    """RGB (size, size, 3) uint8: the shape shaded grey, completed parts in orange (as the paper)."""
+    r = render(mesh, camera, size)
+    light = np.array([-0.4, 0.6, 0.7], np.float32)
+    shade = 0.3 + 0.7 * np.clip(r.normal @ (light / np.linalg.norm(light)), 0, 1)
+    colour = np.where(completed[np.maximum(r.part, 0)][..., None], [255, 150, 40], [200, 200, 200]).astype(np.float32)
+    return np.where(r.mask[..., None], colour * shade[..., None], 255).astype(np.uint8)

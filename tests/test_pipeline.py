@@ -1,0 +1,79 @@
+"""The offline pipeline and `sens infer`: input handling, refinement, previews. Uses the
+shipped shape decoder with the shipped sketch network where present; input errors are
+checked on any network."""
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from backend.cli import main
+from model.data.sketch import draw_strokes
+from model.pipeline import COMPLETION, Result, SketchPipeline, preview, sketch_input
+from model.shape_space import WEIGHTS, ShapeSpace
+from model.sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
+from model.weights import save_weights
+
+F = np.float32
+
+
+def chair_drawing(size=(300, 420)) -> np.ndarray:
+    seat = np.array([[60, 200], [300, 200], [330, 250], [90, 250], [60, 200]], F)
+    back = np.array([[60, 200], [70, 40], [290, 40], [300, 200]], F)
+    legs = [np.array([[x, 250], [x, 290]], F) for x in (90, 330)] + [np.array([[x, 210], [x, 270]], F) for x in (60, 300)]
+    return draw_strokes([seat, back, *legs], size, [3.0] * 6)
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """A folder with the shipped decoder and, if none is shipped, small untrained sketch and
+    refinement networks of the right latent shape (enough to test the plumbing)."""
+    if (WEIGHTS / "sketch_net_multi.safetensors").exists():
+        return WEIGHTS
+    folder = tmp_path_factory.mktemp("weights")
+    for name in ("shape_decoder", "latents"):
+        for ext in (".safetensors", ".json"):
+            (folder / f"{name}{ext}").write_bytes((WEIGHTS / f"{name}{ext}").read_bytes())
+    torch.manual_seed(0)
+    cfg = SketchNetConfig(width=32, heads=2, encoder_layers=1, decoder_layers=1)
+    save_weights(SketchNet(cfg).state_dict(), {"net": vars(cfg)}, folder / "sketch_net_multi")
+    rcfg = RefineNetConfig(width=32, heads=2, layers=1)
+    save_weights(RefineNet(rcfg).state_dict(), {"net": vars(rcfg)}, folder / "refine_net")
+    return folder
+
+
+def test_sketch_input_normalizes_any_image():
+    a = sketch_input(chair_drawing((300, 420)))
+    big = cv2.resize(chair_drawing((300, 420)), (840, 600), interpolation=cv2.INTER_LINEAR)
+    b = sketch_input(np.stack([big] * 3, -1))        # RGB, twice the size
+    assert a.shape == b.shape == (1, 1, 256, 256)
+    assert (a - b).abs().mean() < 0.03
+    with pytest.raises(ValueError, match="blank"):
+        sketch_input(np.full((100, 100), 255, np.uint8))
+
+
+def test_infer_refine_and_preview(weights):
+    pipe = SketchPipeline.load("multi", weights)
+    result = pipe.infer(chair_drawing())
+    assert result.z.shape == (16, 128) and result.presence.shape == (16,)
+    assert ((result.presence >= 0) & (result.presence <= 1)).all()
+    refined = pipe.refine(result, [1, 2])
+    assert torch.equal(refined.z[3:], result.z[3:]) and torch.equal(refined.z[0], result.z[0])
+    with pytest.raises(ValueError, match="subset"):
+        pipe.refine(result, [99])
+    mesh = ShapeSpace.load(weights / "shape_decoder").mesh(ShapeSpace.load(weights / "shape_decoder").latents.z[0], res=65)
+    completed = np.zeros(16, bool)
+    completed[mesh.face_part[0]] = True
+    image = preview(mesh, completed, size=128)
+    orange = (image[..., 0] > 150) & (image[..., 2] < 100)
+    assert image.shape == (128, 128, 3) and orange.any()
+    assert Result(result.z, np.full(16, COMPLETION / 2)).completed.all()
+
+
+def test_cli_infer_rejects_bad_input(tmp_path, weights):
+    (tmp_path / "notes.png").write_text("not an image")
+    with pytest.raises(SystemExit, match="not a readable image"):
+        main(["infer", str(tmp_path / "notes.png"), "-o", str(tmp_path / "x.obj"), "--weights", str(weights)])
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((64, 64), 255, np.uint8))
+    with pytest.raises(SystemExit, match="blank"):
+        main(["infer", str(tmp_path / "blank.png"), "-o", str(tmp_path / "x.obj"), "--weights", str(weights)])
+    assert not (tmp_path / "x.obj").exists()
