@@ -8,6 +8,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens train sketch       train the sketch network on the shape run's latents
     sens train refine       train the refinement network on the same latents
     sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
+    sens eval sketch        the sketch network on held-out shapes, with baselines
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
     sens sample             decode a random plausible shape to a mesh file
@@ -111,6 +112,20 @@ def _eval_shape(args) -> int:
     results = evaluate_shape(space, args.per_category, args.heldout, args.invert_steps, args.swaps, args.timings)
     print(f"command: sens eval shape --weights {args.weights} --per-category {args.per_category} "
           f"--heldout {args.heldout} --invert-steps {args.invert_steps} --swaps {args.swaps} --timings {args.timings}")
+    print(markdown(results))
+    return 0
+
+
+def _eval_sketch(args) -> int:
+    from model.eval_sketch import evaluate_sketch, markdown
+    from model.pipeline import SketchPipeline
+
+    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    categories = args.categories.split(",")
+    results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
+                              args.points, Path(args.gallery) if args.gallery else None)
+    print(f"command: sens eval sketch --model {args.model} --categories {args.categories} --shapes {args.shapes} "
+          f"--views {args.views} --points {args.points}")
     print(markdown(results))
     return 0
 
@@ -261,6 +276,17 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--swaps", type=int, default=30)
     e.add_argument("--timings", type=int, default=10)
     e.set_defaults(run=_eval_shape)
+
+    es = evaluate.add_parser("sketch", help="the sketch network on held-out shapes, with baselines")
+    es.add_argument("--model", default="multi", choices=["multi", "chair"])
+    es.add_argument("--weights", default=str(WEIGHTS))
+    es.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="training corpora (retrieval baseline)")
+    es.add_argument("--categories", default="chair,lamp,airplane")
+    es.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
+    es.add_argument("--views", type=int, default=2)
+    es.add_argument("--points", type=int, default=100_000, help="surface points for CD")
+    es.add_argument("--gallery", help="PNG: sketch, output, top-4 nearest training shapes")
+    es.set_defaults(run=_eval_sketch)
 
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
     inv.add_argument("mesh")

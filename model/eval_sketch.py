@@ -1,0 +1,162 @@
+"""`sens eval sketch`: the sketch network on held-out shapes, against baselines.
+
+Test set: shapes generated from seeds no training run uses, each sketched in every style
+from several views, exactly as the corpus is. Metrics per (category, style), as the paper
+defines them: Chamfer distance on 100k surface points (mean squared nearest-neighbour
+distance, both ways, summed), EMD on 1k points (exact assignment, mean distance), IoU at
+64^3 against the exact occupancy, F-score at 0.02. Baselines in the same run: nearest
+neighbour retrieval of a training sketch by pixels (its shape's latent is decoded), and the
+mean training latent. Novelty: the CD from each output to its nearest training shape.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from .data.build import CorpusConfig, framed_render, read_manifest, sketch_view, view_cameras
+from .data.shapes import generate, shape_rng
+from .data.surface import Mesh, shape_mesh, surface_samples
+from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
+from .pipeline import SketchPipeline
+
+TAU = 0.02  # F-score distance threshold (canonical units; the shape's longest side is 1.8)
+
+
+def emd(a: np.ndarray, b: np.ndarray) -> float:
+    """Earth mover's distance between equal-size point sets: mean distance of the optimal matching."""
+    cost = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    return float(cost[rows, cols].mean())
+
+
+def fscore(a: np.ndarray, b: np.ndarray, tau: float = TAU) -> float:
+    precision = float((cKDTree(b).query(a)[0] < tau).mean())
+    recall = float((cKDTree(a).query(b)[0] < tau).mean())
+    return 2 * precision * recall / max(precision + recall, 1e-9)
+
+
+@dataclass
+class Reference:
+    """What a prediction is scored against."""
+    dense: np.ndarray     # (100k, 3) surface points
+    sparse: np.ndarray    # (1k, 3)
+    inside: np.ndarray    # (64^3,) exact occupancy at the voxel centres
+
+
+def scores(space, z: torch.Tensor, ref: Reference, grid: np.ndarray, rng, points: int) -> dict[str, float]:
+    mesh = space.mesh(z, res=65, max_faces=None)
+    if len(mesh.faces) == 0:
+        return {"cd": float("nan"), "emd": float("nan"), "iou": 0.0, "f": 0.0}
+    dense = surface_samples(mesh, points, rng)[0]
+    sparse = surface_samples(mesh, len(ref.sparse), rng)[0]
+    return {"cd": chamfer(dense, ref.dense), "emd": emd(sparse, ref.sparse),
+            "iou": iou(space.occupancy(z, grid) > 0, ref.inside), "f": fscore(dense, ref.dense)}
+
+
+class PixelRetrieval:
+    """Nearest training sketch by pixels (32x32 ink images), returning its shape's latent."""
+
+    def __init__(self, latents, corpora: list[Path], per_shape: int = 2):
+        row_of = {sid: i for i, sid in enumerate(latents.ids)}
+        images, rows = [], []
+        for corpus in corpora:
+            for entry in read_manifest(corpus):
+                if entry["id"] not in row_of:
+                    continue
+                data = np.load(corpus / "shapes" / f"{entry['id']}.npz")
+                blob, off = data["sketch_png"], data["sketch_offsets"]
+                for k in range(min(per_shape, len(off) - 1)):
+                    image = cv2.imdecode(blob[off[k]:off[k + 1]], cv2.IMREAD_GRAYSCALE)
+                    images.append(self.key(image))
+                    rows.append(row_of[entry["id"]])
+        self.keys, self.rows, self.latents = np.stack(images), np.array(rows), latents
+
+    @staticmethod
+    def key(image: np.ndarray) -> np.ndarray:
+        return (1 - cv2.resize(image, (32, 32), interpolation=cv2.INTER_AREA).astype(np.float32) / 255).ravel()
+
+    def __call__(self, sketch: np.ndarray) -> tuple[torch.Tensor, int]:
+        row = int(self.rows[np.argmin(((self.keys - self.key(sketch)) ** 2).sum(1))])
+        return self.latents.z[row], row
+
+
+def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shapes: int = 10, views: int = 2,
+                    points: int = 100_000, gallery: Path | None = None, log=print) -> dict:
+    space = pipe.space
+    grid = voxel_centres(64)
+    rng = np.random.default_rng(0)
+    retrieval = PixelRetrieval(space.latents, corpora)
+    mean_latent = space.latents.z.mean(0)
+    train_surface = {}  # row -> 1k surface points of the decoded training latent, for novelty
+    results: dict[tuple[str, str, str], list[dict]] = {}
+    rows_for_gallery = []
+    for category in categories:
+        for k in range(shapes):
+            seed = HELDOUT_SEED + k
+            shape = generate(category, seed)
+            mesh = shape_mesh(shape, 129, 16000)
+            ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
+            vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
+            for camera in view_cameras(CorpusConfig(views=views), vrng):
+                for style, image, _ in sketch_view(mesh, camera, ["shaded", "outline", "abstract", "freehand"], len(shape.parts), vrng, 256):
+                    z = pipe.infer(image).z
+                    retrieved, row = retrieval(image)
+                    for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):
+                        results.setdefault((category, style, method), []).append(scores(space, latent, ref, grid, rng, points))
+                    nov, top = novelty(space, z, category, train_surface, rng)
+                    results[(category, style, "sens")][-1]["novelty"] = nov
+                    if len(rows_for_gallery) < 12 and style in ("outline", "freehand"):
+                        rows_for_gallery.append((image, z, top))
+            log(f"{category} {k + 1}/{shapes}")
+    if gallery is not None:
+        write_gallery(space, rows_for_gallery, gallery)
+    return {key: {m: float(np.nanmean([r[m] for r in rs])) for m in rs[0]} for key, rs in results.items()}
+
+
+def novelty(space, z, category, cache, rng, top: int = 4) -> tuple[float, list[int]]:
+    """CD from the output to its nearest training shape (decoded training latents, 1k points),
+    and the rows of the `top` nearest training shapes."""
+    out = surface_samples(space.mesh(z, res=65, max_faces=None), 1000, rng)[0]
+    best = []
+    for row in (i for i, c in enumerate(space.latents.categories) if c == category):
+        if row not in cache:
+            mesh = space.mesh(space.latents.z[row], res=33, max_faces=None)
+            cache[row] = surface_samples(mesh, 1000, rng)[0] if len(mesh.faces) else None
+        if cache[row] is not None:
+            best.append((chamfer(out, cache[row]), row))
+    best.sort()
+    return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
+
+
+def write_gallery(space, rows, path: Path) -> None:
+    """One row per example: sketch, output, the top-4 nearest training shapes."""
+    from .data import sketch as S
+
+    def shaded(mesh: Mesh) -> np.ndarray:
+        if len(mesh.faces) == 0:
+            return np.full((160, 160), 255, np.uint8)
+        framed = framed_render(mesh, view_cameras(CorpusConfig(views=1), np.random.default_rng(0))[0], 160)
+        return S.shaded(framed[0]) if framed else np.full((160, 160), 255, np.uint8)
+
+    lines = []
+    for image, z, top in rows:
+        tiles = [cv2.resize(image, (160, 160), interpolation=cv2.INTER_AREA), shaded(space.mesh(z, res=65))]
+        tiles += [shaded(space.mesh(space.latents.z[r], res=65)) for r in top]
+        tiles += [np.full((160, 160), 255, np.uint8)] * (6 - len(tiles))
+        lines.append(np.concatenate(tiles, 1))
+    cv2.imwrite(str(path), np.concatenate(lines, 0))
+
+
+def markdown(results: dict) -> str:
+    lines = ["| category | style | method | CD | EMD | IoU 64^3 | F@0.02 | novelty CD |", "|" + "---|" * 8]
+    for (category, style, method), r in sorted(results.items()):
+        nov = f"{r['novelty']:.4f}" if "novelty" in r else ""
+        lines.append(f"| {category} | {style} | {method} | {r['cd']:.4f} | {r['emd']:.4f} | {r['iou']:.3f} | {r['f']:.3f} | {nov} |")
+    return "\n".join(lines)
+
