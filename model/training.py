@@ -16,6 +16,9 @@ from .weights import load_checkpoint, load_optimizer_tensors, optimizer_tensors,
 
 def distributed() -> tuple[int, int, torch.device]:
     """(rank, world size, device); starts the process group under torchrun."""
+    # tiny optimizer moments and activations become denormal floats, which the CPU computes
+    # with many times more cycles: a run slowed from 0.4 to 1.5 s per step without this
+    torch.set_flush_denormal(True)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
