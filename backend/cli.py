@@ -23,6 +23,17 @@ from pathlib import Path
 WEIGHTS = Path(__file__).resolve().parent.parent / "weights"  # the shipped networks
 
 
+def _override(config, args, names=(), lists=()):
+    """Set the config fields named in `names` (and the comma-separated `lists`) that were given."""
+    for name in names:
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    for name in lists:
+        if getattr(args, name):
+            setattr(config, name, getattr(args, name).split(","))
+    return config
+
+
 def _data_build(args) -> int:
     from model.data.build import PAPER_COUNTS, CorpusConfig, build_corpus
     from model.data.shapes import CATEGORIES
@@ -37,9 +48,7 @@ def _data_build(args) -> int:
         config.counts = {c: config.counts.get(c, PAPER_COUNTS[c]) for c in wanted}
     if args.count is not None:
         config.counts = {c: args.count for c in config.counts}
-    for name in ("views", "styles_per_view", "first_seed"):
-        if getattr(args, name) is not None:
-            setattr(config, name, getattr(args, name))
+    _override(config, args, ("views", "styles_per_view", "first_seed"))
     stats = build_corpus(Path(args.out), config, workers=args.workers, progress=not args.quiet)
     print(f"built {stats['shapes']} shapes ({stats['skipped']} already there), {stats['sketches']} sketches "
           f"in {stats['seconds']:.1f} s: {stats['sketches_per_second']:.1f} sketch images per second "
@@ -69,13 +78,8 @@ def _train_shape(args) -> int:
     from model.train_shape import ShapeTrainConfig, train_shape
 
     config = ShapeTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else ShapeTrainConfig()
-    for name in ("out", "steps", "batch", "max_shapes", "threads", "minutes"):
-        if getattr(args, name) is not None:
-            setattr(config, name, getattr(args, name))
-    if args.corpora:
-        config.corpora = args.corpora.split(",")
-    last = train_shape(config, progress=not args.quiet)
-    print(json.dumps(last))
+    _override(config, args, ("out", "steps", "batch", "max_shapes", "threads", "minutes"), ("corpora",))
+    print(json.dumps(train_shape(config, progress=not args.quiet)))
     return 0
 
 
@@ -83,12 +87,7 @@ def _train_sketch(args) -> int:
     from model.train_sketch import SketchTrainConfig, train_sketch
 
     config = SketchTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else SketchTrainConfig()
-    for name in ("latents", "out", "steps", "batch", "threads", "minutes"):
-        if getattr(args, name) is not None:
-            setattr(config, name, getattr(args, name))
-    for name in ("corpora", "categories", "styles"):
-        if getattr(args, name):
-            setattr(config, name, getattr(args, name).split(","))
+    _override(config, args, ("latents", "out", "steps", "batch", "threads", "minutes"), ("corpora", "categories", "styles"))
     print(json.dumps(train_sketch(config, progress=not args.quiet)))
     return 0
 
@@ -96,10 +95,7 @@ def _train_sketch(args) -> int:
 def _train_refine(args) -> int:
     from model.train_sketch import RefineTrainConfig, train_refine
 
-    config = RefineTrainConfig()
-    for name in ("latents", "out", "steps", "minutes", "threads"):
-        if getattr(args, name) is not None:
-            setattr(config, name, getattr(args, name))
+    config = _override(RefineTrainConfig(), args, ("latents", "out", "steps", "minutes", "threads"))
     print(json.dumps(train_refine(config, progress=not args.quiet)))
     return 0
 

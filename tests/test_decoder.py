@@ -128,3 +128,25 @@ def test_slot_assignment_fills_every_slot_in_label_order():
     assert share.sum() == pytest.approx(1.0) and (np.linalg.eigvalsh(cov) > 0).all()
     with pytest.raises(ValueError, match="do not fit"):
         assign_slots(points, part, labels, [0, 0, 1, 2, 3], 4)
+
+
+def test_training_resumes_and_exports(tmp_path):
+    from model.data.build import CorpusConfig, build_corpus
+    from model.shape_space import ShapeSpace
+    from model.train_shape import ShapeTrainConfig, train_shape
+
+    build_corpus(tmp_path / "corpus", CorpusConfig(counts={"chair": 2}, views=1, styles_per_view=1, uniform_samples=256,
+                                                   near_samples=512, surface_samples=256), workers=1, progress=False)
+    config = ShapeTrainConfig(corpora=[str(tmp_path / "corpus")], out=str(tmp_path / "run"), steps=4, batch=2,
+                              points=64, surface=64, warmup=1, checkpoint_every=2, threads=1,
+                              decoder=ShapeDecoderConfig(latent=16, width=32, heads=2, mixing_layers=1, hidden=32))
+    train_shape(config, progress=False)
+    config.steps = 6
+    train_shape(config, progress=False)
+    import json
+
+    meta = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
+    assert meta["step"] == 6 and meta["ids"] == ["chair_000000", "chair_000001"]
+    space = ShapeSpace.load(tmp_path / "run" / "shape_decoder")
+    assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
+    assert (tmp_path / "run" / "curves.png").exists()
