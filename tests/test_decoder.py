@@ -149,4 +149,4 @@ def test_training_resumes_and_exports(tmp_path):
     assert meta["step"] == 6 and meta["ids"] == ["chair_000000", "chair_000001"]
     space = ShapeSpace.load(tmp_path / "run" / "shape_decoder")
     assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
-    assert (tmp_path / "run" / "curves.png").exists()
+    assert (tmp_path / "run" / "checkpoint.safetensors").exists()
