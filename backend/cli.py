@@ -194,6 +194,17 @@ def _sample(args) -> int:
     return 0
 
 
+def _training_args(p: argparse.ArgumentParser, batch: bool = True) -> None:
+    """The options every training command takes; each overrides its config's field."""
+    p.add_argument("--out")
+    p.add_argument("--steps", type=int)
+    if batch:
+        p.add_argument("--batch", type=int)
+    p.add_argument("--threads", type=int)
+    p.add_argument("--minutes", type=float, help="wall-clock budget; the learning-rate schedule fits into it")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
@@ -231,13 +242,8 @@ def parser() -> argparse.ArgumentParser:
     t = train.add_parser("shape", help="the part-aware shape decoder (resumable)")
     t.add_argument("--config", help="a JSON ShapeTrainConfig (defaults otherwise)")
     t.add_argument("--corpora", help="comma-separated corpus folders")
-    t.add_argument("--out")
-    t.add_argument("--steps", type=int)
-    t.add_argument("--batch", type=int)
     t.add_argument("--max-shapes", type=int)
-    t.add_argument("--threads", type=int)
-    t.add_argument("--minutes", type=float, help="wall-clock budget; the learning-rate schedule fits into it")
-    t.add_argument("--quiet", action="store_true")
+    _training_args(t)
     t.set_defaults(run=_train_shape)
 
     k = train.add_parser("sketch", help="the sketch network (resumable)")
@@ -246,21 +252,12 @@ def parser() -> argparse.ArgumentParser:
     k.add_argument("--corpora", help="comma-separated corpus folders")
     k.add_argument("--categories", help="comma-separated; default every category (multi-class)")
     k.add_argument("--styles", help="comma-separated sketch styles to train on (ablations)")
-    k.add_argument("--out")
-    k.add_argument("--steps", type=int)
-    k.add_argument("--batch", type=int)
-    k.add_argument("--threads", type=int)
-    k.add_argument("--minutes", type=float)
-    k.add_argument("--quiet", action="store_true")
+    _training_args(k)
     k.set_defaults(run=_train_sketch)
 
     r = train.add_parser("refine", help="the refinement network, on the shape run's latents")
     r.add_argument("--latents")
-    r.add_argument("--out")
-    r.add_argument("--steps", type=int)
-    r.add_argument("--minutes", type=float)
-    r.add_argument("--threads", type=int)
-    r.add_argument("--quiet", action="store_true")
+    _training_args(r, batch=False)
     r.set_defaults(run=_train_refine)
 
     evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
