@@ -98,6 +98,10 @@ class LatentMesher:
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 
+    def occupancy(self, z: torch.Tensor, points: np.ndarray, present=None) -> np.ndarray:
+        """Occupancy logits (N,) of part latents z (m, d) at points (N, 3), every point evaluated."""
+        return self._query(self._prepare(z, present), np.ascontiguousarray(points, F), False)
+
     def mesh(self, z: torch.Tensor, res: int = 129, present=None, max_faces: int | None = 8000,
              dense: bool = False) -> Mesh:
         """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where

@@ -74,8 +74,7 @@ class ShapeSpace:
     @torch.no_grad()
     def occupancy(self, z: torch.Tensor, points: np.ndarray, present=None) -> np.ndarray:
         """Occupancy logits (N,) of part latents z (m, d) at points (N, 3)."""
-        state = self.mesher._prepare(torch.as_tensor(z), None if present is None else torch.as_tensor(present))
-        return self.mesher._query(state, np.ascontiguousarray(points, np.float32), False)
+        return self.mesher.occupancy(torch.as_tensor(z), points, None if present is None else torch.as_tensor(present))
 
     @torch.no_grad()
     def gaussians(self, z: torch.Tensor):
