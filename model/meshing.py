@@ -54,12 +54,15 @@ class LatentMesher:
 
     `cull`: points farther than sqrt(cull) standard deviations from every part Gaussian are
     taken as outside without running the network (the Gaussians are tied to the parts'
-    surfaces, so the surface never reaches that far); None evaluates everything."""
+    surfaces, so the surface never reaches that far); None evaluates everything.
+    `bfloat16`: the occupancy network runs in bfloat16 (about twice as fast on CPUs with
+    AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews."""
 
-    def __init__(self, decoder, chunk: int = 65536, cull: float | None = 25.0):
+    def __init__(self, decoder, chunk: int = 65536, cull: float | None = 25.0, bfloat16: bool = False):
         self.decoder = decoder.eval()
         self.chunk = chunk
         self.cull = cull
+        self.bfloat16 = bfloat16
 
     @torch.no_grad()
     def _prepare(self, z: torch.Tensor, present: torch.Tensor | None):
@@ -89,12 +92,13 @@ class LatentMesher:
         logits, parts = [], []
         for i in range(0, len(points), self.chunk):
             x = torch.from_numpy(points[i:i + self.chunk])[None]
-            out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
+            with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and x.device.type == "cpu"):
+                out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
             if with_parts:
-                logits.append(out[0][0].numpy())
+                logits.append(out[0][0].float().numpy())
                 parts.append(out[1][0].argmax(-1).numpy())
             else:
-                logits.append(out[0].numpy())
+                logits.append(out[0].float().numpy())
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 

@@ -28,6 +28,7 @@ class SketchNetConfig:
     decoder_layers: int = 4
     parts: int = 16            # m, as the shape decoder
     latent: int = 128          # d, as the shape decoder
+    stem: str = "patch"        # "patch": the paper's ViT patches; "conv": a small strided CNN
 
     def save(self, path: Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))
@@ -37,6 +38,22 @@ def _mlp(width: int, out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, out))
 
 
+def conv_stem(width: int, patch: int) -> nn.Sequential:
+    """Strided convolutions down to the patch grid: the CNN's locality prior learns from a
+    few thousand shapes far faster on a CPU than a ViT's patches do. The image is first
+    averaged 2x2 (strokes stay several pixels wide at 128) to cut the cost."""
+    stages = patch.bit_length() - 2          # after the 2x2 pool, log2(patch) - 1 stride-2 stages
+    if patch < 4 or patch & (patch - 1):
+        raise ValueError(f"the conv stem needs a power-of-two patch size of at least 4, got {patch}")
+    layers: list[nn.Module] = [nn.AvgPool2d(2)]
+    channels = [1] + [min(width, 32 * 2 ** i) for i in range(stages - 1)] + [width]
+    for i, (cin, cout) in enumerate(zip(channels, channels[1:])):
+        layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.GroupNorm(8, cout), nn.GELU()]
+        if i >= stages - 2:                  # a second conv only on the coarse grids, where it is cheap
+            layers += [nn.Conv2d(cout, cout, 3, padding=1), nn.GroupNorm(8, cout), nn.GELU()]
+    return nn.Sequential(*layers)
+
+
 class SketchNet(nn.Module):
     def __init__(self, config: SketchNetConfig):
         super().__init__()
@@ -44,7 +61,12 @@ class SketchNet(nn.Module):
         if c.image % c.patch:
             raise ValueError(f"image size {c.image} is not a multiple of the patch size {c.patch}")
         tokens = (c.image // c.patch) ** 2
-        self.patches = nn.Conv2d(1, c.width, c.patch, stride=c.patch)
+        if c.stem == "patch":
+            self.patches = nn.Conv2d(1, c.width, c.patch, stride=c.patch)
+        elif c.stem == "conv":
+            self.patches = conv_stem(c.width, c.patch)
+        else:
+            raise ValueError(f"unknown stem {c.stem!r}: use 'patch' or 'conv'")
         self.position = nn.Parameter(torch.randn(1, tokens, c.width) * 0.02)
         enc = nn.TransformerEncoderLayer(c.width, c.heads, 4 * c.width, dropout=0.0, batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(enc, c.encoder_layers, enable_nested_tensor=False)

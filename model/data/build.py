@@ -263,3 +263,18 @@ def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bo
     seconds = time.time() - start
     return {"shapes": len(jobs), "skipped": len(done), "sketches": sketches, "seconds": seconds,
             "sketches_per_second": sketches / seconds if seconds > 0 else 0.0}
+
+
+def drawn_strokes(category: str, seed: int, style: str = "freehand", camera: Camera | None = None,
+                  res: int = 65) -> list[np.ndarray]:
+    """The strokes (polylines (K, 2), pixels of a 256x256 page) of a freehand or abstract
+    sketch of a generated shape: what a person's pen might have drawn, for tests and
+    benchmarks of the app."""
+    if style not in ("freehand", "abstract"):
+        raise ValueError(f"only freehand and abstract sketches are made of strokes, not {style!r}")
+    rng = np.random.default_rng([seed, 7])
+    mesh = shape_mesh(generate(category, seed), res=res)
+    framed = framed_render(mesh, camera or Camera(30.0, 20.0), S.SIZE)
+    if framed is None:
+        raise ValueError(f"{category} {seed} is out of sight of the camera")
+    return (S.freehand if style == "freehand" else S.abstract)(framed[0], rng)[1]

@@ -350,3 +350,10 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
     elif k < 0:
         out = cv2.dilate(out, np.ones((2, 2), np.uint8))
     return np.ascontiguousarray(out)
+
+
+def vectorize(image: np.ndarray, min_length: int = 6, tolerance: float = 0.8) -> list[np.ndarray]:
+    """A line drawing (uint8, dark ink on light paper) -> its strokes as polylines (K, 2) of
+    pixel coordinates: the ink thinned to one-pixel lines, traced, and simplified."""
+    ink = cv2.ximgproc.thinning(((to_gray(image) < 128) * 255).astype(np.uint8)) > 0
+    return [cv2.approxPolyDP(c[:, None], tolerance, False)[:, 0] for c in trace(ink, min_length)]

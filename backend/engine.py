@@ -1,0 +1,205 @@
+"""The model operations the server runs for a session, synchronous and free of networking.
+
+Strokes in canvas pixels go in; shapes (part latents, presence scores and their decimated,
+part-labelled mesh) come out. Every method is safe to call from worker threads: the networks
+are in eval mode and hold no per-call state.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from model.data import sketch as S
+from model.data.render import Camera, Render, render
+from model.data.surface import Mesh
+from model.meshing import LatentMesher, export_mesh
+from model.pipeline import COMPLETION, SketchPipeline
+from model.shape_space import WEIGHTS
+
+F = np.float32
+
+
+@dataclass(frozen=True, eq=False)
+class Stroke:
+    """One pen stroke: points (K, 3) of x, y in canvas pixels and pen pressure in [0, 1]."""
+    id: str
+    points: np.ndarray
+    width: float = 2.0
+
+    def as_json(self) -> dict:
+        return {"id": self.id, "width": self.width, "points": np.round(self.points, 2).tolist()}
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """A decoded shape: part latents z (m, d), presence scores (m,) and its mesh."""
+    z: torch.Tensor
+    presence: np.ndarray
+    mesh: Mesh
+
+    @property
+    def completed(self) -> np.ndarray:
+        """(m,) bool: parts the sketch does not show, which the network completed."""
+        return self.presence < COMPLETION
+
+    @property
+    def parts(self) -> list[int]:
+        """Part slots that own at least one face of the mesh."""
+        return sorted(set(np.unique(self.mesh.face_part).tolist()) - {-1})
+
+
+@dataclass(frozen=True)
+class View:
+    """The client's 3D view: camera eye and target in world units, vertical field of view
+    in degrees, and the viewport's width / height."""
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fov: float = 40.0
+    aspect: float = 1.0
+
+    def camera(self, width: int, height: int) -> tuple[Camera, int]:
+        """The renderer's square camera that holds this view, and the square's side: the
+        view is its central width x height crop."""
+        d = np.asarray(self.eye, F) - np.asarray(self.target, F)
+        distance = float(np.linalg.norm(d))
+        elevation = math.degrees(math.asin(float(np.clip(d[1] / distance, -1, 1))))
+        azimuth = math.degrees(math.atan2(float(d[0]), float(d[2])))
+        side = max(width, height)
+        # the square's vertical field of view spans `side` pixels where the view's spans `height`
+        fov = 2 * math.degrees(math.atan(math.tan(math.radians(self.fov) / 2) * side / height))
+        return Camera(azimuth, elevation, distance, fov, tuple(float(t) for t in self.target)), side
+
+    def render(self, mesh: Mesh, width: int, height: int) -> Render:
+        camera, side = self.camera(width, height)
+        r = render(mesh, camera, side)
+        y0, x0 = (side - height) // 2, (side - width) // 2
+        crop = np.s_[y0:y0 + height, x0:x0 + width]
+        return Render(r.depth[crop], r.normal[crop], r.part[crop], r.camera)
+
+
+def bfloat16_is_fast() -> bool:
+    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:
+    """Strokes -> the network's input sketch: uint8 (size, size), dark ink on white, framed as
+    the corpus frames its sketches (ink box centred, 6 % margin). Widths scale with the frame
+    and stay within the corpus's 1-3 pixels, so a small drawing is not a thick blot."""
+    if not strokes:
+        raise ValueError("the sketch is blank: draw something first")
+    points = np.concatenate([s.points[:, :2] for s in strokes])
+    lo, hi = points.min(0), points.max(0)
+    extent = max(float((hi - lo).max()), 1.0)
+    side = extent / (1 - 2 * S.MARGIN)
+    box = S.Box(float((lo[0] + hi[0] - side) / 2), float((lo[1] + hi[1] - side) / 2), side)
+    scale = size / side
+    lines, widths = [], []
+    for s in strokes:
+        lines.append(box.points(s.points[:, :2], size))
+        pressure = np.clip(s.points[:, 2], 0.05, 1.0)
+        widths.append(np.clip(s.width * scale, 1.0, 3.0) * (0.6 + 0.4 * pressure))
+    return S.draw_strokes(lines, size, widths)
+
+
+@dataclass
+class EngineConfig:
+    model: str = "multi"              # which shipped sketch network: "multi" or "chair"
+    weights: str = str(WEIGHTS)
+    resolution: int = 65              # live meshing grid (2^k + 1)
+    face_budget: int = 8000           # faces of a live mesh
+    export_resolution: int = 129      # exports are meshed again at this grid, in float32
+    export_faces: int = 40000
+    bfloat16: bool | None = None      # None: where the CPU has bfloat16 units
+    threads: int = max(1, min(4, os.cpu_count() or 1))
+
+
+class Engine:
+    def __init__(self, config: EngineConfig, pipeline: SketchPipeline | None = None):
+        self.config = config
+        self.pipeline = pipeline or SketchPipeline.load(config.model, Path(config.weights))
+        fast = bfloat16_is_fast() if config.bfloat16 is None else config.bfloat16
+        self.live_mesher = LatentMesher(self.pipeline.space.decoder, bfloat16=fast)
+        self.parts = self.pipeline.space.config.parts
+        torch.set_num_threads(config.threads)
+        torch.set_flush_denormal(True)
+
+    # ------------------------------------------------------------ shapes
+
+    def _shape(self, z: torch.Tensor, presence: np.ndarray) -> Shape:
+        mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget)
+        if len(mesh.faces) == 0:
+            raise ValueError("the shape decoded to nothing; add strokes or undo")
+        return Shape(z, presence.astype(F), mesh)
+
+    def generate(self, strokes: list[Stroke]) -> Shape:
+        """The SENS inference: the sketch network's part latents, meshed."""
+        result = self.pipeline.infer(rasterize(strokes))
+        return self._shape(result.z, result.presence)
+
+    def refine(self, shape: Shape, parts: list[int]) -> Shape:
+        """Regenerate the selected parts' latents from the others (refinement)."""
+        from model.pipeline import Result
+
+        refined = self.pipeline.refine(Result(shape.z, shape.presence), parts)
+        return self._shape(refined.z, shape.presence)
+
+    def replace(self, shape: Shape, strokes: list[Stroke], parts: list[int]) -> Shape:
+        """Part-based modelling: the selected parts' latents (and presence) from the current
+        sketch, every other part's latent kept bit for bit."""
+        result = self.pipeline.infer(rasterize(strokes))
+        z = self.pipeline.space.replace_parts(shape.z, result.z, parts)
+        presence = shape.presence.copy()
+        presence[parts] = result.presence[parts]
+        return self._shape(z, presence)
+
+    # ------------------------------------------------------------ selection and outline
+
+    def parts_in_lasso(self, shape: Shape, view: View, polygon: np.ndarray, width: int = 320,
+                       min_pixels: int = 3) -> list[int]:
+        """Parts whose visible surface falls inside `polygon` (K, 2), given in viewport
+        fractions (0..1, y down) of `view`."""
+        height = max(1, round(width / view.aspect))
+        r = view.render(shape.mesh, width, height)
+        mask = np.zeros((height, width), np.uint8)
+        cv2.fillPoly(mask, [np.round(polygon * [width, height]).astype(np.int32)], 1)
+        hits = r.part[(mask > 0) & (r.part >= 0)]
+        counts = np.bincount(hits, minlength=self.parts)
+        return [int(p) for p in np.nonzero(counts >= min_pixels)[0]]
+
+    def outline(self, shape: Shape, view: View, canvas: tuple[float, float], size: int = 384,
+                base_width: float = 2.0) -> tuple[list[np.ndarray], float]:
+        """The shape's outline at the client's view (depth, Gaussian blur, Canny, as the
+        corpus), traced into polylines in canvas pixels; the view fills the canvas as the
+        viewer fills its panel. The stroke width follows the zoom: closer, thicker."""
+        cw, ch = canvas
+        width = size if view.aspect >= 1 else max(1, round(size * view.aspect))
+        height = max(1, round(width / view.aspect))
+        r = view.render(shape.mesh, width, height)
+        edges = S.outline_edges(r)
+        scale = min(cw / width, ch / height)
+        offset = np.array([(cw - width * scale) / 2, (ch - height * scale) / 2], F)
+        lines = []
+        for chain in S.trace(edges, min_length=5):
+            pts = S.smooth_polyline(S.resample(chain, 2.0), 1)
+            pts = cv2.approxPolyDP(pts.astype(F)[:, None], 0.6, False)[:, 0]
+            lines.append((pts + 0.5) * scale + offset)
+        distance = float(np.linalg.norm(np.subtract(view.eye, view.target)))
+        return lines, float(np.clip(base_width * 2.6 / max(distance, 1e-3), 0.5, 8.0))
+
+    # ------------------------------------------------------------ export
+
+    def export(self, shape: Shape, file_type: str) -> bytes:
+        """The shape meshed again at export quality (float32, finer grid), in `file_type`."""
+        mesh = self.pipeline.space.mesh(shape.z, res=self.config.export_resolution, max_faces=self.config.export_faces)
+        return export_mesh(mesh, file_type=file_type)

@@ -1,0 +1,442 @@
+"""`sens serve`: the Starlette app. The frontend at `/`, the protocol at `/ws`, `/health`,
+and mesh downloads at `/export/{session}.{format}`.
+
+Model work runs on one worker thread (torch already uses every core for one job), so the
+event loop only routes messages. Each session has at most one generation in flight and one
+waiting: a burst of strokes coalesces into one generation of the newest sketch. Each
+connection sends through its own outbox, where a newer mesh frame replaces one not yet sent,
+so a slow reader never holds up anyone else.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from . import protocol as P
+from .engine import Engine, EngineConfig, Shape, Stroke, View
+from .session import Session, SessionError
+
+log = logging.getLogger("sens.server")
+FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
+
+
+@dataclass
+class ServerConfig:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    engine: EngineConfig = field(default_factory=EngineConfig)
+    limits: P.Limits = field(default_factory=P.Limits)
+    session_ttl: float = 3600.0       # seconds an unattended session is kept
+    outbox: int = 2000                # frames queued for one connection before it is dropped
+    frontend: str = str(FRONTEND)
+
+    @classmethod
+    def from_env(cls, env=os.environ) -> "ServerConfig":
+        """The defaults, overridden by the SENS_* environment variables that are set."""
+        config = cls(host=env.get("SENS_HOST", cls.host), port=int(env.get("SENS_PORT", cls.port)))
+        engine = config.engine
+        engine.model = env.get("SENS_MODEL", engine.model)
+        engine.weights = env.get("SENS_WEIGHTS", engine.weights)
+        engine.resolution = int(env.get("SENS_RESOLUTION", engine.resolution))
+        engine.face_budget = int(env.get("SENS_FACES", engine.face_budget))
+        engine.threads = int(env.get("SENS_THREADS", engine.threads))
+        return config
+
+
+class Outbox:
+    """Frames waiting to go out on one connection. A frame with a `slot` replaces a waiting
+    frame of the same slot (only the newest mesh matters)."""
+
+    def __init__(self, limit: int):
+        self.items: deque = deque()
+        self.limit = limit
+        self.ready = asyncio.Event()
+        self.overflowed = False
+
+    def put(self, frame: str | bytes, slot: str | None = None) -> None:
+        if slot is not None:
+            for i, (s, _) in enumerate(self.items):
+                if s == slot:
+                    self.items[i] = (slot, frame)
+                    return
+        if len(self.items) >= self.limit:
+            self.overflowed = True  # the client stopped reading: it is disconnected
+        self.items.append((slot, frame))
+        self.ready.set()
+
+    async def get(self) -> str | bytes:
+        while not self.items:
+            self.ready.clear()
+            await self.ready.wait()
+        return self.items.popleft()[1]
+
+
+class Connection:
+    def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int):
+        self.ws = ws
+        self.outbox = Outbox(outbox)
+        self.session: Session | None = None
+        self.tokens, self.stamp = float(limits.burst), time.monotonic()
+        self.limits = limits
+
+    def allow(self) -> bool:
+        """Token bucket over the message rate."""
+        now = time.monotonic()
+        self.tokens = min(self.limits.burst, self.tokens + (now - self.stamp) * self.limits.messages_per_second)
+        self.stamp = now
+        if self.tokens < 1:
+            return False
+        self.tokens -= 1
+        return True
+
+    def send(self, message: dict) -> None:
+        self.outbox.put(json.dumps(message, separators=(",", ":")))
+
+    async def pump(self) -> None:
+        while True:
+            frame = await self.outbox.get()
+            if isinstance(frame, bytes):
+                await self.ws.send_bytes(frame)
+            else:
+                await self.ws.send_text(frame)
+
+
+def mesh_frame(session: Session, shape: Shape, started: float | None = None) -> bytes:
+    m = shape.mesh
+    header = {"revision": session.revision, "presence": np.round(shape.presence, 4).tolist(),
+              "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts,
+              "selection": sorted(session.selection)}
+    if started is not None:
+        header["compute_ms"] = round(1000 * (time.perf_counter() - started), 1)
+    return P.mesh_frame(header, m.vertices, m.faces, np.maximum(m.face_part, 0))
+
+
+class Hub:
+    """Every session, the engine and its worker; the protocol's operations."""
+
+    def __init__(self, config: ServerConfig, engine: Engine | None = None):
+        self.config = config
+        self.engine = engine or Engine(config.engine)
+        self.worker = ThreadPoolExecutor(1, thread_name_prefix="sens-model")
+        self.exporter = ThreadPoolExecutor(1, thread_name_prefix="sens-export")
+        self.sessions: dict[str, Session] = {}
+        self.members: dict[str, set[Connection]] = {}
+        self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
+        self.exports: dict[tuple[str, int, str], bytes] = {}
+
+    async def compute(self, fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(self.worker, fn, *args)
+
+    # ------------------------------------------------------------ membership
+
+    def attach(self, conn: Connection, token: str | None) -> Session:
+        if token is not None and token not in self.sessions:
+            raise SessionError("unknown_session", f"no session {token!r} (it may have expired); start a new one")
+        session = self.sessions[token] if token is not None else Session(limits=self.config.limits)
+        self.sessions[session.token] = session
+        self.detach(conn)
+        conn.session = session
+        self.members.setdefault(session.token, set()).add(conn)
+        return session
+
+    def detach(self, conn: Connection) -> None:
+        if conn.session is not None:
+            self.members.get(conn.session.token, set()).discard(conn)
+            conn.session.touched = time.time()
+            conn.session = None
+
+    def expire(self) -> None:
+        now = time.time()
+        for token, session in list(self.sessions.items()):
+            if not self.members.get(token) and now - session.touched > self.config.session_ttl:
+                del self.sessions[token]
+                self.members.pop(token, None)
+
+    def broadcast(self, session: Session, message: dict | bytes, skip: Connection | None = None, slot=None) -> None:
+        frame = message if isinstance(message, bytes) else json.dumps(message, separators=(",", ":"))
+        for conn in self.members.get(session.token, ()):
+            if conn is not skip:
+                conn.outbox.put(frame, slot)
+
+    def state(self, session: Session) -> dict:
+        return {"op": "state", "version": P.VERSION, **session.summary()}
+
+    def publish(self, session: Session, started: float | None = None) -> None:
+        """The session's state and its mesh (or the news that there is none) to every member."""
+        self.broadcast(session, self.state(session), slot="state")
+        if session.doc.shape is not None:
+            self.broadcast(session, mesh_frame(session, session.doc.shape, started), slot="mesh")
+
+    # ------------------------------------------------------------ generation
+
+    def want_generation(self, session: Session) -> None:
+        token = session.token
+        if token in self.pending:
+            self.pending[token] = True      # the running one is followed by one more, of the newest sketch
+            return
+        self.pending[token] = False
+        asyncio.get_running_loop().create_task(self._generate(session))
+
+    async def _generate(self, session: Session) -> None:
+        token = session.token
+        try:
+            while True:
+                strokes = session.doc.strokes
+                if strokes and not session.doc.fresh:
+                    started = time.perf_counter()
+                    self.broadcast(session, {"op": "busy", "what": "generate", "revision": session.revision})
+                    try:
+                        shape = await self.compute(self.engine.generate, list(strokes))
+                    except ValueError as exc:
+                        self.broadcast(session, {"op": "error", "code": "generation_failed", "message": str(exc),
+                                                 "about": "generate", "seq": None})
+                    else:
+                        if session.generated(strokes, shape):
+                            self.publish(session, started)
+                if not self.pending.get(token):
+                    break
+                self.pending[token] = False
+        finally:
+            self.pending.pop(token, None)
+
+    # ------------------------------------------------------------ operations
+
+    async def handle(self, conn: Connection, op: str, seq, args: dict) -> None:
+        if op == "hello":
+            session = self.attach(conn, args.get("session"))
+            conn.send(self.state(session) | {"seq": seq})
+            if session.doc.shape is not None:
+                conn.outbox.put(mesh_frame(session, session.doc.shape), "mesh")
+            return
+        if op == "ping":
+            conn.send({"op": "pong", "t": args["t"], "seq": seq})
+            return
+        session = conn.session
+        if session is None:
+            raise SessionError("no_hello", "say hello first: {\"op\": \"hello\", \"version\": 1}")
+        reply = await getattr(self, "op_" + op.replace(".", "_"))(conn, session, args)
+        conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, **(reply or {})})
+
+    async def op_stroke_begin(self, conn, session, args):
+        session.begin_stroke(args["id"], args["width"], args["points"])
+        self.broadcast(session, {"op": "stroke.begin", "id": args["id"], "width": args["width"],
+                                 "points": args["points"].tolist()}, skip=conn)
+
+    async def op_stroke_points(self, conn, session, args):
+        session.add_points(args["id"], args["points"])
+        self.broadcast(session, {"op": "stroke.points", "id": args["id"], "points": args["points"].tolist()}, skip=conn)
+
+    async def op_stroke_end(self, conn, session, args):
+        stroke = session.end_stroke(args["id"], args["points"])
+        self.broadcast(session, {"op": "stroke.end", "stroke": stroke.as_json(), "revision": session.revision}, skip=conn)
+        if session.live:
+            self.want_generation(session)
+
+    async def _changed(self, session: Session, regenerate: bool = True) -> None:
+        self.publish(session)
+        if regenerate and session.live and not session.doc.fresh:
+            self.want_generation(session)
+
+    async def op_erase(self, conn, session, args):
+        session.erase(args["ids"], args["pieces"])
+        await self._changed(session)
+
+    async def op_undo(self, conn, session, args):
+        session.undo()
+        await self._changed(session)
+
+    async def op_redo(self, conn, session, args):
+        session.redo()
+        await self._changed(session)
+
+    async def op_clear(self, conn, session, args):
+        session.clear()
+        await self._changed(session, regenerate=False)
+
+    async def op_live(self, conn, session, args):
+        session.live = args["on"]
+        self.broadcast(session, self.state(session), slot="state")
+        if session.live and not session.doc.fresh:
+            self.want_generation(session)
+
+    async def op_generate(self, conn, session, args):
+        if not session.doc.strokes:
+            raise SessionError("blank_sketch", "the sketch is blank: draw something first")
+        if session.doc.fresh and session.doc.shape is not None:
+            self.publish(session)   # nothing changed since the last generation: send it again
+            return
+        self.want_generation(session)
+
+    async def op_select(self, conn, session, args):
+        if "lasso" in args:
+            shape = session.require_shape()
+            parts = await self.compute(self.engine.parts_in_lasso, shape, View(**args["view"]), args["lasso"])
+        elif "faces" in args:
+            parts = session.parts_of_faces(args["faces"])
+        else:
+            parts = args["parts"]
+        session.select(parts, args["mode"])
+        self.broadcast(session, {"op": "selection", "parts": sorted(session.selection), "revision": session.revision})
+        return {"parts": parts}
+
+    async def _edit(self, session: Session, fn, *args) -> None:
+        revision = session.revision
+        started = time.perf_counter()
+        shape = await self.compute(fn, *args)
+        if session.revision != revision:
+            raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
+        session.edited(shape)
+        self.publish(session, started)
+
+    async def op_refine(self, conn, session, args):
+        parts = session.require_selection()
+        await self._edit(session, self.engine.refine, session.doc.shape, parts)
+
+    async def op_replace(self, conn, session, args):
+        parts = session.require_selection()
+        if not session.doc.strokes:
+            raise SessionError("blank_sketch", "draw the new parts first")
+        await self._edit(session, self.engine.replace, session.doc.shape, list(session.doc.strokes), parts)
+
+    async def op_outline(self, conn, session, args):
+        shape = session.require_shape()
+        lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
+        stamp = f"o{session.revision}"
+        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5, np.float32)], width)
+                   for i, pts in enumerate(lines)]
+        session.add_strokes(strokes, args["mode"] == "replace")
+        self.publish(session)
+        return {"strokes": len(strokes), "width": width}
+
+    async def op_export(self, conn, session, args):
+        session.require_shape()
+        return {"url": f"/export/{session.token}.{args['format']}?revision={session.revision}"}
+
+    async def export(self, token: str, file_type: str) -> bytes:
+        session = self.sessions.get(token)
+        if session is None:
+            raise SessionError("unknown_session", f"no session {token!r}")
+        shape = session.require_shape()
+        key = (token, id(shape), file_type)
+        if key not in self.exports:
+            data = await asyncio.get_running_loop().run_in_executor(self.exporter, self.engine.export, shape, file_type)
+            self.exports = {k: v for k, v in self.exports.items() if k[0] != token or k[1] == id(shape)}
+            self.exports[key] = data
+        return self.exports[key]
+
+
+# ---------------------------------------------------------------- routes
+
+async def websocket_endpoint(ws: WebSocket) -> None:
+    hub: Hub = ws.app.state.hub
+    limits = hub.config.limits
+    await ws.accept()
+    conn = Connection(ws, limits, hub.config.outbox)
+    pump = asyncio.create_task(conn.pump())
+    try:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            if conn.outbox.overflowed:
+                await ws.close(1008, "the client does not read its messages")
+                break
+            text, op, seq = message.get("text"), None, None
+            try:
+                if not conn.allow():
+                    raise P.ProtocolError("rate_limited", f"more than {limits.messages_per_second:.0f} messages "
+                                                          "per second; this one was dropped")
+                op, seq, args = P.parse(text if text is not None else message.get("bytes", b""), limits)
+                await hub.handle(conn, op, seq, args)
+            except P.ProtocolError as exc:
+                conn.send(exc.frame())
+            except SessionError as exc:
+                conn.send({"op": "error", "code": exc.code, "message": str(exc), "about": op, "seq": seq})
+            except ValueError as exc:   # the model refused (a blank sketch, an empty decode)
+                conn.send({"op": "error", "code": "failed", "message": str(exc), "about": op, "seq": seq})
+            except Exception as exc:    # a bug: reported, logged, and the connection goes on
+                log.exception("while handling %s", op)
+                conn.send({"op": "error", "code": "internal", "message": f"internal error: {exc}", "about": op,
+                           "seq": seq})
+    except WebSocketDisconnect:
+        pass
+    finally:
+        pump.cancel()
+        hub.detach(conn)
+
+
+async def health(request: Request) -> JSONResponse:
+    hub: Hub = request.app.state.hub
+    return JSONResponse({"status": "ok", "protocol": P.VERSION, "model": hub.config.engine.model,
+                         "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values())})
+
+
+async def export(request: Request) -> Response:
+    hub: Hub = request.app.state.hub
+    name = request.path_params["name"]
+    token, _, file_type = name.rpartition(".")
+    if file_type not in MEDIA_TYPES:
+        return JSONResponse({"error": f"unknown format {file_type!r}; use obj, ply, glb or stl"}, 400)
+    try:
+        data = await hub.export(token, file_type)
+    except SessionError as exc:
+        return JSONResponse({"error": str(exc), "code": exc.code}, 404)
+    return Response(data, media_type=MEDIA_TYPES[file_type],
+                    headers={"Content-Disposition": f'attachment; filename="sens-shape.{file_type}"'})
+
+
+async def _expire_sessions(hub: Hub) -> None:
+    while True:
+        await asyncio.sleep(60)
+        hub.expire()
+
+
+def create_app(config: ServerConfig | None = None, engine: Engine | None = None) -> Starlette:
+    import contextlib
+
+    config = config or ServerConfig.from_env()
+    hub = Hub(config, engine)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        task = asyncio.create_task(_expire_sessions(hub))
+        yield
+        task.cancel()
+        hub.worker.shutdown(wait=False, cancel_futures=True)
+        hub.exporter.shutdown(wait=False, cancel_futures=True)
+
+    routes = [
+        WebSocketRoute("/ws", websocket_endpoint),
+        Route("/health", health),
+        Route("/export/{name}", export),
+    ]
+    if Path(config.frontend).is_dir():
+        routes.append(Mount("/", StaticFiles(directory=config.frontend, html=True)))
+    app = Starlette(routes=routes, lifespan=lifespan)
+    app.state.hub = hub
+    return app
+
+
+def serve(config: ServerConfig) -> None:
+    import uvicorn
+
+    app = create_app(config)
+    # frames above our own limit are refused by us with an error frame; far larger ones close
+    uvicorn.run(app, host=config.host, port=config.port, ws_max_size=4 * config.limits.message_bytes,
+                log_level="info")

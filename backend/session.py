@@ -1,0 +1,192 @@
+"""Per-user modelling state: the sketch, the shape, the selection and an undo history.
+
+A `Document` is one immutable state of the work (strokes and the shape); the history is a
+stack of documents, so undo and redo restore the exact previous shape (the very mesh, not a
+re-decoding) after model operations as after strokes. Every method checks its arguments
+before it changes anything and raises `SessionError` with a code and a reason otherwise.
+"""
+from __future__ import annotations
+
+import secrets
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .engine import Shape, Stroke
+from .protocol import Limits
+
+HISTORY = 100  # documents kept for undo
+
+
+class SessionError(ValueError):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class Document:
+    strokes: tuple[Stroke, ...] = ()
+    shape: Shape | None = None
+    fresh: bool = True   # the shape follows from the strokes (false after a stroke, until generated)
+
+    def stroke_ids(self) -> set[str]:
+        return {s.id for s in self.strokes}
+
+
+class Session:
+    def __init__(self, token: str | None = None, limits: Limits = Limits()):
+        self.token = token or secrets.token_urlsafe(12)
+        self.limits = limits
+        self.doc = Document()
+        self.undo_stack: list[Document] = []
+        self.redo_stack: list[Document] = []
+        self.drawing: dict[str, tuple[float, list[np.ndarray]]] = {}  # strokes being drawn
+        self.selection: set[int] = set()
+        self.live = True
+        self.revision = 0           # counts document changes; a mesh frame names the one it shows
+        self.touched = time.time()
+
+    # ------------------------------------------------------------ history
+
+    def _commit(self, doc: Document) -> Document:
+        self.undo_stack = (self.undo_stack + [self.doc])[-HISTORY:]
+        self.redo_stack.clear()
+        return self._set(doc)
+
+    def _set(self, doc: Document) -> Document:
+        self.doc = doc
+        self.revision += 1
+        self.touched = time.time()
+        if doc.shape is None:
+            self.selection.clear()
+        else:
+            self.selection &= set(doc.shape.parts)
+        return doc
+
+    def undo(self) -> Document:
+        if not self.undo_stack:
+            raise SessionError("nothing_to_undo", "there is nothing to undo")
+        self.redo_stack.append(self.doc)
+        return self._set(self.undo_stack.pop())
+
+    def redo(self) -> Document:
+        if not self.redo_stack:
+            raise SessionError("nothing_to_redo", "there is nothing to redo")
+        self.undo_stack.append(self.doc)
+        return self._set(self.redo_stack.pop())
+
+    # ------------------------------------------------------------ strokes
+
+    def _check_new_id(self, stroke_id: str) -> None:
+        if stroke_id in self.drawing or stroke_id in self.doc.stroke_ids():
+            raise SessionError("duplicate_stroke", f"stroke {stroke_id!r} already exists")
+
+    def begin_stroke(self, stroke_id: str, width: float, points: np.ndarray) -> None:
+        self._check_new_id(stroke_id)
+        if len(self.doc.strokes) + len(self.drawing) >= self.limits.strokes:
+            raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
+        self.drawing[stroke_id] = (width, [points] if len(points) else [])
+
+    def add_points(self, stroke_id: str, points: np.ndarray) -> None:
+        if stroke_id not in self.drawing:
+            raise SessionError("unknown_stroke", f"no stroke {stroke_id!r} is being drawn")
+        held = sum(len(p) for p in self.drawing[stroke_id][1])
+        if held + len(points) > self.limits.points_per_stroke:
+            raise SessionError("stroke_too_long", f"a stroke holds at most {self.limits.points_per_stroke} points")
+        self.drawing[stroke_id][1].append(points)
+
+    def end_stroke(self, stroke_id: str, points: np.ndarray) -> Stroke:
+        if len(points):
+            self.add_points(stroke_id, points)
+        elif stroke_id not in self.drawing:
+            raise SessionError("unknown_stroke", f"no stroke {stroke_id!r} is being drawn")
+        width, parts = self.drawing.pop(stroke_id)
+        if not parts:
+            raise SessionError("empty_stroke", f"stroke {stroke_id!r} has no points; it was dropped")
+        stroke = Stroke(stroke_id, np.concatenate(parts), width)
+        self._commit(replace(self.doc, strokes=self.doc.strokes + (stroke,), fresh=False))
+        return stroke
+
+    def erase(self, ids: list[str], pieces: list[dict]) -> None:
+        """Remove strokes `ids`, adding `pieces` (what is left of them after a partial erase)."""
+        known = self.doc.stroke_ids()
+        unknown = [i for i in ids if i not in known]
+        if unknown:
+            raise SessionError("unknown_stroke", f"no strokes {unknown[:5]} to erase")
+        kept = tuple(s for s in self.doc.strokes if s.id not in set(ids))
+        new = [Stroke(p["id"], p["points"], p["width"]) for p in pieces]
+        taken = {s.id for s in kept} | set(self.drawing)
+        clash = [s.id for s in new if s.id in taken]
+        if clash or len({s.id for s in new}) < len(new):
+            raise SessionError("duplicate_stroke", f"piece ids must be new and distinct: {clash[:5]}")
+        if len(kept) + len(new) > self.limits.strokes:
+            raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
+        self._commit(replace(self.doc, strokes=kept + tuple(new), fresh=False))
+
+    def add_strokes(self, strokes: list[Stroke], replace_all: bool) -> None:
+        """Strokes from the server (an outline), one undo step; the shape stays as it is."""
+        kept = () if replace_all else self.doc.strokes
+        if len(kept) + len(strokes) > self.limits.strokes:
+            raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
+        self._commit(replace(self.doc, strokes=kept + tuple(strokes)))
+
+    def clear(self) -> None:
+        if not self.doc.strokes and self.doc.shape is None:
+            raise SessionError("nothing_to_clear", "the sketch is already empty")
+        self.drawing.clear()
+        self._commit(Document())
+
+    # ------------------------------------------------------------ shape and selection
+
+    def generated(self, strokes: tuple[Stroke, ...], shape: Shape) -> bool:
+        """A generation for `strokes` finished: it becomes the shape of the current document
+        if the sketch has not changed meanwhile (the newest sketch wins). No undo step: undo
+        goes back to before the stroke, with the shape of then."""
+        if strokes is not self.doc.strokes:
+            return False
+        self._set(replace(self.doc, shape=shape, fresh=True))
+        return True
+
+    def edited(self, shape: Shape) -> None:
+        """A model edit (refinement, part replacement): a new undo step."""
+        self._commit(replace(self.doc, shape=shape, fresh=True))
+
+    def require_shape(self) -> Shape:
+        if self.doc.shape is None:
+            raise SessionError("no_shape", "there is no shape yet: draw and generate first")
+        return self.doc.shape
+
+    def require_selection(self) -> list[int]:
+        self.require_shape()
+        if not self.selection:
+            raise SessionError("no_selection", "select one or more parts first")
+        return sorted(self.selection)
+
+    def select(self, parts: list[int], mode: str) -> None:
+        shape = self.require_shape()
+        unknown = sorted(set(parts) - set(shape.parts))
+        if unknown:
+            raise SessionError("unknown_part", f"the shape has no parts {unknown[:10]}; it has {shape.parts}")
+        if mode == "set":
+            self.selection = set(parts)
+        elif mode == "add":
+            self.selection |= set(parts)
+        else:
+            self.selection -= set(parts)
+
+    def parts_of_faces(self, faces: list[int]) -> list[int]:
+        shape = self.require_shape()
+        if faces and faces[-1] >= len(shape.mesh.faces):
+            raise SessionError("unknown_face", f"the mesh has {len(shape.mesh.faces)} faces, not {faces[-1] + 1}")
+        return sorted(set(shape.mesh.face_part[faces].tolist()) - {-1})
+
+    def summary(self) -> dict:
+        shape = self.doc.shape
+        return {"session": self.token, "revision": self.revision, "live": self.live,
+                "strokes": [s.as_json() for s in self.doc.strokes],
+                "selection": sorted(self.selection), "undo": len(self.undo_stack), "redo": len(self.redo_stack),
+                "shape": None if shape is None else {"parts": shape.parts,
+                                                      "presence": np.round(shape.presence, 4).tolist()},
+                "fresh": self.doc.fresh}

@@ -1,0 +1,241 @@
+"""The realtime backend against a real server on loopback, with the shipped weights."""
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import urllib.request
+
+import numpy as np
+import pytest
+import trimesh
+
+from backend.client import Client, ServerError
+from model.data.build import drawn_strokes
+
+VIEW = {"eye": [1.6, 1.1, 2.2], "target": [0, 0, 0], "fov": 40, "aspect": 1.25}
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 120))
+
+
+async def draw_chair(c: Client, seed: int = 3):
+    for pts in drawn_strokes("chair", seed):
+        await c.draw(pts * 2 + 40)
+    return await c.next_mesh(revision=c.state["revision"])
+
+
+def hub_session(server, client: Client):
+    return server.app.state.hub.sessions[client.state["session"]]
+
+
+def test_drawing_yields_a_part_labelled_mesh(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            _, header, vertices, faces, parts = await draw_chair(c)
+            assert header["faces"] == len(faces) > 500
+            assert np.isfinite(vertices).all() and np.abs(vertices).max() <= 1.01
+            assert faces.max() < len(vertices)
+            assert set(np.unique(parts)) <= set(header["parts"]) and len(header["parts"]) >= 2
+            assert len(header["presence"]) == 16 and all(0 <= p <= 1 for p in header["presence"])
+            assert max(c.mesh_bytes) <= 200_000
+    run(main())
+
+
+def test_refine_changes_only_the_selected_parts_and_undo_restores_the_mesh(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            _, header, v0, f0, p0 = await draw_chair(c)
+            session = hub_session(server, c)
+            z0 = session.doc.shape.z.clone()
+            counts = np.bincount(p0, minlength=16)
+            part = int(np.argsort(counts)[-2])   # a big part, not the biggest
+            await c.request("select", parts=[part])
+            c.drain_meshes()
+            await c.request("refine")
+            _, h1, v1, f1, p1 = await c.next_mesh()
+            z1 = session.doc.shape.z
+            others = [i for i in range(16) if i != part]
+            assert torch_equal(z1[others], z0[others]) and not torch_equal(z1[part], z0[part])
+            assert not (len(v1) == len(v0) and np.array_equal(v1, v0))
+            await c.request("undo")
+            _, h2, v2, f2, p2 = await c.next_mesh()
+            assert np.array_equal(v2, v0) and np.array_equal(f2, f0) and np.array_equal(p2, p0)
+            assert torch_equal(session.doc.shape.z, z0)
+            await c.request("redo")
+            _, _, v3, _, _ = await c.next_mesh()
+            assert np.array_equal(v3, v1)
+    run(main())
+
+
+def torch_equal(a, b) -> bool:
+    return bool((a == b).all())
+
+
+def test_replace_keeps_unselected_part_latents_bit_for_bit(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            _, header, *_ = await draw_chair(c, seed=5)
+            session = hub_session(server, c)
+            z0 = session.doc.shape.z.clone()
+            selected = header["parts"][:2]
+            await c.request("select", parts=selected)
+            for pts in drawn_strokes("chair", 11)[:3]:   # other strokes: the new parts' sketch
+                await c.request("live", on=False)
+                await c.draw(pts * 2 + 40)
+            c.drain_meshes()
+            await c.request("replace")
+            await c.next_mesh()
+            z1 = session.doc.shape.z
+            others = [i for i in range(16) if i not in selected]
+            assert torch_equal(z1[others], z0[others])
+            assert not torch_equal(z1[selected], z0[selected])
+    run(main())
+
+
+def test_outline_puts_strokes_on_the_canvas_and_undo_takes_them_back(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            before = [s["id"] for s in c.state["strokes"]] if c.state["strokes"] else None
+            session = hub_session(server, c)
+            drawn = [s.id for s in session.doc.strokes]
+            reply = await c.request("outline", view=VIEW, canvas={"width": 500, "height": 400})
+            assert reply["strokes"] >= 3 and reply["width"] > 0
+            strokes = session.doc.strokes
+            assert len(strokes) == reply["strokes"] and not {s.id for s in strokes} & set(drawn)
+            pts = np.concatenate([s.points for s in strokes])
+            assert pts[:, 0].min() >= 0 and pts[:, 0].max() <= 500 and pts[:, 1].max() <= 400
+            await c.request("undo")
+            assert [s.id for s in session.doc.strokes] == drawn
+            assert before is None or before == drawn
+    run(main())
+
+
+def test_lasso_selects_visible_parts_and_exports_parse(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            reply = await c.request("select", lasso=[[0, 0], [1, 0], [1, 1], [0, 1]], view=VIEW)
+            assert len(reply["parts"]) >= 2
+            none = await c.request("select", lasso=[[0, 0], [0.01, 0], [0.01, 0.01]], view=VIEW)
+            assert none["parts"] == []
+            for fmt in ("obj", "ply", "glb", "stl"):
+                url = (await c.request("export", format=fmt))["url"]
+                data = urllib.request.urlopen(server.url + url, timeout=60).read()
+                mesh = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh")
+                assert len(mesh.faces) > 500 and np.isfinite(mesh.vertices).all()
+    run(main())
+
+
+@pytest.mark.parametrize("message,code", [
+    ('{"op": "refine"}', "no_hello"),
+    ("not json", "bad_json"),
+    ('[1, 2]', "bad_message"),
+    ('{"op": "fly"}', "unknown_op"),
+])
+def test_errors_before_hello(server, message, code):
+    async def main():
+        async with Client.connect(server.ws, hello=False) as c:
+            await c.send_raw(message)
+            reply = await asyncio.wait_for(c.events.get(), 10)
+            assert reply["op"] == "error" and reply["code"] == code
+    run(main())
+
+
+BAD = [
+    ({"op": "stroke.begin", "id": "a", "points": [[float("nan"), 1]]}, "bad_field"),
+    ({"op": "stroke.begin", "id": "a", "points": [[1e9, 1]]}, "out_of_range"),
+    ({"op": "stroke.points", "id": "nobody", "points": [[1, 1]]}, "unknown_stroke"),
+    ({"op": "stroke.begin", "id": "a", "points": [[1, 2]] * 5000}, "bad_field"),
+    ({"op": "select", "parts": [99]}, "no_shape"),
+    ({"op": "refine"}, "no_shape"),
+    ({"op": "undo"}, "nothing_to_undo"),
+    ({"op": "erase", "ids": ["ghost"]}, "unknown_stroke"),
+    ({"op": "export", "format": "exe"}, "bad_field"),
+    ({"op": "outline", "view": {"eye": [0, 0, 0]}, "canvas": {"width": 100, "height": 100}}, "out_of_range"),
+    ({"op": "hello", "version": 99}, "version"),
+    ({"op": "hello", "version": 1, "session": "nope"}, "unknown_session"),
+    ({"op": "generate"}, "blank_sketch"),
+    ({"op": "live", "on": "yes"}, "bad_field"),
+    ({"op": "refine", "extra": 1}, "unknown_field"),
+]
+
+
+def test_bad_messages_get_named_errors_and_change_nothing(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            session = hub_session(server, c)
+            for message, code in BAD:
+                revision = session.revision
+                await c.send_raw(json.dumps({**message, "seq": 7}))   # NaN goes out as a bare NaN token
+                reply = await asyncio.wait_for(c.events.get(), 10)
+                assert (reply["op"], reply["code"], reply["seq"]) == ("error", code, 7), (message, reply)
+                assert reply["about"] == message["op"] and reply["message"]
+                assert session.revision == revision and session.doc.strokes == ()
+            assert c.state["session"] == session.token   # the failed resume kept the session
+            await draw_chair(c)                            # and the connection still works
+            with pytest.raises(ServerError, match="unknown_part"):
+                await c.request("select", parts=[16])
+    run(main())
+
+
+def test_fuzzed_messages_leave_another_session_untouched(server):
+    """Hundreds of random and mutated messages from one client: each gets an error frame
+    (or is valid and acknowledged), and a second client's session is unaffected."""
+    rng = np.random.default_rng(0)
+
+    def junk():
+        kind = rng.integers(6)
+        if kind == 0:
+            return bytes(rng.integers(0, 256, rng.integers(1, 64), dtype=np.uint8)).decode("latin-1")
+        ops = ["stroke.begin", "stroke.points", "stroke.end", "erase", "select", "refine", "replace", "outline",
+               "export", "undo", "hello", "live", "nope", None, 3]
+        values = [None, True, -1, 1e308, "x" * 100, [], {}, [[1]], [[0, 0, 5]], [["a", 1]], {"eye": 1}, 2 ** 70]
+        fields = ["id", "points", "ids", "parts", "faces", "lasso", "view", "canvas", "format", "on", "mode",
+                  "version", "session", "width", "pieces"]
+        msg = {"op": ops[rng.integers(len(ops))]}
+        for _ in range(rng.integers(0, 4)):
+            msg[fields[rng.integers(len(fields))]] = values[rng.integers(len(values))]
+        text = json.dumps(msg)
+        return text[: rng.integers(1, len(text) + 1)] if kind == 1 else text
+
+    async def main():
+        async with Client.connect(server.ws) as victim, Client.connect(server.ws) as fuzzer:
+            await draw_chair(victim)
+            session = hub_session(server, victim)
+            doc, revision = session.doc, session.revision
+            sent = 400
+            for _ in range(sent):
+                await fuzzer.send_raw(junk())
+            await fuzzer.request("ping", t=1)           # everything before it has been answered
+            answers = []
+            while not fuzzer.events.empty():
+                answers.append(fuzzer.events.get_nowait())
+            errors = [a for a in answers if a["op"] == "error"]
+            assert len(errors) >= sent * 0.9 and all(a["message"] for a in errors)
+            assert not any(a.get("code") == "internal" for a in errors), [a for a in errors if a["code"] == "internal"]
+            assert session.doc is doc and session.revision == revision
+            pong = await victim.request("ping", t=2)
+            assert pong["t"] == 2
+            await victim.request("undo")
+            assert session.revision == revision + 1
+    run(main())
+
+
+def test_two_members_of_a_session_see_each_others_strokes(server):
+    async def main():
+        async with Client.connect(server.ws) as a:
+            async with Client.connect(server.ws, session=a.state["session"]) as b:
+                pts = drawn_strokes("chair", 3)[0] * 2
+                await a.draw(pts, stroke_id="shared-1")
+                seen = []
+                while True:
+                    event = await asyncio.wait_for(b.events.get(), 10)
+                    seen.append(event["op"])
+                    if event["op"] == "stroke.end":
+                        break
+                assert event["stroke"]["id"] == "shared-1" and "stroke.begin" in seen
+                assert len(event["stroke"]["points"]) == len(pts)
+    run(main())
