@@ -11,6 +11,8 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval sketch        the sketch network on held-out shapes, with baselines
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
+    sens serve              the web app (frontend, WebSocket protocol, exports)
+    sens bench serve        simulated users over real WebSockets: latency, throughput, CPU
     sens sample             decode a random plausible shape to a mesh file
 """
 from __future__ import annotations
@@ -205,6 +207,37 @@ def _training_args(p: argparse.ArgumentParser, batch: bool = True) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _serve(args) -> int:
+    import logging
+
+    from backend.server import ServerConfig, serve
+
+    config = ServerConfig.from_env()
+    for name in ("host", "port"):
+        if getattr(args, name) is not None:
+            setattr(config, name, getattr(args, name))
+    for name in ("model", "weights", "resolution", "threads"):
+        if getattr(args, name) is not None:
+            setattr(config.engine, name, getattr(args, name))
+    if args.faces is not None:
+        config.engine.face_budget = args.faces
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO)
+    if not args.quiet:
+        print(f"SENS studio on http://{config.host}:{config.port}/ (model {config.engine.model})")
+    serve(config, quiet=args.quiet)
+    return 0
+
+
+def _bench_serve(args) -> int:
+    from backend.bench import BenchConfig, bench_serve, report
+
+    config = BenchConfig(users=args.users, strokes=args.strokes, think=args.think)
+    result = bench_serve(config, url=args.url, port=args.port)
+    print(report(result))
+    print(json.dumps(result))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
@@ -306,6 +339,26 @@ def parser() -> argparse.ArgumentParser:
     smp.add_argument("--res", type=int, default=129)
     smp.add_argument("--weights", default=decoder_weights)
     smp.set_defaults(run=_sample)
+
+    srv = top.add_parser("serve", help="the web app: frontend, WebSocket protocol, exports")
+    srv.add_argument("--host", help="default 127.0.0.1 (SENS_HOST); 0.0.0.0 to serve the network")
+    srv.add_argument("--port", type=int, help="default 8000 (SENS_PORT)")
+    srv.add_argument("--model", choices=["multi", "chair"], help="sketch network (SENS_MODEL), default multi")
+    srv.add_argument("--weights", help="weights folder (SENS_WEIGHTS), default the shipped weights/")
+    srv.add_argument("--resolution", type=int, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
+    srv.add_argument("--faces", type=int, help="face budget of a live mesh (SENS_FACES), default 8000")
+    srv.add_argument("--threads", type=int, help="torch threads (SENS_THREADS), default the cores, at most 4")
+    srv.add_argument("--quiet", action="store_true", help="log warnings only")
+    srv.set_defaults(run=_serve)
+
+    bench = top.add_parser("bench", help="benchmarks that print their figures").add_subparsers(dest="what", required=True)
+    bs = bench.add_parser("serve", help="N simulated users drawing over real WebSockets")
+    bs.add_argument("--users", type=int, default=1)
+    bs.add_argument("--strokes", type=int, default=12, help="strokes per user")
+    bs.add_argument("--think", type=float, default=0.4, help="seconds between a mesh and the next stroke")
+    bs.add_argument("--url", help="an already running server's ws:// URL (default: start one)")
+    bs.add_argument("--port", type=int, default=8765, help="port of the server the benchmark starts")
+    bs.set_defaults(run=_bench_serve)
     return p
 
 

@@ -231,7 +231,8 @@ class Hub:
         if session is None:
             raise SessionError("no_hello", "say hello first: {\"op\": \"hello\", \"version\": 1}")
         reply = await getattr(self, "op_" + op.replace(".", "_"))(conn, session, args)
-        conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, **(reply or {})})
+        conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, "undo": len(session.undo_stack),
+                   "redo": len(session.redo_stack), **(reply or {})})
 
     async def op_stroke_begin(self, conn, session, args):
         session.begin_stroke(args["id"], args["width"], args["points"])
@@ -384,7 +385,8 @@ async def websocket_endpoint(ws: WebSocket) -> None:
 async def health(request: Request) -> JSONResponse:
     hub: Hub = request.app.state.hub
     return JSONResponse({"status": "ok", "protocol": P.VERSION, "model": hub.config.engine.model,
-                         "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values())})
+                         "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values()),
+                         "pending": len(hub.pending)})
 
 
 async def export(request: Request) -> Response:
@@ -433,10 +435,10 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
     return app
 
 
-def serve(config: ServerConfig) -> None:
+def serve(config: ServerConfig, quiet: bool = False) -> None:
     import uvicorn
 
     app = create_app(config)
     # frames above our own limit are refused by us with an error frame; far larger ones close
     uvicorn.run(app, host=config.host, port=config.port, ws_max_size=4 * config.limits.message_bytes,
-                log_level="info")
+                log_level="warning" if quiet else "info")

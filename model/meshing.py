@@ -20,11 +20,14 @@ F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
 
 
-def refine_occupancy(evaluate, res: int, coarsest: int = 33) -> np.ndarray:
+def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 1) -> np.ndarray:
     """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
 
-    `evaluate(points (N, 3)) -> logits (N,)` (positive inside). Thin parts that fall between
-    the nodes of the coarsest grid can be missed, so `coarsest` should resolve them."""
+    `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
+    `near` (by default `evaluate`) the finer ones, whose points all lie by the surface. Thin
+    parts that fall between the nodes of the coarsest grid can be missed, so `coarsest`
+    should resolve them; `dilate` also refines that many rings of cells around the surface."""
+    near = near or evaluate
     levels = grid_levels(res, coarsest)
     field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
     for coarse, fine in zip(levels[:-1], levels[1:]):
@@ -32,7 +35,9 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33) -> np.ndarray:
         # a cell is active if its 8 corners disagree; activate its neighbours too
         corners = [inside[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
         any_in, all_in = np.logical_or.reduce(corners), np.logical_and.reduce(corners)
-        cell = binary_dilation(any_in & ~all_in, iterations=1)
+        cell = any_in & ~all_in
+        if dilate:
+            cell = binary_dilation(cell, iterations=dilate)
         # fine nodes of active cells: fine index 2c .. 2c+2 for coarse cell c
         active = np.zeros((fine,) * 3, bool)
         for i in (0, 1, 2):
@@ -44,7 +49,7 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33) -> np.ndarray:
         idx = np.nonzero(active)
         axis = np.linspace(-BOX, BOX, fine, dtype=F)
         if len(idx[0]):
-            out[idx] = evaluate(np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1))
+            out[idx] = near(np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1))
         field = out
     return field
 
@@ -114,7 +119,8 @@ class LatentMesher:
         if dense:
             field = self._query(state, grid_points(res), False).reshape(res, res, res)
         else:
-            field = refine_occupancy(lambda p: self._field(state, p), res)
+            # the cull pays on the coarse grid only: finer points all lie by the surface
+            field = refine_occupancy(lambda p: self._field(state, p), res, near=lambda p: self._query(state, p, False))
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(-field)  # field_mesh expects negative inside

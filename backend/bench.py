@@ -1,0 +1,133 @@
+"""`sens bench serve`: simulated users drawing real strokes over real WebSockets.
+
+A `sens serve` is started as a separate process on loopback (or an existing one is used
+with --url). Each user draws freehand sketches of generated shapes, streaming the points at
+pen speed; after each pen-up it waits for the mesh of that sketch, then thinks a little and
+draws the next stroke. Printed: latency from stroke end to mesh frame received (p50, p95,
+max), messages per second both ways, mesh frame sizes, the server's CPU use, and whether any
+generation was still waiting at the end (a backlog).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .client import Client
+
+CATEGORIES = ("chair", "lamp", "airplane")
+
+
+@dataclass
+class BenchConfig:
+    users: int = 1
+    strokes: int = 12          # per user
+    points_per_second: float = 120.0   # pointer events of a pen
+    chunk: int = 2             # points per stroke.points message
+    think: float = 0.4         # seconds between a mesh and the next stroke
+    seed: int = 0
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def user_strokes(user: int, count: int, seed: int) -> list[np.ndarray]:
+    """`count` strokes in canvas pixels: freehand sketches of generated shapes, one after another."""
+    from model.data.build import drawn_strokes
+
+    strokes, k = [], 0
+    while len(strokes) < count:
+        category = CATEGORIES[(user + k) % len(CATEGORIES)]
+        sketch = drawn_strokes(category, 90_000 + 97 * user + k + seed)
+        strokes += [s * 2 + 40 for s in sorted(sketch, key=len, reverse=True)]
+        k += 1
+    return strokes[:count]
+
+
+async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats: dict) -> None:
+    async with Client.connect(url) as c:
+        await c.request("ping", t=0)
+        for i, pts in enumerate(strokes):
+            sid = f"u{i}"
+            pts = np.c_[pts, np.full(len(pts), 0.6)].round(2).tolist()
+            await c.send("stroke.begin", id=sid, width=2.0, points=pts[:config.chunk])
+            for j in range(config.chunk, len(pts), config.chunk):
+                await asyncio.sleep(config.chunk / config.points_per_second)
+                await c.send("stroke.points", id=sid, points=pts[j:j + config.chunk])
+            stats["sent"] += len(pts) // config.chunk + 2
+            ended = time.perf_counter()
+            ack = await c.request("stroke.end", id=sid)
+            received, header, *_ = await c.next_mesh(timeout=60, revision=ack["revision"])
+            stats["latency"].append(received - ended)
+            stats["compute"].append(header.get("compute_ms", 0) / 1000)
+            await asyncio.sleep(config.think)
+        stats["frames"] += c.mesh_bytes
+
+
+async def run_users(url: str, config: BenchConfig) -> dict:
+    strokes = [user_strokes(u, config.strokes, config.seed) for u in range(config.users)]
+    stats = {"latency": [], "compute": [], "frames": [], "sent": 0}
+    started = time.perf_counter()
+    await asyncio.gather(*(_user(url, s, config, stats) for s in strokes))
+    stats["seconds"] = time.perf_counter() - started
+    return stats
+
+
+def _health(http: str) -> dict:
+    return json.loads(urllib.request.urlopen(http + "/health", timeout=10).read())
+
+
+def bench_serve(config: BenchConfig, url: str | None = None, port: int = 8765) -> dict:
+    process = None
+    if url is None:
+        process = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port), "--quiet"],
+                                   cwd=Path(__file__).resolve().parent.parent)
+        url = f"ws://127.0.0.1:{port}/ws"
+    http = url.replace("ws://", "http://").rsplit("/ws", 1)[0]
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                _health(http)
+                break
+            except OSError:
+                if time.time() > deadline or (process and process.poll() is not None):
+                    raise RuntimeError("the server did not come up")
+                time.sleep(0.3)
+        # one warm-up sketch (first calls into torch are slow), not counted
+        asyncio.run(run_users(url, BenchConfig(users=1, strokes=2, think=0.0, seed=config.seed + 1)))
+        cpu0 = _cpu_seconds(process.pid) if process else None
+        stats = asyncio.run(run_users(url, config))
+        cpu = (_cpu_seconds(process.pid) - cpu0) / stats["seconds"] if process else None
+        pending = _health(http).get("pending")
+    finally:
+        if process:
+            process.terminate()
+            process.wait(10)
+    latency = np.array(stats["latency"]) * 1000
+    return {"users": config.users, "strokes": len(latency),
+            "p50_ms": float(np.percentile(latency, 50)), "p95_ms": float(np.percentile(latency, 95)),
+            "max_ms": float(latency.max()), "compute_p50_ms": float(np.median(stats["compute"]) * 1000),
+            "messages_per_s": (stats["sent"] + len(latency) * 2) / stats["seconds"],
+            "mesh_frame_kb_mean": float(np.mean(stats["frames"]) / 1024),
+            "mesh_frame_kb_max": float(np.max(stats["frames"]) / 1024),
+            "server_cpu_cores": cpu, "pending_at_end": pending, "seconds": stats["seconds"]}
+
+
+def report(result: dict) -> str:
+    cpu = "n/a" if result["server_cpu_cores"] is None else f"{result['server_cpu_cores']:.2f} cores"
+    return (f"{result['users']} user(s), {result['strokes']} strokes: stroke end -> mesh p50 {result['p50_ms']:.0f} ms, "
+            f"p95 {result['p95_ms']:.0f} ms, max {result['max_ms']:.0f} ms (server compute p50 "
+            f"{result['compute_p50_ms']:.0f} ms); {result['messages_per_s']:.0f} messages/s; mesh frames "
+            f"{result['mesh_frame_kb_mean']:.0f} KB mean, {result['mesh_frame_kb_max']:.0f} KB max; server CPU {cpu}; "
+            f"generations waiting at the end: {result['pending_at_end']}")

@@ -1,0 +1,173 @@
+// The sketch canvas: pointer events (mouse, pen with pressure, touch), smooth strokes, an
+// eraser that removes whole strokes or the parts of them it wipes over. Strokes are kept in
+// canvas CSS pixels, as the protocol wants them; the canvas draws them at device resolution.
+
+const ERASER_RADIUS = 10;
+
+export class SketchPad extends EventTarget {
+  constructor(canvas) {
+    super();
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.strokes = new Map();       // id -> {points: [[x, y, p]], width, remote}
+    this.tool = "pen";
+    this.width = 3;
+    this.current = null;
+    this.erasePath = null;
+    this.counter = 0;
+    this.prefix = Math.random().toString(36).slice(2, 7);
+    new ResizeObserver(() => this.resize()).observe(canvas);
+    canvas.addEventListener("pointerdown", (e) => this.down(e));
+    canvas.addEventListener("pointermove", (e) => this.move(e));
+    canvas.addEventListener("pointerup", (e) => this.up(e));
+    canvas.addEventListener("pointercancel", (e) => this.up(e));
+    this.resize();
+  }
+
+  emit(type, detail) { this.dispatchEvent(new CustomEvent(type, { detail })); }
+
+  get size() { return { width: Math.max(16, this.canvas.clientWidth), height: Math.max(16, this.canvas.clientHeight) }; }
+
+  resize() {
+    const ratio = window.devicePixelRatio || 1;
+    const { width, height } = this.size;
+    this.canvas.width = Math.round(width * ratio);
+    this.canvas.height = Math.round(height * ratio);
+    this.ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    this.redraw();
+  }
+
+  point(e) {
+    const r = this.canvas.getBoundingClientRect();
+    const pressure = e.pointerType === "pen" ? (e.pressure || 0.5) : 0.5;
+    return [+(e.clientX - r.left).toFixed(2), +(e.clientY - r.top).toFixed(2), +pressure.toFixed(3)];
+  }
+
+  down(e) {
+    if (e.button !== 0 && e.pointerType === "mouse") return;
+    this.canvas.setPointerCapture(e.pointerId);
+    const eraser = this.tool === "eraser" || e.button === 5 || (e.buttons & 32);
+    if (eraser) {
+      this.erasePath = [this.point(e)];
+      return;
+    }
+    const id = `${this.prefix}-${++this.counter}`;
+    this.current = { id, points: [this.point(e)], width: this.width, sent: 0 };
+    this.strokes.set(id, this.current);
+    this.emit("begin", this.current);
+    this.redraw();
+  }
+
+  move(e) {
+    if (this.erasePath) {
+      this.erasePath.push(this.point(e));
+      this.redraw();
+      return;
+    }
+    if (!this.current) return;
+    const events = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
+    for (const ev of events.length ? events : [e]) {
+      const p = this.point(ev);
+      const last = this.current.points[this.current.points.length - 1];
+      if (Math.hypot(p[0] - last[0], p[1] - last[1]) >= 1.5) this.current.points.push(p);
+    }
+    this.emit("points", this.current);
+    this.redraw();
+  }
+
+  up(e) {
+    if (this.erasePath) {
+      const path = this.erasePath;
+      this.erasePath = null;
+      this.erase(path);
+      this.redraw();
+      return;
+    }
+    if (!this.current) return;
+    const stroke = this.current;
+    this.current = null;
+    this.emit("end", stroke);
+  }
+
+  // Split each stroke the eraser path touched into the runs of points it did not touch.
+  erase(path) {
+    const ids = [], pieces = [];
+    const near = (p) => path.some((q) => Math.hypot(p[0] - q[0], p[1] - q[1]) <= ERASER_RADIUS);
+    for (const [id, s] of this.strokes) {
+      const hit = s.points.map(near);
+      if (!hit.some(Boolean)) continue;
+      ids.push(id);
+      let run = [];
+      const flush = () => {
+        if (run.length >= 2) pieces.push({ id: `${this.prefix}-${++this.counter}`, width: s.width, points: run });
+        run = [];
+      };
+      s.points.forEach((p, i) => { if (hit[i]) flush(); else run.push(p); });
+      flush();
+    }
+    if (ids.length) {
+      for (const id of ids) this.strokes.delete(id);
+      for (const p of pieces) this.strokes.set(p.id, p);
+      this.emit("erase", { ids, pieces });
+    }
+  }
+
+  // Replace every stroke with the server's (after undo, redo, erase, outline, resume).
+  setStrokes(strokes) {
+    const drawing = this.current;
+    this.strokes = new Map(strokes.map((s) => [s.id, { id: s.id, points: s.points, width: s.width }]));
+    if (drawing) this.strokes.set(drawing.id, drawing);
+    this.redraw();
+  }
+
+  remote(op, message) {
+    if (op === "stroke.begin") this.strokes.set(message.id, { id: message.id, points: message.points, width: message.width, remote: true });
+    else if (op === "stroke.points") this.strokes.get(message.id)?.points.push(...message.points);
+    else if (op === "stroke.end") this.strokes.set(message.stroke.id, message.stroke);
+    this.redraw();
+  }
+
+  isEmpty() { return this.strokes.size === 0; }
+
+  redraw() {
+    const { width, height } = this.size;
+    const ctx = this.ctx;
+    ctx.clearRect(0, 0, width, height);
+    ctx.lineCap = "round";
+    ctx.lineJoin = "round";
+    for (const s of this.strokes.values()) {
+      ctx.strokeStyle = s.remote ? "#3566b8" : "#1d1d1f";
+      drawSmooth(ctx, s.points, s.width);
+    }
+    if (this.erasePath) {
+      ctx.strokeStyle = "rgba(200, 60, 60, .25)";
+      drawSmooth(ctx, this.erasePath.map((p) => [p[0], p[1], 0.5]), ERASER_RADIUS * 2, false);
+    }
+    this.emit("redraw", { count: this.strokes.size });
+  }
+}
+
+// Quadratic curves through the midpoints: smooth strokes from jittery pointer samples.
+function drawSmooth(ctx, points, width, pressure = true) {
+  if (!points.length) return;
+  if (points.length === 1) {
+    ctx.beginPath();
+    ctx.fillStyle = ctx.strokeStyle;
+    ctx.arc(points[0][0], points[0][1], width / 2, 0, Math.PI * 2);
+    ctx.fill();
+    return;
+  }
+  for (let i = 1; i < points.length; i++) {
+    const a = points[i - 1], b = points[i];
+    const p0 = i > 1 ? mid(points[i - 2], a) : a;
+    const p1 = mid(a, b);
+    ctx.lineWidth = pressure ? width * (0.6 + 0.8 * (a[2] ?? 0.5)) : width;
+    ctx.beginPath();
+    ctx.moveTo(p0[0], p0[1]);
+    ctx.quadraticCurveTo(a[0], a[1], p1[0], p1[1]);
+    if (i === points.length - 1) ctx.lineTo(b[0], b[1]);
+    ctx.stroke();
+  }
+}
+
+function mid(a, b) { return [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2]; }

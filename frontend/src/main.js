@@ -1,0 +1,223 @@
+// Wiring: the sketch pad and the viewer talk to the server through the connection; the
+// toolbar, shortcuts and status bar drive and report it. The server holds the truth (strokes,
+// shape, selection, history); the page shows it and streams the pen.
+
+import { Connection } from "./connection.js";
+import { SketchPad } from "./canvas.js";
+import { Viewer } from "./viewer.js";
+
+const $ = (id) => document.getElementById(id);
+const pad = new SketchPad($("sketch"));
+const viewer = new Viewer($("viewer"), $("lasso"));
+const stats = { latencies: [], meshes: 0, errors: [] };   // read by the browser tests
+window.sens = { stats, pad, viewer };
+
+const shared = new URLSearchParams(location.hash.slice(1)).get("s");
+const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
+const conn = new Connection(wsUrl, shared || sessionStorage.getItem("sens-session"));
+window.sens.conn = conn;
+
+let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: true };
+let penUp = null;        // when the last stroke ended, for the pen-up -> shape latency
+
+// ---------------------------------------------------------------- messages
+
+function say(text, error = false) {
+  const m = $("message");
+  m.textContent = text;
+  m.className = error ? "error" : "";
+  if (error) stats.errors.push(text);
+  clearTimeout(say.timer);
+  say.timer = setTimeout(() => { m.textContent = ""; }, error ? 8000 : 4000);
+}
+
+function failed(err) {
+  if (err && err.code === "disconnected") return;
+  say(err && err.message ? err.message : String(err), true);
+}
+
+function request(op, fields) {
+  return conn.request(op, fields).then((reply) => {
+    if (reply.undo !== undefined) { state.undo = reply.undo; state.redo = reply.redo; }
+    refresh();
+    return reply;
+  }, (err) => { failed(err); throw err; });
+}
+
+function applyState(detail) {
+  state = detail;
+  sessionStorage.setItem("sens-session", detail.session);
+  pad.setStrokes(detail.strokes);
+  viewer.setSelection(detail.selection);
+  $("live").checked = detail.live;
+  if (!detail.shape) clearViewer();
+  refresh();
+}
+
+// after a refused local edit, take the server's state again
+function resync() { conn.request("hello", { version: 1, session: conn.session }).then(applyState, failed); }
+
+conn.addEventListener("status", ({ detail }) => {
+  const c = $("conn");
+  c.className = "conn " + (detail.state === "online" ? "online" : detail.state === "offline" ? "offline" : "");
+  c.textContent = detail.state === "online" ? "online" : detail.state === "offline" ? "offline, reconnecting…" : "connecting…";
+  refresh();
+});
+conn.addEventListener("rtt", ({ detail }) => { $("rtt").textContent = `RTT ${detail.rtt.toFixed(0)} ms`; });
+conn.addEventListener("notice", ({ detail }) => say(detail.message));
+conn.addEventListener("error", ({ detail }) => { $("spinner").hidden = true; failed(detail); });
+conn.addEventListener("state", ({ detail }) => applyState(detail));
+conn.addEventListener("busy", () => { $("spinner").hidden = false; });
+conn.addEventListener("selection", ({ detail }) => { state.selection = detail.parts; viewer.setSelection(detail.parts); refresh(); });
+for (const op of ["stroke.begin", "stroke.points", "stroke.end"]) {
+  conn.addEventListener(op, ({ detail }) => { pad.remote(op, detail); refresh(); });
+}
+conn.addEventListener("mesh", ({ detail }) => {
+  viewer.setMesh(detail);
+  state.selection = detail.header.selection;
+  state.shape = { parts: detail.header.parts, presence: detail.header.presence };
+  $("spinner").hidden = true;
+  $("viewer-hint").hidden = true;
+  requestAnimationFrame(() => {            // on screen once the next frame has been drawn
+    stats.meshes += 1;
+    if (penUp !== null) {
+      const ms = performance.now() - penUp;
+      stats.latencies.push(ms);
+      $("latency").textContent = `shape in ${ms.toFixed(0)} ms`;
+      penUp = null;
+    }
+  });
+  refresh();
+});
+
+function clearViewer() {
+  if (viewer.mesh) { viewer.scene.remove(viewer.mesh); viewer.mesh = null; viewer.render(); }
+  $("viewer-hint").hidden = false;
+}
+
+// ---------------------------------------------------------------- drawing
+
+const CHUNK_MS = 30;   // points are streamed in small batches while the pen moves
+pad.addEventListener("begin", ({ detail }) => {
+  detail.sent = detail.points.length;
+  conn.send("stroke.begin", { id: detail.id, width: detail.width, points: detail.points });
+  $("sketch-hint").hidden = true;
+});
+pad.addEventListener("points", ({ detail }) => {
+  const now = performance.now();
+  if (now - (detail.lastSent || 0) < CHUNK_MS) return;
+  detail.lastSent = now;
+  const fresh = detail.points.slice(detail.sent);
+  if (!fresh.length) return;
+  detail.sent = detail.points.length;
+  conn.send("stroke.points", { id: detail.id, points: fresh });
+});
+pad.addEventListener("end", ({ detail }) => {
+  const rest = detail.points.slice(detail.sent);
+  penUp = state.live ? performance.now() : null;
+  request("stroke.end", { id: detail.id, points: rest }).catch(resync);
+});
+pad.addEventListener("erase", ({ detail }) => {
+  request("erase", detail).catch(resync);
+});
+pad.addEventListener("redraw", ({ detail }) => { $("sketch-hint").hidden = detail.count > 0; });
+
+// ---------------------------------------------------------------- actions
+
+function setTool(tool) {
+  pad.tool = tool === "eraser" ? "eraser" : "pen";
+  viewer.setSelectMode(tool === "select");
+  for (const name of ["pen", "eraser", "select"]) {
+    const b = $("tool-" + name);
+    b.classList.toggle("active", name === tool);
+    b.setAttribute("aria-pressed", String(name === tool));
+  }
+  $("sketch").style.cursor = pad.tool === "eraser" ? "cell" : "crosshair";
+}
+
+function modelOp(op, fields = {}) {
+  $("spinner").hidden = false;
+  return request(op, fields).catch(() => {}).finally(() => { $("spinner").hidden = true; });
+}
+
+const actions = {
+  pen: () => setTool("pen"),
+  eraser: () => setTool("eraser"),
+  select: () => setTool(viewer.selectMode ? "pen" : "select"),
+  undo: () => request("undo").catch(() => {}),
+  redo: () => request("redo").catch(() => {}),
+  clear: () => request("clear").catch(() => {}),
+  generate: () => {
+    if (pad.isEmpty()) { say("Draw something first.", true); return; }
+    penUp = performance.now();
+    $("spinner").hidden = false;
+    request("generate").catch(() => { $("spinner").hidden = true; });
+  },
+  live: () => request("live", { on: $("live").checked }).then(() => { state.live = $("live").checked; }).catch(() => {}),
+  refine: () => modelOp("refine"),
+  replace: () => modelOp("replace"),
+  outline: () => modelOp("outline", { view: viewer.view(), canvas: pad.size, mode: "replace" }),
+  export: async () => {
+    try {
+      const reply = await request("export", { format: $("export-format").value });
+      const a = document.createElement("a");
+      a.href = reply.url;
+      a.download = `sens-shape.${$("export-format").value}`;
+      document.body.appendChild(a);
+      a.click();
+      a.remove();
+      say("Export started.");
+    } catch (_) { /* reported */ }
+  },
+  share: async () => {
+    const link = `${location.origin}${location.pathname}#s=${conn.session}`;
+    try { await navigator.clipboard.writeText(link); say("Link copied: anyone who opens it joins this session."); }
+    catch (_) { say(`Share this link: ${link}`); }
+  },
+  partColours: () => viewer.setPartColours($("part-colours").checked),
+  deselect: () => { if (state.selection.length) request("select", { parts: [], mode: "set" }).catch(() => {}); },
+};
+
+viewer.addEventListener("select", ({ detail }) => {
+  if (!state.shape) { say("There is no shape yet: draw and generate first.", true); return; }
+  request("select", detail).catch(() => {});
+});
+
+for (const [id, action] of [["tool-pen", "pen"], ["tool-eraser", "eraser"], ["tool-select", "select"], ["undo", "undo"],
+  ["redo", "redo"], ["clear", "clear"], ["generate", "generate"], ["refine", "refine"], ["replace", "replace"],
+  ["outline", "outline"], ["export", "export"], ["share", "share"]]) {
+  $(id).addEventListener("click", actions[action]);
+}
+$("live").addEventListener("change", actions.live);
+$("part-colours").addEventListener("change", actions.partColours);
+$("width").addEventListener("input", () => { pad.width = +$("width").value; });
+
+const KEYS = { p: "pen", e: "eraser", s: "select", g: "generate", r: "refine", d: "replace", o: "outline", x: "export", n: "clear" };
+window.addEventListener("keydown", (e) => {
+  if (e.target.closest("input, select, textarea")) return;
+  const key = e.key.toLowerCase();
+  if ((e.ctrlKey || e.metaKey) && key === "z") { e.preventDefault(); actions[e.shiftKey ? "redo" : "undo"](); return; }
+  if ((e.ctrlKey || e.metaKey) && key === "y") { e.preventDefault(); actions.redo(); return; }
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
+  if (key === "escape") { actions.deselect(); return; }
+  if (key === "l") { $("live").checked = !$("live").checked; actions.live(); return; }
+  if (key === "c") { $("part-colours").checked = !$("part-colours").checked; actions.partColours(); return; }
+  if (key === "[" || key === "]") { $("width").value = +$("width").value + (key === "]" ? 1 : -1); pad.width = +$("width").value; return; }
+  if (KEYS[key]) { e.preventDefault(); actions[KEYS[key]](); }
+});
+
+// Buttons say what can be done now.
+function refresh() {
+  const online = conn.open, shape = !!state.shape, selected = (state.selection || []).length > 0;
+  $("generate").disabled = !online;
+  $("undo").disabled = !online || !state.undo;
+  $("redo").disabled = !online || !state.redo;
+  $("refine").disabled = !online || !selected;
+  $("replace").disabled = !online || !selected;
+  $("outline").disabled = !online || !shape;
+  $("export").disabled = !online || !shape;
+  $("tool-select").disabled = !shape;
+  $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
+}
+setTool("pen");
+refresh();

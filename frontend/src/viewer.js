@@ -1,0 +1,152 @@
+// The 3D viewer: three.js, orbit / pan / zoom, the part-labelled mesh lit and smooth-shaded,
+// part colours on demand, selected parts orange (as in the paper), parts the model completed
+// (presence below 0.01) in a translucent teal, a lasso for selection and click picking.
+
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+
+const BASE = new THREE.Color("#c9c6bf");
+const SELECTED = new THREE.Color("#ff8a1f");
+const COMPLETED = new THREE.Color("#7fc8c0");
+
+function partColour(i) {
+  return new THREE.Color().setHSL((i * 0.618033988749895) % 1, 0.55, 0.62);
+}
+
+export class Viewer extends EventTarget {
+  constructor(container, lassoSvg) {
+    super();
+    this.container = container;
+    this.lassoLine = lassoSvg.querySelector("polyline");
+    this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.renderer.setClearColor("#ffffff");
+    container.appendChild(this.renderer.domElement);
+    this.scene = new THREE.Scene();
+    this.camera = new THREE.PerspectiveCamera(40, 1, 0.05, 50);
+    this.camera.position.set(1.5, 1.0, 2.1);
+    this.controls = new OrbitControls(this.camera, this.renderer.domElement);
+    this.controls.enableDamping = false;
+    this.controls.addEventListener("change", () => this.render());
+    this.scene.add(new THREE.HemisphereLight("#ffffff", "#8a8680", 1.6));
+    const key = new THREE.DirectionalLight("#ffffff", 1.7);
+    key.position.set(-2, 3, 2.5);
+    this.camera.add(key);
+    this.scene.add(this.camera);
+    this.mesh = null;
+    this.frame = null;
+    this.selection = new Set();
+    this.partColours = false;
+    this.selectMode = false;
+    this.lasso = null;
+    new ResizeObserver(() => this.resize()).observe(container);
+    const dom = this.renderer.domElement;
+    dom.addEventListener("pointerdown", (e) => this.down(e));
+    dom.addEventListener("pointermove", (e) => this.move(e));
+    dom.addEventListener("pointerup", (e) => this.up(e));
+    this.resize();
+  }
+
+  emit(type, detail) { this.dispatchEvent(new CustomEvent(type, { detail })); }
+
+  resize() {
+    const w = Math.max(16, this.container.clientWidth), h = Math.max(16, this.container.clientHeight);
+    this.renderer.setSize(w, h);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+    this.render();
+  }
+
+  render() { this.renderer.render(this.scene, this.camera); }
+
+  // The client's view, as the protocol names it.
+  view() {
+    const p = this.camera.position, t = this.controls.target;
+    return { eye: [p.x, p.y, p.z], target: [t.x, t.y, t.z], fov: this.camera.fov, aspect: this.camera.aspect };
+  }
+
+  setMesh(frame) {
+    this.frame = frame;
+    const indexed = new THREE.BufferGeometry();
+    indexed.setAttribute("position", new THREE.BufferAttribute(new Float32Array(frame.vertices), 3));
+    indexed.setIndex(new THREE.BufferAttribute(new Uint32Array(frame.faces), 1));
+    indexed.computeVertexNormals();
+    const geometry = indexed.toNonIndexed();     // one colour per face: part ids live on faces
+    geometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(frame.header.faces * 9), 3));
+    if (this.mesh) { this.scene.remove(this.mesh); this.mesh.geometry.dispose(); }
+    const material = new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.65, metalness: 0.0, side: THREE.DoubleSide });
+    this.mesh = new THREE.Mesh(geometry, material);
+    this.scene.add(this.mesh);
+    this.selection = new Set(frame.header.selection || []);
+    this.completed = new Set(frame.header.completed || []);
+    this.paint();
+  }
+
+  setSelection(parts) { this.selection = new Set(parts); this.paint(); }
+
+  setPartColours(on) { this.partColours = on; this.paint(); }
+
+  paint() {
+    if (!this.mesh) { this.render(); return; }
+    const colours = this.mesh.geometry.getAttribute("color");
+    const parts = this.frame.parts;
+    for (let f = 0; f < parts.length; f++) {
+      const part = parts[f];
+      const c = this.selection.has(part) ? SELECTED : this.completed.has(part) ? COMPLETED
+        : this.partColours ? partColour(part) : BASE;
+      for (let k = 0; k < 3; k++) colours.setXYZ(3 * f + k, c.r, c.g, c.b);
+    }
+    colours.needsUpdate = true;
+    this.render();
+  }
+
+  // --- selection: a lasso drag or a click, only in select mode
+
+  setSelectMode(on) {
+    this.selectMode = on;
+    this.controls.enabled = !on;
+    this.renderer.domElement.style.cursor = on ? "crosshair" : "";
+  }
+
+  local(e) {
+    const r = this.renderer.domElement.getBoundingClientRect();
+    return [(e.clientX - r.left) / r.width, (e.clientY - r.top) / r.height];
+  }
+
+  down(e) {
+    if (!this.selectMode || e.button !== 0) return;
+    this.renderer.domElement.setPointerCapture(e.pointerId);
+    this.lasso = [this.local(e)];
+  }
+
+  move(e) {
+    if (!this.lasso) return;
+    this.lasso.push(this.local(e));
+    const r = this.renderer.domElement.getBoundingClientRect();
+    this.lassoLine.setAttribute("points", this.lasso.map(([x, y]) => `${x * r.width},${y * r.height}`).join(" "));
+  }
+
+  up(e) {
+    if (!this.lasso) return;
+    const lasso = this.lasso;
+    this.lasso = null;
+    this.lassoLine.setAttribute("points", "");
+    const mode = e.shiftKey ? "add" : e.altKey ? "remove" : "set";
+    const r = this.renderer.domElement.getBoundingClientRect();
+    const span = lasso.reduce((m, p) => Math.max(m, Math.hypot((p[0] - lasso[0][0]) * r.width, (p[1] - lasso[0][1]) * r.height)), 0);
+    if (span < 6) {                      // a click: the part under the pointer
+      const face = this.pick(lasso[lasso.length - 1]);
+      this.emit("select", face === null ? { parts: [], mode } : { faces: [face], mode });
+    } else if (lasso.length >= 3) {
+      this.emit("select", { lasso, mode, view: this.view() });
+    }
+  }
+
+  pick([x, y]) {
+    if (!this.mesh) return null;
+    const ray = new THREE.Raycaster();
+    ray.setFromCamera(new THREE.Vector2(2 * x - 1, 1 - 2 * y), this.camera);
+    const hit = ray.intersectObject(this.mesh)[0];
+    return hit ? hit.faceIndex : null;
+  }
+}
