@@ -60,8 +60,15 @@ export class SketchPad extends EventTarget {
 
   move(e) {
     if (this.erasePath) {
-      this.erasePath.push(this.point(e));
-      this.redraw();
+      const a = this.erasePath[this.erasePath.length - 1], b = this.point(e);
+      this.erasePath.push(b);
+      this.ctx.strokeStyle = "rgba(200, 60, 60, .25)";   // only the new piece of the eraser's trail
+      this.ctx.lineWidth = ERASER_RADIUS * 2;
+      this.ctx.lineCap = "round";
+      this.ctx.beginPath();
+      this.ctx.moveTo(a[0], a[1]);
+      this.ctx.lineTo(b[0], b[1]);
+      this.ctx.stroke();
       return;
     }
     if (!this.current) return;
@@ -92,7 +99,8 @@ export class SketchPad extends EventTarget {
   // Split each stroke the eraser path touched into the runs of points it did not touch.
   erase(path) {
     const ids = [], pieces = [];
-    const near = (p) => path.some((q) => Math.hypot(p[0] - q[0], p[1] - q[1]) <= ERASER_RADIUS);
+    const segments = path.map((q, i) => [path[Math.max(0, i - 1)], q]);
+    const near = (p) => segments.some(([a, b]) => segmentDistance(p, a, b) <= ERASER_RADIUS);
     for (const [id, s] of this.strokes) {
       const hit = s.points.map(near);
       if (!hit.some(Boolean)) continue;
@@ -139,16 +147,12 @@ export class SketchPad extends EventTarget {
       ctx.strokeStyle = s.remote ? "#3566b8" : "#1d1d1f";
       drawSmooth(ctx, s.points, s.width);
     }
-    if (this.erasePath) {
-      ctx.strokeStyle = "rgba(200, 60, 60, .25)";
-      drawSmooth(ctx, this.erasePath.map((p) => [p[0], p[1], 0.5]), ERASER_RADIUS * 2, false);
-    }
     this.emit("redraw", { count: this.strokes.size });
   }
 }
 
 // Quadratic curves through the midpoints: smooth strokes from jittery pointer samples.
-function drawSmooth(ctx, points, width, pressure = true) {
+function drawSmooth(ctx, points, width) {
   if (!points.length) return;
   if (points.length === 1) {
     ctx.beginPath();
@@ -161,13 +165,19 @@ function drawSmooth(ctx, points, width, pressure = true) {
     const a = points[i - 1], b = points[i];
     const p0 = i > 1 ? mid(points[i - 2], a) : a;
     const p1 = mid(a, b);
-    ctx.lineWidth = pressure ? width * (0.6 + 0.8 * (a[2] ?? 0.5)) : width;
+    ctx.lineWidth = width * (0.6 + 0.8 * (a[2] ?? 0.5));
     ctx.beginPath();
     ctx.moveTo(p0[0], p0[1]);
     ctx.quadraticCurveTo(a[0], a[1], p1[0], p1[1]);
     if (i === points.length - 1) ctx.lineTo(b[0], b[1]);
     ctx.stroke();
   }
+}
+
+function segmentDistance(p, a, b) {
+  const dx = b[0] - a[0], dy = b[1] - a[1];
+  const t = dx || dy ? Math.max(0, Math.min(1, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy))) : 0;
+  return Math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy);
 }
 
 function mid(a, b) { return [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2]; }

@@ -1,0 +1,149 @@
+"""End to end: Debian's Chromium, driven by Playwright, against a real `sens serve`.
+
+The pen is the mouse; the sketch is a freehand drawing of a generated chair. Screenshots go
+to runs/e2e/, and the pen-up -> shape-on-screen times to runs/e2e/latency.json.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from model.data.build import drawn_strokes
+
+CHROMIUM = os.environ.get("SENS_CHROMIUM", "/usr/bin/chromium")
+OUT = Path(__file__).resolve().parent.parent / "runs" / "e2e"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"no Chromium at {CHROMIUM}: `./dev test` installs Debian's chromium package")
+    OUT.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        # WebGL without a GPU: SwiftShader
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, server):
+    context = browser.new_context(viewport={"width": 1280, "height": 760}, accept_downloads=True)
+    page = context.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url + "/")
+    page.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    yield page
+    context.close()
+    assert not errors, errors
+
+
+def draw(page, strokes, offset=30.0, scale=2.0):
+    box = page.locator("#sketch").bounding_box()
+    for pts in strokes:
+        pts = (np.asarray(pts) * scale + offset).tolist()
+        page.mouse.move(box["x"] + pts[0][0], box["y"] + pts[0][1])
+        page.mouse.down()
+        for x, y in pts[1:]:
+            page.mouse.move(box["x"] + x, box["y"] + y)
+        page.mouse.up()
+
+
+def meshes(page) -> int:
+    return page.evaluate("window.sens.stats.meshes")
+
+
+def wait_for_mesh(page, after: int):
+    page.wait_for_function(f"window.sens.stats.meshes > {after}", timeout=60_000)
+
+
+def frame(page) -> dict:
+    return page.evaluate("""() => { const f = window.sens.viewer.frame;
+        return {revision: f.header.revision, faces: f.header.faces, parts: f.header.parts,
+                vertices: Array.from(f.vertices.slice(0, 3000))}; }""")
+
+
+def test_draw_select_refine_undo_outline_export(page):
+    chair = drawn_strokes("chair", 3)
+    draw(page, chair)
+    page.wait_for_function(f"window.sens.stats.latencies.length >= {len(chair)}", timeout=90_000)
+    page.wait_for_timeout(300)
+    first = frame(page)
+    assert first["faces"] > 500 and len(first["parts"]) >= 2
+    page.screenshot(path=str(OUT / "drawn.png"))
+    latencies = page.evaluate("window.sens.stats.latencies")
+    (OUT / "latency.json").write_text(json.dumps({"pen_up_to_shape_ms": latencies,
+                                                  "p50_ms": float(np.median(latencies))}))
+    assert np.median(latencies) < 10_000   # a hang, not a speed check: `sens bench serve` measures speed
+
+    # lasso over the whole view: every visible part; then refine, and the mesh changes
+    page.click("#tool-select")
+    view = page.locator("#viewer canvas").bounding_box()
+    x0, y0, w, h = view["x"], view["y"], view["width"], view["height"]
+    page.mouse.move(x0 + 0.35 * w, y0 + 0.3 * h)
+    page.mouse.down()
+    for fx, fy in [(0.65, 0.3), (0.65, 0.7), (0.35, 0.7), (0.35, 0.31)]:
+        page.mouse.move(x0 + fx * w, y0 + fy * h, steps=5)
+    page.mouse.up()
+    page.wait_for_function("document.getElementById('selection-info').textContent.startsWith('selected')", timeout=20_000)
+    page.screenshot(path=str(OUT / "selected.png"))
+    assert page.is_enabled("#refine")
+    before = meshes(page)
+    page.click("#refine")
+    wait_for_mesh(page, before)
+    refined = frame(page)
+    assert refined["revision"] > first["revision"] and refined["vertices"] != first["vertices"]
+
+    # undo restores the exact mesh of before the refinement
+    before = meshes(page)
+    page.keyboard.press("Control+z")
+    wait_for_mesh(page, before)
+    assert frame(page)["vertices"] == first["vertices"]
+
+    # outline: the shape's contours land on the canvas as strokes, replacing the sketch
+    strokes_before = page.evaluate("window.sens.pad.strokes.size")
+    page.click("#outline")
+    page.wait_for_function("[...window.sens.pad.strokes.keys()].some(k => k.startsWith('o'))", timeout=20_000)
+    ids = page.evaluate("[...window.sens.pad.strokes.keys()]")
+    assert len(ids) >= 3 and all(i.startswith("o") for i in ids) and strokes_before == len(chair)
+    page.screenshot(path=str(OUT / "outline.png"))
+
+    # export downloads a mesh that parses
+    page.select_option("#export-format", "glb")
+    with page.expect_download(timeout=60_000) as download:
+        page.click("#export")
+    path = download.value.path()
+    mesh = trimesh.load(path, file_type="glb", force="mesh")
+    assert len(mesh.faces) > 500
+
+
+def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
+    draw(page, drawn_strokes("chair", 5)[:3])
+    page.wait_for_function("window.sens.pad.strokes.size === 3", timeout=20_000)
+    session = page.evaluate("window.sens.conn.session")
+    hub_session = server.app.state.hub.sessions[session]
+    page.wait_for_function("!document.getElementById('undo').disabled", timeout=20_000)
+    # wipe across the whole canvas with the eraser: every stroke is cut or removed
+    page.click("#tool-eraser")
+    box = page.locator("#sketch").bounding_box()
+    page.mouse.move(box["x"] + 5, box["y"] + 5)
+    page.mouse.down()
+    for y in range(5, int(box["height"]), 16):
+        page.mouse.move(box["x"] + (box["width"] - 5 if (y // 16) % 2 else 5), box["y"] + y, steps=2)
+    page.mouse.up()
+    page.wait_for_function("window.sens.pad.strokes.size === 0", timeout=20_000)
+    page.wait_for_timeout(500)
+    assert len(hub_session.doc.strokes) == 0
+    page.keyboard.press("Control+z")
+    page.wait_for_function("window.sens.pad.strokes.size === 3", timeout=20_000)
+    page.reload()
+    page.wait_for_function("window.sens.conn.open && window.sens.pad.strokes.size === 3", timeout=30_000)
+    assert page.evaluate("window.sens.conn.session") == session

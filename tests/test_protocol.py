@@ -1,0 +1,124 @@
+"""The protocol's schemas and frames, and the session's history, without a server or a model."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from backend import protocol as P
+from backend.engine import Shape, Stroke, rasterize
+from backend.session import Session, SessionError
+from model.data.surface import Mesh
+
+
+def parse(message: dict):
+    return P.parse(json.dumps(message))
+
+
+def test_mesh_frames_round_trip_with_both_index_widths():
+    rng = np.random.default_rng(0)
+    for vertices in (10, 70_000):
+        v = rng.normal(size=(vertices, 3)).astype(np.float32)
+        f = rng.integers(0, vertices, (7, 3))
+        parts = rng.integers(0, 16, 7)
+        header, v2, f2, p2 = P.read_mesh_frame(P.mesh_frame({"revision": 3}, v, f, parts))
+        assert header["revision"] == 3 and header["index"] == ("uint16" if vertices < 65536 else "uint32")
+        assert np.array_equal(v2, v) and np.array_equal(f2, f) and np.array_equal(p2, parts)
+
+
+def test_points_are_checked_and_pressure_defaults():
+    op, seq, args = parse({"op": "stroke.begin", "seq": 4, "id": "a", "points": [[1, 2], [3, 4, 0.9]]})
+    assert (op, seq) == ("stroke.begin", 4)
+    assert args["points"].tolist() == [[1, 2, 0.5], [3, 4, pytest.approx(0.9)]]
+    for bad, code in [([[1, 2, 3, 4]], "bad_field"), ([[1, True]], "bad_field"), ([[1, 2, 1.5]], "out_of_range"),
+                      ("12", "bad_field"), ([[1e6, 0]], "out_of_range")]:
+        with pytest.raises(P.ProtocolError) as err:
+            parse({"op": "stroke.points", "id": "a", "points": bad})
+        assert err.value.code == code and err.value.op == "stroke.points"
+
+
+def test_limits_and_framing():
+    with pytest.raises(P.ProtocolError, match="at most") as err:
+        P.parse(" " * (P.Limits().message_bytes + 1))
+    assert err.value.code == "too_large"
+    with pytest.raises(P.ProtocolError) as err:
+        P.parse(b"\x00\x01")
+    assert err.value.code == "binary"
+    with pytest.raises(P.ProtocolError) as err:
+        P.parse("[" * 100_000 + "]" * 100_000)
+    assert err.value.code == "bad_json"
+    with pytest.raises(P.ProtocolError) as err:
+        parse({"op": "select", "parts": [1], "faces": [2]})
+    assert "exactly one" in str(err.value)
+
+
+def fake_shape(parts) -> Shape:
+    """A stand-in shape for history tests (no model involved): one face per part."""
+    n = len(parts)
+    mesh = Mesh(np.zeros((3, 3), np.float32), np.zeros((n, 3), np.int32), np.array(parts, np.int16))
+    return Shape(torch.randn(16, 8), np.ones(16, np.float32), mesh)
+
+
+def test_history_covers_strokes_and_model_edits():
+    s = Session()
+    s.begin_stroke("a", 2.0, np.zeros((0, 3), np.float32))
+    s.add_points("a", np.ones((5, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    strokes = s.doc.strokes
+    first = fake_shape([0, 1, 2])
+    assert s.generated(strokes, first) and s.doc.fresh
+    s.select([1], "set")
+    edited = fake_shape([0, 1, 2, 3])
+    s.edited(edited)
+    assert s.doc.shape is edited
+    s.undo()
+    assert s.doc.shape is first and s.selection == {1}
+    s.undo()
+    assert s.doc.shape is None and s.doc.strokes == () and s.selection == set()
+    s.redo()
+    s.redo()
+    assert s.doc.shape is edited
+    with pytest.raises(SessionError) as err:
+        s.redo()
+    assert err.value.code == "nothing_to_redo"
+
+
+def test_a_late_generation_of_an_old_sketch_is_dropped():
+    s = Session()
+    s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    old = s.doc.strokes
+    s.begin_stroke("b", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("b", np.zeros((0, 3), np.float32))
+    revision = s.revision
+    assert not s.generated(old, fake_shape([0]))
+    assert s.doc.shape is None and s.revision == revision
+
+
+def test_refused_edits_change_nothing():
+    s = Session()
+    s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    doc, revision = s.doc, s.revision
+    for call, code in [(lambda: s.erase(["a", "ghost"], []), "unknown_stroke"),
+                       (lambda: s.erase(["a"], [{"id": "p", "width": 1, "points": np.ones((2, 3))}] * 2), "duplicate_stroke"),
+                       (lambda: s.begin_stroke("a", 1.0, np.ones((1, 3))), "duplicate_stroke"),
+                       (lambda: s.select([0], "set"), "no_shape"),
+                       (lambda: s.end_stroke("zz", np.zeros((0, 3))), "unknown_stroke")]:
+        with pytest.raises(SessionError) as err:
+            call()
+        assert err.value.code == code
+        assert s.doc is doc and s.revision == revision
+
+
+def test_rasterize_frames_the_ink_like_the_corpus():
+    line = np.c_[np.linspace(100, 900, 50), np.linspace(300, 310, 50), np.full(50, 0.5)]
+    image = rasterize([Stroke("a", line, 4.0)])
+    ys, xs = np.nonzero(image < 200)
+    assert image.shape == (256, 256)
+    assert xs.min() == pytest.approx(256 * 0.06, abs=3) and xs.max() == pytest.approx(256 * 0.94, abs=3)
+    assert 2 <= ys.max() - ys.min() <= 12      # thin: the width is capped at the corpus's few pixels
+    with pytest.raises(ValueError, match="blank"):
+        rasterize([])
