@@ -125,8 +125,12 @@ def _hello(m, limits):
         raise ProtocolError("version", f"this server speaks protocol version {VERSION}, not {out['version']}")
     if "session" in m:
         out["session"] = _string(m["session"], "session")
+    if "participant" in m:
+        out["participant"] = _string(m["participant"], "participant")
+        if "session" not in out:
+            raise ProtocolError("bad_field", "participant needs the session it belongs to")
     if "name" in m:
-        out["name"] = _string(m["name"], "name", 40)
+        out["name"] = _string(m["name"], "name", 40).strip() or None
     return out
 
 
@@ -202,6 +206,14 @@ def _live(m, limits):
     return {"on": m["on"]}
 
 
+def _cursor(m, limits):
+    """Where the participant's pen is: on the canvas (x, y in pixels) or off it (both null)."""
+    if m.get("x") is None and m.get("y") is None:
+        return {"x": None, "y": None}
+    return {"x": _number(m.get("x"), "x", -limits.coordinate, limits.coordinate),
+            "y": _number(m.get("y"), "y", -limits.coordinate, limits.coordinate)}
+
+
 def _ping(m, limits):
     return {"t": _number(m.get("t", 0), "t", -1e18, 1e18)}
 
@@ -212,7 +224,7 @@ def _nothing(m, limits):
 
 # op -> (allowed fields besides op and seq, checker)
 OPERATIONS = {
-    "hello": ({"version", "session", "name"}, _hello),
+    "hello": ({"version", "session", "participant", "name"}, _hello),
     "stroke.begin": ({"id", "width", "points"}, _stroke_begin),
     "stroke.points": ({"id", "points"}, _stroke_points),
     "stroke.end": ({"id", "points"}, _stroke_end),
@@ -227,6 +239,7 @@ OPERATIONS = {
     "replace": (set(), _nothing),
     "outline": ({"view", "canvas", "mode"}, _outline),
     "export": ({"format"}, _export),
+    "cursor": ({"x", "y"}, _cursor),
     "ping": ({"t"}, _ping),
 }
 

@@ -29,7 +29,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View
-from .session import Session, SessionError
+from .session import Participant, Session, SessionError
 
 log = logging.getLogger("sens.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
@@ -92,6 +92,7 @@ class Connection:
         self.ws = ws
         self.outbox = Outbox(outbox)
         self.session: Session | None = None
+        self.participant: Participant | None = None
         self.tokens, self.stamp = float(limits.burst), time.monotonic()
         self.limits = limits
 
@@ -120,8 +121,7 @@ class Connection:
 def mesh_frame(session: Session, shape: Shape, started: float | None = None) -> bytes:
     m = shape.mesh
     header = {"revision": session.revision, "presence": np.round(shape.presence, 4).tolist(),
-              "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts,
-              "selection": sorted(session.selection)}
+              "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts}
     if started is not None:
         header["compute_ms"] = round(1000 * (time.perf_counter() - started), 1)
     return P.mesh_frame(header, m.vertices, m.faces, np.maximum(m.face_part, 0))
@@ -145,21 +145,28 @@ class Hub:
 
     # ------------------------------------------------------------ membership
 
-    def attach(self, conn: Connection, token: str | None) -> Session:
+    def attach(self, conn: Connection, token: str | None, participant: str | None = None,
+               name: str | None = None) -> Session:
+        """Join (or resume in) session `token`, or start a new one; as `participant` again
+        after a reconnection, or as a new participant."""
         if token is not None and token not in self.sessions:
             raise SessionError("unknown_session", f"no session {token!r} (it may have expired); start a new one")
         session = self.sessions[token] if token is not None else Session(limits=self.config.limits)
+        who = session.join(participant, name)
         self.sessions[session.token] = session
         self.detach(conn)
-        conn.session = session
+        conn.session, conn.participant = session, who
         self.members.setdefault(session.token, set()).add(conn)
+        self.roster(session)
         return session
 
     def detach(self, conn: Connection) -> None:
         if conn.session is not None:
-            self.members.get(conn.session.token, set()).discard(conn)
-            conn.session.touched = time.time()
-            conn.session = None
+            session = conn.session
+            self.members.get(session.token, set()).discard(conn)
+            session.touched = time.time()
+            conn.session = conn.participant = None
+            self.roster(session)
 
     def expire(self) -> None:
         now = time.time()
@@ -174,14 +181,25 @@ class Hub:
             if conn is not skip:
                 conn.outbox.put(frame, slot)
 
-    def state(self, session: Session) -> dict:
-        return {"op": "state", "version": P.VERSION, **session.summary()}
+    def people(self, session: Session) -> list[dict]:
+        online = {c.participant.id for c in self.members.get(session.token, ())}
+        return [p.as_json() | {"online": p.id in online} for p in session.participants.values()]
+
+    def roster(self, session: Session) -> None:
+        """Who is in the session and online, to every member."""
+        self.broadcast(session, {"op": "participants", "participants": self.people(session)}, slot="participants")
+
+    def state(self, session: Session, conn: Connection) -> dict:
+        return {"op": "state", "version": P.VERSION, **session.summary(conn.participant),
+                "participants": self.people(session)}
 
     def publish(self, session: Session, started: float | None = None) -> None:
-        """The session's state and its mesh (or the news that there is none) to every member."""
-        self.broadcast(session, self.state(session), slot="state")
-        if session.doc.shape is not None:
-            self.broadcast(session, mesh_frame(session, session.doc.shape, started), slot="mesh")
+        """The session's state (each member's own view of it) and its mesh to every member."""
+        frame = None if session.doc.shape is None else mesh_frame(session, session.doc.shape, started)
+        for conn in self.members.get(session.token, ()):
+            conn.outbox.put(json.dumps(self.state(session, conn), separators=(",", ":")), "state")
+            if frame is not None:
+                conn.outbox.put(frame, "mesh")
 
     # ------------------------------------------------------------ generation
 
@@ -219,8 +237,8 @@ class Hub:
 
     async def handle(self, conn: Connection, op: str, seq, args: dict) -> None:
         if op == "hello":
-            session = self.attach(conn, args.get("session"))
-            conn.send(self.state(session) | {"seq": seq})
+            session = self.attach(conn, args.get("session"), args.get("participant"), args.get("name"))
+            conn.send(self.state(session, conn) | {"seq": seq})
             if session.doc.shape is not None:
                 conn.outbox.put(mesh_frame(session, session.doc.shape), "mesh")
             return
@@ -230,6 +248,10 @@ class Hub:
         session = conn.session
         if session is None:
             raise SessionError("no_hello", "say hello first: {\"op\": \"hello\", \"version\": 1}")
+        if op == "cursor":   # a stream of positions: relayed, never acknowledged
+            self.broadcast(session, {"op": "cursor", "participant": conn.participant.id, **args}, skip=conn,
+                           slot=f"cursor-{conn.participant.id}")
+            return
         reply = await getattr(self, "op_" + op.replace(".", "_"))(conn, session, args)
         conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, "undo": len(session.undo_stack),
                    "redo": len(session.redo_stack), **(reply or {})})
@@ -272,7 +294,7 @@ class Hub:
 
     async def op_live(self, conn, session, args):
         session.live = args["on"]
-        self.broadcast(session, self.state(session), slot="state")
+        self.publish(session)
         if session.live and not session.doc.fresh:
             self.want_generation(session)
 
@@ -292,8 +314,9 @@ class Hub:
             parts = session.parts_of_faces(args["faces"])
         else:
             parts = args["parts"]
-        session.select(parts, args["mode"])
-        self.broadcast(session, {"op": "selection", "parts": sorted(session.selection), "revision": session.revision})
+        session.select(conn.participant, parts, args["mode"])
+        self.broadcast(session, {"op": "selection", "participant": conn.participant.id,
+                                 "parts": sorted(conn.participant.selection), "revision": session.revision})
         return {"parts": parts}
 
     async def _edit(self, session: Session, fn, *args) -> None:
@@ -306,11 +329,11 @@ class Hub:
         self.publish(session, started)
 
     async def op_refine(self, conn, session, args):
-        parts = session.require_selection()
+        parts = session.require_selection(conn.participant)
         await self._edit(session, self.engine.refine, session.doc.shape, parts)
 
     async def op_replace(self, conn, session, args):
-        parts = session.require_selection()
+        parts = session.require_selection(conn.participant)
         if not session.doc.strokes:
             raise SessionError("blank_sketch", "draw the new parts first")
         await self._edit(session, self.engine.replace, session.doc.shape, list(session.doc.strokes), parts)

@@ -1,15 +1,17 @@
-"""Per-user modelling state: the sketch, the shape, the selection and an undo history.
+"""The modelling state of a session (a room): the sketch, the shape, an undo history, and
+its participants, each with their own selection.
 
 A `Document` is one immutable state of the work (strokes and the shape); the history is a
 stack of documents, so undo and redo restore the exact previous shape (the very mesh, not a
-re-decoding) after model operations as after strokes. Every method checks its arguments
-before it changes anything and raises `SessionError` with a code and a reason otherwise.
+re-decoding) after model operations as after strokes. The history is the room's: undo takes
+back the last change, whoever made it. Every method checks its arguments before it changes
+anything and raises `SessionError` with a code and a reason otherwise.
 """
 from __future__ import annotations
 
 import secrets
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -17,6 +19,7 @@ from .engine import Shape, Stroke
 from .protocol import Limits
 
 HISTORY = 100  # documents kept for undo
+COLOURS = ("#2f6fde", "#d9480f", "#2b8a3e", "#ae3ec9", "#e8590c", "#0c8599", "#c2255c", "#5c940d")
 
 
 class SessionError(ValueError):
@@ -35,15 +38,26 @@ class Document:
         return {s.id for s in self.strokes}
 
 
+@dataclass
+class Participant:
+    id: str
+    name: str
+    colour: str
+    selection: set[int] = field(default_factory=set)
+
+    def as_json(self) -> dict:
+        return {"id": self.id, "name": self.name, "colour": self.colour, "selection": sorted(self.selection)}
+
+
 class Session:
     def __init__(self, token: str | None = None, limits: Limits = Limits()):
-        self.token = token or secrets.token_urlsafe(12)
+        self.token = token or secrets.token_urlsafe(16)   # 128 bits: the sharing link is the key
         self.limits = limits
         self.doc = Document()
         self.undo_stack: list[Document] = []
         self.redo_stack: list[Document] = []
         self.drawing: dict[str, tuple[float, list[np.ndarray]]] = {}  # strokes being drawn
-        self.selection: set[int] = set()
+        self.participants: dict[str, Participant] = {}
         self.live = True
         self.revision = 0           # counts document changes; a mesh frame names the one it shows
         self.touched = time.time()
@@ -59,10 +73,9 @@ class Session:
         self.doc = doc
         self.revision += 1
         self.touched = time.time()
-        if doc.shape is None:
-            self.selection.clear()
-        else:
-            self.selection &= set(doc.shape.parts)
+        parts = set() if doc.shape is None else set(doc.shape.parts)
+        for p in self.participants.values():
+            p.selection &= parts
         return doc
 
     def undo(self) -> Document:
@@ -158,23 +171,39 @@ class Session:
             raise SessionError("no_shape", "there is no shape yet: draw and generate first")
         return self.doc.shape
 
-    def require_selection(self) -> list[int]:
-        self.require_shape()
-        if not self.selection:
-            raise SessionError("no_selection", "select one or more parts first")
-        return sorted(self.selection)
+    # ------------------------------------------------------------ participants
 
-    def select(self, parts: list[int], mode: str) -> None:
+    def join(self, participant: str | None = None, name: str | None = None) -> Participant:
+        """The participant `participant` back (a reconnection), or a new one."""
+        if participant is not None:
+            if participant not in self.participants:
+                raise SessionError("unknown_participant", f"no participant {participant!r} in this session")
+            p = self.participants[participant]
+            if name:
+                p.name = name
+            return p
+        n = len(self.participants)
+        p = Participant(secrets.token_urlsafe(8), name or f"Guest {n + 1}", COLOURS[n % len(COLOURS)])
+        self.participants[p.id] = p
+        return p
+
+    def require_selection(self, who: Participant) -> list[int]:
+        self.require_shape()
+        if not who.selection:
+            raise SessionError("no_selection", "select one or more parts first")
+        return sorted(who.selection)
+
+    def select(self, who: Participant, parts: list[int], mode: str) -> None:
         shape = self.require_shape()
         unknown = sorted(set(parts) - set(shape.parts))
         if unknown:
             raise SessionError("unknown_part", f"the shape has no parts {unknown[:10]}; it has {shape.parts}")
         if mode == "set":
-            self.selection = set(parts)
+            who.selection = set(parts)
         elif mode == "add":
-            self.selection |= set(parts)
+            who.selection |= set(parts)
         else:
-            self.selection -= set(parts)
+            who.selection -= set(parts)
 
     def parts_of_faces(self, faces: list[int]) -> list[int]:
         shape = self.require_shape()
@@ -182,11 +211,13 @@ class Session:
             raise SessionError("unknown_face", f"the mesh has {len(shape.mesh.faces)} faces, not {faces[-1] + 1}")
         return sorted(set(shape.mesh.face_part[faces].tolist()) - {-1})
 
-    def summary(self) -> dict:
+    def summary(self, who: Participant | None = None) -> dict:
         shape = self.doc.shape
         return {"session": self.token, "revision": self.revision, "live": self.live,
                 "strokes": [s.as_json() for s in self.doc.strokes],
-                "selection": sorted(self.selection), "undo": len(self.undo_stack), "redo": len(self.redo_stack),
+                "you": None if who is None else who.as_json(),
+                "selection": [] if who is None else sorted(who.selection),
+                "undo": len(self.undo_stack), "redo": len(self.redo_stack),
                 "shape": None if shape is None else {"parts": shape.parts,
                                                       "presence": np.round(shape.presence, 4).tolist()},
                 "fresh": self.doc.fresh}

@@ -63,20 +63,21 @@ def fake_shape(parts) -> Shape:
 
 def test_history_covers_strokes_and_model_edits():
     s = Session()
+    me = s.join(name="Ada")
     s.begin_stroke("a", 2.0, np.zeros((0, 3), np.float32))
     s.add_points("a", np.ones((5, 3), np.float32))
     s.end_stroke("a", np.zeros((0, 3), np.float32))
     strokes = s.doc.strokes
     first = fake_shape([0, 1, 2])
     assert s.generated(strokes, first) and s.doc.fresh
-    s.select([1], "set")
+    s.select(me, [1], "set")
     edited = fake_shape([0, 1, 2, 3])
     s.edited(edited)
     assert s.doc.shape is edited
     s.undo()
-    assert s.doc.shape is first and s.selection == {1}
+    assert s.doc.shape is first and me.selection == {1}
     s.undo()
-    assert s.doc.shape is None and s.doc.strokes == () and s.selection == set()
+    assert s.doc.shape is None and s.doc.strokes == () and me.selection == set()
     s.redo()
     s.redo()
     assert s.doc.shape is edited
@@ -105,7 +106,7 @@ def test_refused_edits_change_nothing():
     for call, code in [(lambda: s.erase(["a", "ghost"], []), "unknown_stroke"),
                        (lambda: s.erase(["a"], [{"id": "p", "width": 1, "points": np.ones((2, 3))}] * 2), "duplicate_stroke"),
                        (lambda: s.begin_stroke("a", 1.0, np.ones((1, 3))), "duplicate_stroke"),
-                       (lambda: s.select([0], "set"), "no_shape"),
+                       (lambda: s.select(s.join(), [0], "set"), "no_shape"),
                        (lambda: s.end_stroke("zz", np.zeros((0, 3))), "unknown_stroke")]:
         with pytest.raises(SessionError) as err:
             call()

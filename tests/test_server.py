@@ -26,6 +26,14 @@ async def draw_chair(c: Client, seed: int = 3):
     return await c.next_mesh(revision=c.state["revision"])
 
 
+async def next_reply(c: Client) -> dict:
+    """The next answer to a message, skipping the news of who is in the session."""
+    while True:
+        event = await asyncio.wait_for(c.events.get(), 10)
+        if event["op"] != "participants":
+            return event
+
+
 def hub_session(server, client: Client):
     return server.app.state.hub.sessions[client.state["session"]]
 
@@ -139,7 +147,7 @@ def test_errors_before_hello(server, message, code):
     async def main():
         async with Client.connect(server.ws, hello=False) as c:
             await c.send_raw(message)
-            reply = await asyncio.wait_for(c.events.get(), 10)
+            reply = await next_reply(c)
             assert reply["op"] == "error" and reply["code"] == code
     run(main())
 
@@ -170,7 +178,7 @@ def test_bad_messages_get_named_errors_and_change_nothing(server):
             for message, code in BAD:
                 revision = session.revision
                 await c.send_raw(json.dumps({**message, "seq": 7}))   # NaN goes out as a bare NaN token
-                reply = await asyncio.wait_for(c.events.get(), 10)
+                reply = await next_reply(c)
                 assert (reply["op"], reply["code"], reply["seq"]) == ("error", code, 7), (message, reply)
                 assert reply["about"] == message["op"] and reply["message"]
                 assert session.revision == revision and session.doc.strokes == ()
@@ -232,7 +240,7 @@ def test_two_members_of_a_session_see_each_others_strokes(server):
                 await a.draw(pts, stroke_id="shared-1")
                 seen = []
                 while True:
-                    event = await asyncio.wait_for(b.events.get(), 10)
+                    event = await next_reply(b)
                     seen.append(event["op"])
                     if event["op"] == "stroke.end":
                         break

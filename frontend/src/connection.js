@@ -19,10 +19,12 @@ export function readMeshFrame(buffer) {
 }
 
 export class Connection extends EventTarget {
-  constructor(url, session) {
+  constructor(url, session, participant, name) {
     super();
     this.url = url;
     this.session = session || null;
+    this.participant = (session && participant) || null;
+    this.name = name || null;
     this.seq = 0;
     this.waiting = new Map();
     this.delay = 500;
@@ -42,14 +44,13 @@ export class Connection extends EventTarget {
     ws.onopen = async () => {
       this.delay = 500;
       try {
-        const state = await this.request("hello", this.session ? { version: VERSION, session: this.session } : { version: VERSION });
+        const state = await this.hello();
         this.open = true;
-        this.session = state.session;
         this.emit("status", { state: "online" });
         this.emit("state", state);
       } catch (err) {
-        if (err.code === "unknown_session") {     // expired: start afresh
-          this.session = null;
+        if (err.code === "unknown_session" || err.code === "unknown_participant") {     // expired: start afresh
+          this.session = this.participant = null;
           this.emit("notice", { message: "The previous session has expired; this is a new one." });
           ws.close();
         } else this.emit("error", err.frame || { message: String(err) });
@@ -80,6 +81,18 @@ export class Connection extends EventTarget {
       setTimeout(() => this.connect(), this.delay);
       this.delay = Math.min(this.delay * 2, 8000);
     };
+  }
+
+  // join or resume: the same session, as the same participant
+  async hello() {
+    const fields = { version: VERSION };
+    if (this.session) fields.session = this.session;
+    if (this.session && this.participant) fields.participant = this.participant;
+    if (this.name) fields.name = this.name;
+    const state = await this.request("hello", fields);
+    this.session = state.session;
+    this.participant = state.you.id;
+    return state;
   }
 
   send(op, fields = {}) {

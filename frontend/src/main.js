@@ -14,7 +14,10 @@ window.sens = { stats, pad, viewer };
 
 const shared = new URLSearchParams(location.hash.slice(1)).get("s");
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
-const conn = new Connection(wsUrl, shared || sessionStorage.getItem("sens-session"));
+const ownSession = sessionStorage.getItem("sens-session");
+const session = shared || ownSession;
+const conn = new Connection(wsUrl, session, session === ownSession ? sessionStorage.getItem("sens-participant") : null,
+  localStorage.getItem("sens-name"));
 window.sens.conn = conn;
 
 let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: true };
@@ -47,6 +50,9 @@ function request(op, fields) {
 function applyState(detail) {
   state = detail;
   sessionStorage.setItem("sens-session", detail.session);
+  sessionStorage.setItem("sens-participant", detail.you.id);
+  if (location.hash) history.replaceState(null, "", location.pathname);   // the link did its job
+  showPeople(detail.participants);
   pad.setStrokes(detail.strokes);
   viewer.setSelection(detail.selection);
   $("live").checked = detail.live;
@@ -55,7 +61,48 @@ function applyState(detail) {
 }
 
 // after a refused local edit, take the server's state again
-function resync() { conn.request("hello", { version: 1, session: conn.session }).then(applyState, failed); }
+function resync() { conn.hello().then(applyState, failed); }
+
+// ---------------------------------------------------------------- other participants
+
+let people = [];
+function showPeople(list) {
+  people = list;
+  const me = conn.participant;
+  $("people").replaceChildren(...list.filter((p) => p.online).map((p) => {
+    const span = document.createElement("span");
+    span.className = "person";
+    span.style.setProperty("--colour", p.colour);
+    span.textContent = p.id === me ? `${p.name} (you)` : p.name;
+    return span;
+  }));
+  viewer.setOthers(list.filter((p) => p.id !== me && p.online));
+  for (const p of list) if (!p.online) $("cursor-" + p.id)?.remove();
+}
+conn.addEventListener("participants", ({ detail }) => showPeople(detail.participants));
+conn.addEventListener("cursor", ({ detail }) => {
+  let dot = $("cursor-" + detail.participant);
+  const who = people.find((p) => p.id === detail.participant);
+  if (detail.x === null) { dot?.remove(); return; }
+  if (!dot) {
+    dot = document.createElement("div");
+    dot.id = "cursor-" + detail.participant;
+    dot.className = "cursor";
+    $("cursors").appendChild(dot);
+  }
+  dot.textContent = who ? who.name : "";
+  dot.style.setProperty("--colour", who ? who.colour : "#888");
+  dot.style.transform = `translate(${detail.x}px, ${detail.y}px)`;
+});
+let lastCursor = 0;
+$("sketch").addEventListener("pointermove", (e) => {
+  const now = performance.now();
+  if (now - lastCursor < 50 || !conn.open) return;
+  lastCursor = now;
+  const r = $("sketch").getBoundingClientRect();
+  conn.send("cursor", { x: Math.round(e.clientX - r.left), y: Math.round(e.clientY - r.top) });
+});
+$("sketch").addEventListener("pointerleave", () => conn.open && conn.send("cursor", { x: null, y: null }));
 
 conn.addEventListener("status", ({ detail }) => {
   const c = $("conn");
@@ -68,13 +115,21 @@ conn.addEventListener("notice", ({ detail }) => say(detail.message));
 conn.addEventListener("error", ({ detail }) => { $("spinner").hidden = true; failed(detail); });
 conn.addEventListener("state", ({ detail }) => applyState(detail));
 conn.addEventListener("busy", () => { $("spinner").hidden = false; });
-conn.addEventListener("selection", ({ detail }) => { state.selection = detail.parts; viewer.setSelection(detail.parts); refresh(); });
+conn.addEventListener("selection", ({ detail }) => {
+  if (detail.participant === conn.participant) {
+    state.selection = detail.parts;
+    viewer.setSelection(detail.parts);
+    refresh();
+  } else {
+    const p = people.find((q) => q.id === detail.participant);
+    if (p) { p.selection = detail.parts; viewer.setOthers(people.filter((q) => q.id !== conn.participant && q.online)); }
+  }
+});
 for (const op of ["stroke.begin", "stroke.points", "stroke.end"]) {
   conn.addEventListener(op, ({ detail }) => { pad.remote(op, detail); refresh(); });
 }
 conn.addEventListener("mesh", ({ detail }) => {
   viewer.setMesh(detail);
-  state.selection = detail.header.selection;
   state.shape = { parts: detail.header.parts, presence: detail.header.presence };
   $("spinner").hidden = true;
   $("viewer-hint").hidden = true;
@@ -191,6 +246,13 @@ for (const [id, action] of [["tool-pen", "pen"], ["tool-eraser", "eraser"], ["to
 $("live").addEventListener("change", actions.live);
 $("part-colours").addEventListener("change", actions.partColours);
 $("width").addEventListener("input", () => { pad.width = +$("width").value; });
+$("name").value = localStorage.getItem("sens-name") || "";
+$("name").addEventListener("change", () => {
+  const name = $("name").value.trim();
+  localStorage.setItem("sens-name", name);
+  conn.name = name || null;
+  if (conn.open && name) conn.hello().then(applyState, failed);
+});
 
 const KEYS = { p: "pen", e: "eraser", s: "select", g: "generate", r: "refine", d: "replace", o: "outline", x: "export", n: "clear" };
 window.addEventListener("keydown", (e) => {

@@ -36,6 +36,7 @@ export class Viewer extends EventTarget {
     this.mesh = null;
     this.frame = null;
     this.selection = new Set();
+    this.others = new Map();        // part -> colour of another participant who selected it
     this.partColours = false;
     this.selectMode = false;
     this.lasso = null;
@@ -77,12 +78,18 @@ export class Viewer extends EventTarget {
     const material = new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.65, metalness: 0.0, side: THREE.DoubleSide });
     this.mesh = new THREE.Mesh(geometry, material);
     this.scene.add(this.mesh);
-    this.selection = new Set(frame.header.selection || []);
     this.completed = new Set(frame.header.completed || []);
     this.paint();
   }
 
   setSelection(parts) { this.selection = new Set(parts); this.paint(); }
+
+  // the other participants' selections, each in their colour: [{colour, selection}]
+  setOthers(people) {
+    this.others = new Map();
+    for (const p of people) for (const part of p.selection) this.others.set(part, new THREE.Color(p.colour).lerp(BASE, 0.35));
+    this.paint();
+  }
 
   setPartColours(on) { this.partColours = on; this.paint(); }
 
@@ -92,8 +99,8 @@ export class Viewer extends EventTarget {
     const parts = this.frame.parts;
     for (let f = 0; f < parts.length; f++) {
       const part = parts[f];
-      const c = this.selection.has(part) ? SELECTED : this.completed.has(part) ? COMPLETED
-        : this.partColours ? partColour(part) : BASE;
+      const c = this.selection.has(part) ? SELECTED : this.others.get(part) || (this.completed.has(part) ? COMPLETED
+        : this.partColours ? partColour(part) : BASE);
       for (let k = 0; k < 3; k++) colours.setXYZ(3 * f + k, c.r, c.g, c.b);
     }
     colours.needsUpdate = true;
