@@ -32,16 +32,20 @@ class Stroke:
     points: np.ndarray
     width: float = 2.0
 
-    def as_json(self) -> dict:
-        return {"id": self.id, "width": self.width, "points": np.round(self.points, 2).tolist()}
+    def as_json(self, precise: bool = False) -> dict:
+        """`precise`: the exact float32 coordinates (for the log), else rounded to 0.01 px."""
+        return {"id": self.id, "width": self.width,
+                "points": (self.points if precise else np.round(self.points, 2)).tolist()}
 
 
 @dataclass(frozen=True, eq=False)
 class Shape:
-    """A decoded shape: part latents z (m, d), presence scores (m,) and its mesh."""
+    """A decoded shape: part latents z (m, d), presence scores (m,), its mesh, and the
+    sketch image (256, 256) the sketch network saw, when it came from one."""
     z: torch.Tensor
     presence: np.ndarray
     mesh: Mesh
+    sketch: np.ndarray | None = None
 
     @property
     def completed(self) -> np.ndarray:
@@ -136,16 +140,17 @@ class Engine:
 
     # ------------------------------------------------------------ shapes
 
-    def _shape(self, z: torch.Tensor, presence: np.ndarray) -> Shape:
+    def _shape(self, z: torch.Tensor, presence: np.ndarray, sketch: np.ndarray | None = None) -> Shape:
         mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget)
         if len(mesh.faces) == 0:
             raise ValueError("the shape decoded to nothing; add strokes or undo")
-        return Shape(z, presence.astype(F), mesh)
+        return Shape(z, presence.astype(F), mesh, sketch)
 
     def generate(self, strokes: list[Stroke]) -> Shape:
         """The SENS inference: the sketch network's part latents, meshed."""
-        result = self.pipeline.infer(rasterize(strokes))
-        return self._shape(result.z, result.presence)
+        sketch = rasterize(strokes)
+        result = self.pipeline.infer(sketch)
+        return self._shape(result.z, result.presence, sketch)
 
     def refine(self, shape: Shape, parts: list[int]) -> Shape:
         """Regenerate the selected parts' latents from the others (refinement)."""
@@ -157,11 +162,12 @@ class Engine:
     def replace(self, shape: Shape, strokes: list[Stroke], parts: list[int]) -> Shape:
         """Part-based modelling: the selected parts' latents (and presence) from the current
         sketch, every other part's latent kept bit for bit."""
-        result = self.pipeline.infer(rasterize(strokes))
+        sketch = rasterize(strokes)
+        result = self.pipeline.infer(sketch)
         z = self.pipeline.space.replace_parts(shape.z, result.z, parts)
         presence = shape.presence.copy()
         presence[parts] = result.presence[parts]
-        return self._shape(z, presence)
+        return self._shape(z, presence, sketch)
 
     # ------------------------------------------------------------ selection and outline
 

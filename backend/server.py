@@ -29,6 +29,8 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View
+from .recording import Store
+from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
 
 log = logging.getLogger("sens.server")
@@ -42,14 +44,16 @@ class ServerConfig:
     port: int = 8000
     engine: EngineConfig = field(default_factory=EngineConfig)
     limits: P.Limits = field(default_factory=P.Limits)
-    session_ttl: float = 3600.0       # seconds an unattended session is kept
+    database: str = "data/sens.db"    # SQLite file, or a postgresql:// URL
+    session_ttl: float = 3600.0       # seconds an unattended session stays in memory (the log keeps it)
     outbox: int = 2000                # frames queued for one connection before it is dropped
     frontend: str = str(FRONTEND)
 
     @classmethod
     def from_env(cls, env=os.environ) -> "ServerConfig":
         """The defaults, overridden by the SENS_* environment variables that are set."""
-        config = cls(host=env.get("SENS_HOST", cls.host), port=int(env.get("SENS_PORT", cls.port)))
+        config = cls(host=env.get("SENS_HOST", cls.host), port=int(env.get("SENS_PORT", cls.port)),
+                     database=env.get("SENS_DATABASE", cls.database))
         engine = config.engine
         engine.model = env.get("SENS_MODEL", engine.model)
         engine.weights = env.get("SENS_WEIGHTS", engine.weights)
@@ -118,6 +122,17 @@ class Connection:
                 await self.ws.send_text(frame)
 
 
+def jsonable(value):
+    """Checked message arguments -> JSON values (arrays become lists of exact float32 values)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    return value
+
+
 def mesh_frame(session: Session, shape: Shape, started: float | None = None) -> bytes:
     m = shape.mesh
     header = {"revision": session.revision, "presence": np.round(shape.presence, 4).tolist(),
@@ -135,6 +150,8 @@ class Hub:
         self.engine = engine or Engine(config.engine)
         self.worker = ThreadPoolExecutor(1, thread_name_prefix="sens-model")
         self.exporter = ThreadPoolExecutor(1, thread_name_prefix="sens-export")
+        self.recorder = ThreadPoolExecutor(1, thread_name_prefix="sens-record")   # one thread: the log's order
+        self.store = Store(config.database)
         self.sessions: dict[str, Session] = {}
         self.members: dict[str, set[Connection]] = {}
         self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
@@ -143,16 +160,37 @@ class Hub:
     async def compute(self, fn, *args):
         return await asyncio.get_running_loop().run_in_executor(self.worker, fn, *args)
 
+    def record(self, session: Session, who: Participant | None, kind: str, data: dict, arrays=None):
+        """Commit one event to the log; await the result before acknowledging. The write is
+        queued at once, so the log's order is the order in which the server applied things."""
+        return asyncio.get_running_loop().run_in_executor(
+            self.recorder, self.store.append, session.token, who.id if who else None, kind, data, arrays)
+
     # ------------------------------------------------------------ membership
 
-    def attach(self, conn: Connection, token: str | None, participant: str | None = None,
-               name: str | None = None) -> Session:
+    async def restore(self, token: str) -> Session:
+        """Session `token` from memory, or rebuilt from the log (after a restart or expiry)."""
+        if token in self.sessions:
+            return self.sessions[token]
+        loop = asyncio.get_running_loop()
+        if not await loop.run_in_executor(self.recorder, self.store.has_session, token):
+            raise SessionError("unknown_session", f"no session {token!r}; start a new one")
+        events = await loop.run_in_executor(self.recorder, self.store.events, token)
+        return self.sessions.setdefault(token, replay(token, events, self.config.limits))
+
+    async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
+                     name: str | None = None) -> Session:
         """Join (or resume in) session `token`, or start a new one; as `participant` again
         after a reconnection, or as a new participant."""
-        if token is not None and token not in self.sessions:
-            raise SessionError("unknown_session", f"no session {token!r} (it may have expired); start a new one")
-        session = self.sessions[token] if token is not None else Session(limits=self.config.limits)
+        if token is None:
+            session = Session(limits=self.config.limits)
+            await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.open_session, session.token)
+        else:
+            session = await self.restore(token)
+        known = set(session.participants)
         who = session.join(participant, name)
+        if who.id not in known or name:
+            await self.record(session, who, "join", {"participant": who.id, "name": who.name, "colour": who.colour})
         self.sessions[session.token] = session
         self.detach(conn)
         conn.session, conn.participant = session, who
@@ -226,6 +264,8 @@ class Hub:
                                                  "about": "generate", "seq": None})
                     else:
                         if session.generated(strokes, shape):
+                            await self.record(session, None, "generated", {"revision": session.revision},
+                                              shape_arrays(shape))
                             self.publish(session, started)
                 if not self.pending.get(token):
                     break
@@ -237,7 +277,7 @@ class Hub:
 
     async def handle(self, conn: Connection, op: str, seq, args: dict) -> None:
         if op == "hello":
-            session = self.attach(conn, args.get("session"), args.get("participant"), args.get("name"))
+            session = await self.attach(conn, args.get("session"), args.get("participant"), args.get("name"))
             conn.send(self.state(session, conn) | {"seq": seq})
             if session.doc.shape is not None:
                 conn.outbox.put(mesh_frame(session, session.doc.shape), "mesh")
@@ -258,49 +298,51 @@ class Hub:
 
     async def op_stroke_begin(self, conn, session, args):
         session.begin_stroke(args["id"], args["width"], args["points"])
-        self.broadcast(session, {"op": "stroke.begin", "id": args["id"], "width": args["width"],
-                                 "points": args["points"].tolist()}, skip=conn)
+        await self.record(session, conn.participant, "stroke.begin", jsonable(args))
+        self.broadcast(session, {"op": "stroke.begin", **jsonable(args)}, skip=conn)
 
     async def op_stroke_points(self, conn, session, args):
         session.add_points(args["id"], args["points"])
-        self.broadcast(session, {"op": "stroke.points", "id": args["id"], "points": args["points"].tolist()}, skip=conn)
+        await self.record(session, conn.participant, "stroke.points", jsonable(args))
+        self.broadcast(session, {"op": "stroke.points", **jsonable(args)}, skip=conn)
 
     async def op_stroke_end(self, conn, session, args):
         stroke = session.end_stroke(args["id"], args["points"])
+        await self.record(session, conn.participant, "stroke.end", jsonable(args))
         self.broadcast(session, {"op": "stroke.end", "stroke": stroke.as_json(), "revision": session.revision}, skip=conn)
         if session.live:
             self.want_generation(session)
 
-    async def _changed(self, session: Session, regenerate: bool = True) -> None:
+    async def _changed(self, conn, session: Session, op: str, args: dict, regenerate: bool = True) -> None:
+        await self.record(session, conn.participant, op, jsonable(args))
         self.publish(session)
         if regenerate and session.live and not session.doc.fresh:
             self.want_generation(session)
 
     async def op_erase(self, conn, session, args):
         session.erase(args["ids"], args["pieces"])
-        await self._changed(session)
+        await self._changed(conn, session, "erase", args)
 
     async def op_undo(self, conn, session, args):
         session.undo()
-        await self._changed(session)
+        await self._changed(conn, session, "undo", args)
 
     async def op_redo(self, conn, session, args):
         session.redo()
-        await self._changed(session)
+        await self._changed(conn, session, "redo", args)
 
     async def op_clear(self, conn, session, args):
         session.clear()
-        await self._changed(session, regenerate=False)
+        await self._changed(conn, session, "clear", args, regenerate=False)
 
     async def op_live(self, conn, session, args):
         session.live = args["on"]
-        self.publish(session)
-        if session.live and not session.doc.fresh:
-            self.want_generation(session)
+        await self._changed(conn, session, "live", args)
 
     async def op_generate(self, conn, session, args):
         if not session.doc.strokes:
             raise SessionError("blank_sketch", "the sketch is blank: draw something first")
+        await self.record(session, conn.participant, "generate", {})
         if session.doc.fresh and session.doc.shape is not None:
             self.publish(session)   # nothing changed since the last generation: send it again
             return
@@ -314,42 +356,49 @@ class Hub:
             parts = session.parts_of_faces(args["faces"])
         else:
             parts = args["parts"]
-        session.select(conn.participant, parts, args["mode"])
-        self.broadcast(session, {"op": "selection", "participant": conn.participant.id,
-                                 "parts": sorted(conn.participant.selection), "revision": session.revision})
+        who = conn.participant
+        session.select(who, parts, args["mode"])
+        await self.record(session, who, "select", {**jsonable(args), "picked": parts, "parts": sorted(who.selection)})
+        self.broadcast(session, {"op": "selection", "participant": who.id, "parts": sorted(who.selection),
+                                 "revision": session.revision})
         return {"parts": parts}
 
-    async def _edit(self, session: Session, fn, *args) -> None:
+    async def _edit(self, conn, session: Session, op: str, parts: list[int], fn, *args) -> None:
         revision = session.revision
         started = time.perf_counter()
         shape = await self.compute(fn, *args)
         if session.revision != revision:
             raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
         session.edited(shape)
+        await self.record(session, conn.participant, op, {"parts": parts}, shape_arrays(shape))
         self.publish(session, started)
 
     async def op_refine(self, conn, session, args):
         parts = session.require_selection(conn.participant)
-        await self._edit(session, self.engine.refine, session.doc.shape, parts)
+        await self._edit(conn, session, "refine", parts, self.engine.refine, session.doc.shape, parts)
 
     async def op_replace(self, conn, session, args):
         parts = session.require_selection(conn.participant)
         if not session.doc.strokes:
             raise SessionError("blank_sketch", "draw the new parts first")
-        await self._edit(session, self.engine.replace, session.doc.shape, list(session.doc.strokes), parts)
+        await self._edit(conn, session, "replace", parts, self.engine.replace, session.doc.shape,
+                         list(session.doc.strokes), parts)
 
     async def op_outline(self, conn, session, args):
         shape = session.require_shape()
         lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
         stamp = f"o{session.revision}"
-        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5, np.float32)], width)
+        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
                    for i, pts in enumerate(lines)]
         session.add_strokes(strokes, args["mode"] == "replace")
+        await self.record(session, conn.participant, "outline",
+                          {**jsonable(args), "strokes": [s.as_json(precise=True) for s in strokes]})
         self.publish(session)
         return {"strokes": len(strokes), "width": width}
 
     async def op_export(self, conn, session, args):
         session.require_shape()
+        await self.record(session, conn.participant, "export", args)
         return {"url": f"/export/{session.token}.{args['format']}?revision={session.revision}"}
 
     async def export(self, token: str, file_type: str) -> bytes:
@@ -445,6 +494,8 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
         task.cancel()
         hub.worker.shutdown(wait=False, cancel_futures=True)
         hub.exporter.shutdown(wait=False, cancel_futures=True)
+        hub.recorder.shutdown(wait=True)   # every queued event reaches the log
+        hub.store.close()
 
     routes = [
         WebSocketRoute("/ws", websocket_endpoint),

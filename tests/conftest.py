@@ -46,11 +46,12 @@ class RunningServer:
 
 
 @pytest.fixture(scope="session")
-def server():
-    """The app on the shipped weights, with the default configuration, on a free port."""
+def server(tmp_path_factory):
+    """The app on the shipped weights, with the default configuration (a fresh database
+    file), on a free port."""
     from backend.server import ServerConfig, create_app
 
-    config = ServerConfig()
+    config = ServerConfig(database=str(tmp_path_factory.mktemp("db") / "sens.db"))
     config.engine.threads = 2
     with RunningServer(create_app(config), free_port()) as running:
         yield running

@@ -1,0 +1,137 @@
+"""Durable recording of every session: an append-only event log in a database.
+
+Every operation the server applies is written here, and committed, before the client hears
+that it was applied; every generation and model edit adds the sketch image, the part
+latents, the presence scores and the mesh. The log is enough to rebuild a session at any
+event (`backend.replay`), so sessions also survive a restart of the server.
+
+SQLite (WAL, synchronous FULL) is the embedded default; `postgresql://` URLs use psycopg
+when it is installed. All calls come from one thread (the server's recording worker).
+"""
+from __future__ import annotations
+
+import io
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS sessions (
+    id TEXT PRIMARY KEY,
+    study TEXT,
+    participant TEXT,
+    created REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS events (
+    id {id_column},
+    session TEXT NOT NULL,
+    participant TEXT,
+    mono REAL NOT NULL,
+    wall REAL NOT NULL,
+    kind TEXT NOT NULL,
+    data TEXT NOT NULL,
+    arrays {blob}
+);
+CREATE INDEX IF NOT EXISTS events_by_session ON events (session, id);
+"""
+
+
+def pack_arrays(**arrays: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def unpack_arrays(blob: bytes | None) -> dict[str, np.ndarray]:
+    if not blob:
+        return {}
+    with np.load(io.BytesIO(bytes(blob))) as data:
+        return {k: data[k] for k in data.files}
+
+
+@dataclass
+class Event:
+    id: int
+    session: str
+    participant: str | None
+    mono: float
+    wall: float
+    kind: str
+    data: dict
+    arrays: dict[str, np.ndarray]
+
+
+class Store:
+    """The event log. `url`: a file path or sqlite:///path (the default), or postgresql://..."""
+
+    def __init__(self, url: str):
+        self.url = url
+        if url.startswith(("postgresql://", "postgres://")):
+            import psycopg   # only a deployment with PostgreSQL needs it
+
+            self.db = psycopg.connect(url)
+            self.postgres = True
+            schema = SCHEMA.format(id_column="BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY", blob="BYTEA")
+        else:
+            path = Path(url.removeprefix("sqlite:///"))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.db = sqlite3.connect(path, check_same_thread=False)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")   # committed means on disk
+            self.postgres = False
+            schema = SCHEMA.format(id_column="INTEGER PRIMARY KEY AUTOINCREMENT", blob="BLOB")
+        for statement in filter(str.strip, schema.split(";")):
+            self._execute(statement)
+        self._commit()
+
+    def _execute(self, sql: str, args=()):
+        cur = self.db.cursor()
+        cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
+        return cur
+
+    def _commit(self) -> None:
+        self.db.commit()
+
+    # ------------------------------------------------------------ writing
+
+    def open_session(self, session: str, study: str | None = None, participant: str | None = None) -> None:
+        self._execute("INSERT INTO sessions (id, study, participant, created) VALUES (?, ?, ?, ?) "
+                      "ON CONFLICT (id) DO NOTHING", (session, study, participant, time.time()))
+        self._commit()
+
+    def append(self, session: str, participant: str | None, kind: str, data: dict,
+               arrays: dict[str, np.ndarray] | None = None) -> int:
+        """Write one event and commit it; returns its id (events are ordered by id)."""
+        blob = pack_arrays(**arrays) if arrays else None
+        cur = self._execute("INSERT INTO events (session, participant, mono, wall, kind, data, arrays) "
+                            "VALUES (?, ?, ?, ?, ?, ?, ?)" + (" RETURNING id" if self.postgres else ""),
+                            (session, participant, time.monotonic(), time.time(), kind,
+                             json.dumps(data, separators=(",", ":")), blob))
+        event_id = cur.fetchone()[0] if self.postgres else cur.lastrowid
+        self._commit()
+        return event_id
+
+    # ------------------------------------------------------------ reading
+
+    def has_session(self, session: str) -> bool:
+        return self._execute("SELECT 1 FROM sessions WHERE id = ?", (session,)).fetchone() is not None
+
+    def events(self, session: str, until: int | None = None, with_arrays: bool = True) -> list[Event]:
+        """The session's events in order, up to and including event id `until`."""
+        columns = "id, session, participant, mono, wall, kind, data, " + ("arrays" if with_arrays else "NULL")
+        sql = f"SELECT {columns} FROM events WHERE session = ?" + (" AND id <= ?" if until is not None else "")
+        rows = self._execute(sql + " ORDER BY id", (session,) + ((until,) if until is not None else ())).fetchall()
+        return [Event(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6]), unpack_arrays(r[7])) for r in rows]
+
+    def sessions(self) -> list[dict]:
+        rows = self._execute("SELECT s.id, s.study, s.participant, s.created, COUNT(e.id) FROM sessions s "
+                             "LEFT JOIN events e ON e.session = s.id GROUP BY s.id, s.study, s.participant, "
+                             "s.created ORDER BY s.created").fetchall()
+        return [{"session": r[0], "study": r[1], "participant": r[2], "created": r[3], "events": r[4]} for r in rows]
+
+    def close(self) -> None:
+        self.db.close()

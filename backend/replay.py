@@ -1,0 +1,76 @@
+"""Rebuild a session from its recorded events, at the end or at any event.
+
+The log holds the inputs (strokes, erasures, undo, redo, selections, outlines) and, for each
+generation and model edit, the part latents and mesh that came out; applying the events in
+order to a fresh `Session` gives back the exact state of then: the same strokes, the same
+history, the same part latents bit for bit. The server uses it to restore sessions after a
+restart; the study tools use it to scrub through a participant's session.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from model.data.surface import Mesh
+
+from .engine import Shape, Stroke
+from .recording import Event
+from .session import Participant, Session
+
+SHAPE_EVENTS = ("generated", "refine", "replace")
+
+
+def shape_arrays(shape: Shape) -> dict[str, np.ndarray]:
+    """What a shape event records: part latents, presence, mesh (and the sketch the network saw)."""
+    arrays = {"z": shape.z.detach().float().numpy(), "presence": shape.presence,
+              "vertices": shape.mesh.vertices, "faces": shape.mesh.faces, "face_part": shape.mesh.face_part}
+    if shape.sketch is not None:
+        arrays["sketch"] = shape.sketch
+    return arrays
+
+
+def shape_of(arrays: dict[str, np.ndarray]) -> Shape:
+    mesh = Mesh(arrays["vertices"], arrays["faces"], arrays["face_part"])
+    return Shape(torch.from_numpy(arrays["z"].copy()), arrays["presence"], mesh, arrays.get("sketch"))
+
+
+def _points(points) -> np.ndarray:
+    return np.asarray(points, np.float32).reshape(-1, 3)
+
+
+def apply(session: Session, event: Event) -> None:
+    """Apply one recorded event to `session` as the server applied it."""
+    d, who = event.data, session.participants.get(event.participant)
+    kind = event.kind
+    if kind == "join":
+        session.participants.setdefault(d["participant"], Participant(d["participant"], d["name"], d["colour"]))
+        session.participants[d["participant"]].name = d["name"]
+    elif kind == "stroke.begin":
+        session.begin_stroke(d["id"], d["width"], _points(d["points"]))
+    elif kind == "stroke.points":
+        session.add_points(d["id"], _points(d["points"]))
+    elif kind == "stroke.end":
+        session.end_stroke(d["id"], _points(d["points"]))
+    elif kind == "erase":
+        session.erase(d["ids"], [{**p, "points": _points(p["points"])} for p in d["pieces"]])
+    elif kind == "outline":
+        strokes = [Stroke(s["id"], _points(s["points"]), s["width"]) for s in d["strokes"]]
+        session.add_strokes(strokes, d["mode"] == "replace")
+    elif kind in ("undo", "redo", "clear"):
+        getattr(session, kind)()
+    elif kind == "live":
+        session.live = d["on"]
+    elif kind == "select":
+        who.selection = set(d["parts"])
+    elif kind == "generated":
+        session.generated(session.doc.strokes, shape_of(event.arrays))
+    elif kind in ("refine", "replace"):
+        session.edited(shape_of(event.arrays))
+    # other kinds (export, questionnaire answers, task marks) change no modelling state
+
+
+def replay(token: str, events: list[Event], limits=None) -> Session:
+    session = Session(token, **({"limits": limits} if limits else {}))
+    for event in events:
+        apply(session, event)
+    return session
