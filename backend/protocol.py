@@ -214,6 +214,12 @@ def _cursor(m, limits):
             "y": _number(m.get("y"), "y", -limits.coordinate, limits.coordinate)}
 
 
+def _task(m, limits):
+    if m.get("action") not in ("start", "end"):
+        raise ProtocolError("bad_field", "action must be start or end")
+    return {"task": _string(m.get("task"), "task", 16), "action": m["action"]}
+
+
 def _ping(m, limits):
     return {"t": _number(m.get("t", 0), "t", -1e18, 1e18)}
 
@@ -240,6 +246,7 @@ OPERATIONS = {
     "outline": ({"view", "canvas", "mode"}, _outline),
     "export": ({"format"}, _export),
     "cursor": ({"x", "y"}, _cursor),
+    "task": ({"task", "action"}, _task),
     "ping": ({"t"}, _ping),
 }
 

@@ -32,6 +32,8 @@ from .engine import Engine, EngineConfig, Shape, Stroke, View
 from .recording import Store
 from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
+from .study import Studies
+from .study_api import ROUTES as STUDY_ROUTES
 
 log = logging.getLogger("sens.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
@@ -152,6 +154,7 @@ class Hub:
         self.exporter = ThreadPoolExecutor(1, thread_name_prefix="sens-export")
         self.recorder = ThreadPoolExecutor(1, thread_name_prefix="sens-record")   # one thread: the log's order
         self.store = Store(config.database)
+        self.studies = Studies(self.store)
         self.sessions: dict[str, Session] = {}
         self.members: dict[str, set[Connection]] = {}
         self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
@@ -396,6 +399,9 @@ class Hub:
         self.publish(session)
         return {"strokes": len(strokes), "width": width}
 
+    async def op_task(self, conn, session, args):
+        await self.record(session, conn.participant, f"task.{args['action']}", {"task": args["task"]})
+
     async def op_export(self, conn, session, args):
         session.require_shape()
         await self.record(session, conn.participant, "export", args)
@@ -501,6 +507,7 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
         WebSocketRoute("/ws", websocket_endpoint),
         Route("/health", health),
         Route("/export/{name}", export),
+        *STUDY_ROUTES,
     ]
     if Path(config.frontend).is_dir():
         routes.append(Mount("/", StaticFiles(directory=config.frontend, html=True)))

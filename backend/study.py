@@ -1,0 +1,307 @@
+"""Usability studies: a researcher's study (tasks, reference images, questionnaires), its
+participants' links, their answers scored, and what the report and the exports show.
+
+The paper's study: Task 1, free design using every feature at least once; Task 2, modelling
+target shapes from reference images; then SUS and NASA-TLX. Each participant works in their
+own recorded session (`backend.recording`); task starts and ends are events of that log.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import hmac
+import io
+import json
+import secrets
+import time
+import zipfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from .recording import Store
+
+QUESTIONNAIRES = ("sus", "tlx", "demographics", "comments")
+SUS_ITEMS = (
+    "I think that I would like to use this system frequently.",
+    "I found the system unnecessarily complex.",
+    "I thought the system was easy to use.",
+    "I think that I would need the support of a technical person to be able to use this system.",
+    "I found the various functions in this system were well integrated.",
+    "I thought there was too much inconsistency in this system.",
+    "I would imagine that most people would learn to use this system very quickly.",
+    "I found the system very cumbersome to use.",
+    "I felt very confident using the system.",
+    "I needed to learn a lot of things before I could get going with this system.",
+)
+TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "select", "refine", "replace", "outline",
+            "export")
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS studies (id TEXT PRIMARY KEY, name TEXT NOT NULL, admin TEXT NOT NULL,
+    config TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS study_participants (token TEXT PRIMARY KEY, study TEXT NOT NULL, label TEXT NOT NULL,
+    session TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS answers (id INTEGER PRIMARY KEY AUTOINCREMENT, participant TEXT NOT NULL,
+    kind TEXT NOT NULL, data TEXT NOT NULL, score REAL, wall REAL NOT NULL)
+"""
+
+
+class StudyError(ValueError):
+    def __init__(self, message: str, status: int = 400):
+        super().__init__(message)
+        self.status = status
+
+
+# ---------------------------------------------------------------- scoring
+
+def sus_score(answers: list[int]) -> float:
+    """The standard SUS score, 0-100, of the 10 answers (1 = strongly disagree .. 5 = strongly agree):
+    odd items count (answer - 1), even items (5 - answer), the sum times 2.5."""
+    if len(answers) != 10 or any(isinstance(a, bool) or a not in (1, 2, 3, 4, 5) for a in answers):
+        raise StudyError("SUS needs 10 answers, each an integer from 1 to 5")
+    return 2.5 * sum((a - 1) if i % 2 == 0 else (5 - a) for i, a in enumerate(answers))
+
+
+def tlx_score(answers: dict[str, float]) -> float:
+    """Raw NASA-TLX: the mean of the six subscales, each 0-100."""
+    if set(answers) != set(TLX_SCALES):
+        raise StudyError(f"NASA-TLX needs the six subscales {list(TLX_SCALES)}")
+    for name, value in answers.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 100:
+            raise StudyError(f"NASA-TLX {name} must be a number from 0 to 100")
+    return float(np.mean([answers[k] for k in TLX_SCALES]))
+
+
+def score(kind: str, data) -> float | None:
+    if kind == "sus":
+        return sus_score(data)
+    if kind == "tlx":
+        return tlx_score(data)
+    if kind == "demographics":
+        if not isinstance(data, dict) or len(json.dumps(data)) > 4000:
+            raise StudyError("demographics must be an object of a few fields")
+        return None
+    if kind == "comments":
+        if not isinstance(data, str) or len(data) > 20_000:
+            raise StudyError("comments must be text of at most 20,000 characters")
+        return None
+    raise StudyError(f"unknown questionnaire {kind!r}; known: {list(QUESTIONNAIRES)}")
+
+
+# ---------------------------------------------------------------- studies
+
+def _hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+@dataclass
+class Task:
+    id: str
+    title: str
+    instructions: str
+    reference: str | None = None   # a data: URL of a reference image (target tasks)
+
+
+def check_config(config: dict) -> dict:
+    """A study's configuration from the researcher's form, checked."""
+    if not isinstance(config, dict):
+        raise StudyError("a study is an object {name, tasks, questionnaires}")
+    name = config.get("name")
+    if not isinstance(name, str) or not 0 < len(name.strip()) <= 200:
+        raise StudyError("the study needs a name of 1 to 200 characters")
+    tasks = config.get("tasks")
+    if not isinstance(tasks, list) or not 0 < len(tasks) <= 20:
+        raise StudyError("a study has 1 to 20 tasks")
+    checked = []
+    for i, t in enumerate(tasks):
+        if not isinstance(t, dict) or not isinstance(t.get("title"), str) or not t["title"].strip():
+            raise StudyError(f"task {i + 1} needs a title")
+        reference = t.get("reference")
+        if reference is not None and (not isinstance(reference, str) or not reference.startswith("data:image/")
+                                      or len(reference) > 4_000_000):
+            raise StudyError(f"task {i + 1}: a reference image is a data:image/... URL of at most 3 MB")
+        checked.append({"id": f"t{i + 1}", "title": t["title"].strip()[:200],
+                        "instructions": str(t.get("instructions", ""))[:4000], "reference": reference})
+    questionnaires = config.get("questionnaires", list(QUESTIONNAIRES))
+    if not isinstance(questionnaires, list) or not set(questionnaires) <= set(QUESTIONNAIRES):
+        raise StudyError(f"questionnaires must be a subset of {list(QUESTIONNAIRES)}")
+    return {"name": name.strip(), "tasks": checked, "questionnaires": [q for q in QUESTIONNAIRES if q in questionnaires]}
+
+
+PAPER_TASKS = [
+    {"title": "Free design", "instructions": "Design any object you like. Use every feature at least once: draw, "
+     "erase, undo, generate, select parts, refine, redraw parts, outline, export."},
+    {"title": "Model the target", "instructions": "Model a shape as close as you can to the reference image."},
+]
+
+
+class Studies:
+    """Studies in the same database as the event log (called from the recording thread)."""
+
+    def __init__(self, store: Store):
+        self.store = store
+        for statement in filter(str.strip, SCHEMA.split(";")):
+            sql = statement
+            if store.postgres:
+                sql = sql.replace("INTEGER PRIMARY KEY AUTOINCREMENT", "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")
+            store._execute(sql)
+        store._commit()
+
+    def _one(self, sql, args):
+        return self.store._execute(sql, args).fetchone()
+
+    def create(self, config: dict) -> tuple[str, str]:
+        """A new study; returns (study id, admin token). Only the token's hash is kept."""
+        config = check_config(config)
+        study, admin = secrets.token_urlsafe(12), secrets.token_urlsafe(24)
+        self.store._execute("INSERT INTO studies (id, name, admin, config, created) VALUES (?, ?, ?, ?, ?)",
+                            (study, config["name"], _hash(admin), json.dumps(config), time.time()))
+        self.store._commit()
+        return study, admin
+
+    def config(self, study: str) -> dict:
+        row = self._one("SELECT config FROM studies WHERE id = ?", (study,))
+        if row is None:
+            raise StudyError(f"no study {study!r}", 404)
+        return json.loads(row[0])
+
+    def authorize(self, study: str, admin: str | None) -> dict:
+        row = self._one("SELECT admin, config FROM studies WHERE id = ?", (study,))
+        if row is None:
+            raise StudyError(f"no study {study!r}", 404)
+        if not admin or not hmac.compare_digest(row[0], _hash(admin)):
+            raise StudyError("this needs the study's admin token", 403)
+        return json.loads(row[1])
+
+    def add_participant(self, study: str, label: str | None) -> dict:
+        """A participant: an unguessable link token and their own recorded session."""
+        count = self._one("SELECT COUNT(*) FROM study_participants WHERE study = ?", (study,))[0]
+        token, session = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
+        label = (label or f"P{count + 1}").strip()[:60] or f"P{count + 1}"
+        self.store._execute("INSERT INTO study_participants (token, study, label, session, created) "
+                            "VALUES (?, ?, ?, ?, ?)", (token, study, label, session, time.time()))
+        self.store._commit()
+        self.store.open_session(session, study, token)
+        return {"token": token, "label": label, "session": session}
+
+    def participant(self, token: str) -> dict:
+        row = self._one("SELECT study, label, session FROM study_participants WHERE token = ?", (token,))
+        if row is None:
+            raise StudyError("this study link is not valid", 404)
+        return {"study": row[0], "label": row[1], "session": row[2], "token": token}
+
+    def participants(self, study: str) -> list[dict]:
+        rows = self.store._execute("SELECT token, label, session, created FROM study_participants WHERE study = ? "
+                                   "ORDER BY created", (study,)).fetchall()
+        return [{"token": r[0], "label": r[1], "session": r[2], "created": r[3]} for r in rows]
+
+    def answer(self, token: str, kind: str, data) -> float | None:
+        """Store one questionnaire answer (committed); returns its score (SUS, TLX)."""
+        participant = self.participant(token)
+        if kind not in self.config(participant["study"])["questionnaires"]:
+            raise StudyError(f"this study does not ask {kind!r}")
+        value = score(kind, data)
+        self.store._execute("INSERT INTO answers (participant, kind, data, score, wall) VALUES (?, ?, ?, ?, ?)",
+                            (token, kind, json.dumps(data), value, time.time()))
+        self.store._commit()
+        return value
+
+    def answers(self, token: str) -> dict[str, dict]:
+        """The latest answer of each kind."""
+        rows = self.store._execute("SELECT kind, data, score, wall FROM answers WHERE participant = ? ORDER BY id",
+                                   (token,)).fetchall()
+        return {r[0]: {"data": json.loads(r[1]), "score": r[2], "wall": r[3]} for r in rows}
+
+    # ------------------------------------------------------------ analysis
+
+    def progress(self, study: str) -> list[dict]:
+        """Per participant: task times (s, from the log's monotonic clock), feature use, scores."""
+        out = []
+        for p in self.participants(study):
+            events = self.store.events(p["session"], with_arrays=False)
+            starts, times = {}, {}
+            features = {f: 0 for f in FEATURES}
+            for e in events:
+                if e.kind == "task.start":
+                    starts[e.data["task"]] = e.mono
+                elif e.kind == "task.end" and e.data["task"] in starts:
+                    times[e.data["task"]] = round(e.mono - starts[e.data["task"]], 2)
+                if e.kind in features:
+                    features[e.kind] += 1
+            answers = self.answers(p["token"])
+            out.append({"label": p["label"], "token": p["token"], "session": p["session"], "events": len(events),
+                        "task_seconds": times, "features": features,
+                        "sus": answers.get("sus", {}).get("score"), "tlx": answers.get("tlx", {}).get("score"),
+                        "answers": {k: v["data"] for k, v in answers.items()}})
+        return out
+
+    def report(self, study: str) -> dict:
+        """The paper's charts: SUS per question (mean, sd), TLX per subscale, SUS per participant,
+        task times, feature use."""
+        config = self.config(study)
+        rows = self.progress(study)
+        sus = [r["answers"]["sus"] for r in rows if "sus" in r["answers"]]
+        tlx = [r["answers"]["tlx"] for r in rows if "tlx" in r["answers"]]
+
+        def stats(values):
+            return {"mean": float(np.mean(values)), "sd": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0,
+                    "n": len(values)} if values else {"mean": None, "sd": None, "n": 0}
+
+        return {"study": study, "name": config["name"], "participants": len(rows),
+                "sus_per_question": [stats([a[i] for a in sus]) for i in range(10)],
+                "sus_per_participant": {r["label"]: r["sus"] for r in rows if r["sus"] is not None},
+                "sus": stats([r["sus"] for r in rows if r["sus"] is not None]),
+                "tlx_per_scale": {k: stats([a[k] for a in tlx]) for k in TLX_SCALES},
+                "task_seconds": {t["title"]: stats([r["task_seconds"][t["id"]] for r in rows if t["id"] in r["task_seconds"]])
+                                 for t in config["tasks"]},
+                "feature_use": {f: int(sum(r["features"][f] for r in rows)) for f in FEATURES}}
+
+    def export_json(self, study: str) -> bytes:
+        data = {"study": study, "config": self.config(study), "participants": self.progress(study),
+                "events": {p["session"]: [{"id": e.id, "participant": e.participant, "mono": e.mono, "wall": e.wall,
+                                           "kind": e.kind, "data": e.data}
+                                          for e in self.store.events(p["session"], with_arrays=False)]
+                           for p in self.participants(study)}}
+        return json.dumps(data).encode()
+
+    def export_csv(self, study: str, table: str) -> bytes:
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        rows = self.progress(study)
+        if table == "events":
+            writer.writerow(["participant", "event", "mono", "wall", "kind", "data"])
+            for r in rows:
+                for e in self.store.events(r["session"], with_arrays=False):
+                    writer.writerow([r["label"], e.id, f"{e.mono:.6f}", f"{e.wall:.6f}", e.kind, json.dumps(e.data)])
+        elif table == "scores":
+            tasks = self.config(study)["tasks"]
+            writer.writerow(["participant", "sus", "tlx", *[f"{t['id']}_seconds" for t in tasks], *FEATURES])
+            for r in rows:
+                writer.writerow([r["label"], r["sus"], r["tlx"], *[r["task_seconds"].get(t["id"]) for t in tasks],
+                                 *[r["features"][f] for f in FEATURES]])
+        else:
+            raise StudyError(f"unknown table {table!r}: events or scores", 404)
+        return buffer.getvalue().encode()
+
+    def export_zip(self, study: str, export_mesh) -> bytes:
+        """JSON, both CSVs, and per participant the sketch (PNG) and mesh (OBJ) of every shape event."""
+        import cv2
+
+        from .replay import SHAPE_EVENTS, shape_of
+
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("study.json", self.export_json(study))
+            z.writestr("events.csv", self.export_csv(study, "events"))
+            z.writestr("scores.csv", self.export_csv(study, "scores"))
+            for p in self.participants(study):
+                for e in self.store.events(p["session"]):
+                    if e.kind not in SHAPE_EVENTS:
+                        continue
+                    shape = shape_of(e.arrays)
+                    z.writestr(f"{p['label']}/{e.id:06d}_{e.kind}.obj", export_mesh(shape.mesh, file_type="obj"))
+                    if shape.sketch is not None:
+                        z.writestr(f"{p['label']}/{e.id:06d}_sketch.png", cv2.imencode(".png", shape.sketch)[1].tobytes())
+        return buffer.getvalue()

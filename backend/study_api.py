@@ -1,0 +1,159 @@
+"""HTTP endpoints of the study tools (the researcher's page and the participant's panel).
+
+Every database call runs on the recording thread, in order with the event log. Admin
+endpoints need the study's admin token, as `X-Admin-Token` or `?admin=`.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+from starlette.requests import Request
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Route
+
+from model.meshing import export_mesh
+
+from . import protocol as P
+from .replay import replay
+from .study import SUS_ITEMS, TLX_SCALES, StudyError
+
+
+async def _db(request: Request, fn, *args):
+    hub = request.app.state.hub
+    return await asyncio.get_running_loop().run_in_executor(hub.recorder, fn, *args)
+
+
+async def _json_body(request: Request, limit: int = 8_000_000):
+    body = await request.body()
+    if len(body) > limit:
+        raise StudyError(f"the request is larger than {limit} bytes", 413)
+    try:
+        return json.loads(body or b"{}")
+    except json.JSONDecodeError as exc:
+        raise StudyError(f"not valid JSON: {exc}") from None
+
+
+def _guarded(handler):
+    async def wrapped(request: Request):
+        try:
+            return await handler(request)
+        except StudyError as exc:
+            return JSONResponse({"error": str(exc)}, exc.status)
+    return wrapped
+
+
+async def _admin(request: Request) -> tuple[str, dict]:
+    study = request.path_params["study"]
+    token = request.headers.get("x-admin-token") or request.query_params.get("admin")
+    config = await _db(request, request.app.state.hub.studies.authorize, study, token)
+    return study, config
+
+
+@_guarded
+async def create_study(request: Request):
+    study, admin = await _db(request, request.app.state.hub.studies.create, await _json_body(request))
+    return JSONResponse({"study": study, "admin": admin, "page": f"/study.html#study={study}&admin={admin}"}, 201)
+
+
+@_guarded
+async def get_study(request: Request):
+    study, config = await _admin(request)
+    progress = await _db(request, request.app.state.hub.studies.progress, study)
+    return JSONResponse({"study": study, "config": config, "participants": progress})
+
+
+@_guarded
+async def add_participant(request: Request):
+    study, _ = await _admin(request)
+    body = await _json_body(request, 10_000)
+    p = await _db(request, request.app.state.hub.studies.add_participant, study, body.get("label"))
+    return JSONResponse({**p, "link": f"/#study={p['token']}"}, 201)
+
+
+@_guarded
+async def report(request: Request):
+    study, _ = await _admin(request)
+    return JSONResponse(await _db(request, request.app.state.hub.studies.report, study))
+
+
+@_guarded
+async def export(request: Request):
+    study, _ = await _admin(request)
+    studies, what = request.app.state.hub.studies, request.path_params["what"]
+    if what == "study.json":
+        data, media = await _db(request, studies.export_json, study), "application/json"
+    elif what in ("events.csv", "scores.csv"):
+        data, media = await _db(request, studies.export_csv, study, what[:-4]), "text/csv"
+    elif what == "study.zip":
+        data, media = await _db(request, studies.export_zip, study, export_mesh), "application/zip"
+    else:
+        raise StudyError("export study.json, events.csv, scores.csv or study.zip", 404)
+    return Response(data, media_type=media, headers={"Content-Disposition": f'attachment; filename="{study}-{what}"'})
+
+
+async def _participant_session(request: Request, study: str) -> str:
+    session = request.path_params["session"]
+    owned = {p["session"] for p in await _db(request, request.app.state.hub.studies.participants, study)}
+    if session not in owned:
+        raise StudyError("no such session in this study", 404)
+    return session
+
+
+@_guarded
+async def session_events(request: Request):
+    study, _ = await _admin(request)
+    session = await _participant_session(request, study)
+    events = await _db(request, request.app.state.hub.store.events, session, None, False)
+    return JSONResponse([{"id": e.id, "mono": e.mono, "kind": e.kind, "participant": e.participant} for e in events])
+
+
+@_guarded
+async def session_at(request: Request):
+    """The recorded session rebuilt at one event: a mesh frame whose header also holds the strokes."""
+    study, _ = await _admin(request)
+    session = await _participant_session(request, study)
+    until = int(request.path_params["event"])
+    events = await _db(request, request.app.state.hub.store.events, session, until)
+    state = replay(session, events)
+    header = {"revision": state.revision, "event": until, "strokes": [s.as_json() for s in state.doc.strokes]}
+    shape = state.doc.shape
+    if shape is None:
+        frame = P.mesh_frame(header, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8))
+    else:
+        header |= {"parts": shape.parts, "presence": np.round(shape.presence, 4).tolist(),
+                   "completed": np.nonzero(shape.completed)[0].tolist()}
+        frame = P.mesh_frame(header, shape.mesh.vertices, shape.mesh.faces, np.maximum(shape.mesh.face_part, 0))
+    return Response(frame, media_type="application/octet-stream")
+
+
+@_guarded
+async def participant(request: Request):
+    studies = request.app.state.hub.studies
+    p = await _db(request, studies.participant, request.path_params["token"])
+    config = await _db(request, studies.config, p["study"])
+    answered = await _db(request, studies.answers, p["token"])
+    return JSONResponse({"label": p["label"], "session": p["session"], "study": config,
+                         "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES})
+
+
+@_guarded
+async def answer(request: Request):
+    body = await _json_body(request, 100_000)
+    value = await _db(request, request.app.state.hub.studies.answer, request.path_params["token"],
+                      body.get("kind"), body.get("data"))
+    return JSONResponse({"kind": body.get("kind"), "score": value})
+
+
+ROUTES = [
+    Route("/api/studies", create_study, methods=["POST"]),
+    Route("/api/studies/{study}", get_study),
+    Route("/api/studies/{study}/participants", add_participant, methods=["POST"]),
+    Route("/api/studies/{study}/report", report),
+    Route("/api/studies/{study}/export/{what}", export),
+    Route("/api/studies/{study}/sessions/{session}/events", session_events),
+    Route("/api/studies/{study}/sessions/{session}/at/{event:int}", session_at),
+    Route("/api/participant/{token}", participant),
+    Route("/api/participant/{token}/answers", answer, methods=["POST"]),
+]
