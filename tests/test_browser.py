@@ -147,3 +147,58 @@ def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
     page.reload()
     page.wait_for_function("window.sens.conn.open && window.sens.pad.strokes.size === 3", timeout=30_000)
     assert page.evaluate("window.sens.conn.session") == session
+
+
+def test_a_study_in_the_browser(browser, server):
+    """A researcher creates a study, a participant does the tasks and the questionnaires,
+    and the researcher's report shows the scores."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+    errors = []
+    researcher = context.new_page()
+    researcher.on("pageerror", lambda e: errors.append(str(e)))
+    researcher.goto(server.url + "/study.html")
+    researcher.fill("input[name=name]", "Browser pilot")
+    researcher.click("#create-study")
+    researcher.wait_for_selector("#manage:not([hidden])", timeout=20_000)
+    researcher.fill("#add-participant input[name=label]", "P-browser")
+    researcher.click("#add-participant button")
+    link = researcher.wait_for_selector("#participants tbody code", timeout=20_000).inner_text()
+
+    participant = context.new_page()
+    participant.on("pageerror", lambda e: errors.append(str(e)))
+    participant.goto(link)
+    participant.wait_for_selector("#task-start", timeout=30_000)
+    for task in range(2):
+        participant.click("#task-start")
+        participant.wait_for_selector("#task-finish")
+        if task == 0:
+            draw(participant, drawn_strokes("chair", 3)[:3])
+            participant.wait_for_function("window.sens.stats.meshes > 0", timeout=60_000)
+        participant.click("#task-finish")
+    participant.wait_for_selector("#q-sus")
+    for i, value in enumerate([4, 1, 5, 2, 4, 2, 5, 1, 4, 3]):
+        participant.check(f"input[name=sus{i}][value='{value}']")
+    participant.click("#q-sus button[type=submit]")
+    participant.wait_for_selector("#q-tlx")
+    participant.click("#q-tlx button[type=submit]")          # every subscale left at 50
+    participant.wait_for_selector("#q-demographics")
+    participant.fill("input[name=age]", "31")
+    participant.click("#q-demographics button[type=submit]")
+    participant.wait_for_selector("#q-comments")
+    participant.fill("textarea[name=comments]", "Lovely.")
+    participant.click("#q-comments button[type=submit]")
+    participant.wait_for_selector("text=Thank you!")
+    participant.screenshot(path=str(OUT / "study_participant.png"))
+
+    researcher.reload()
+    researcher.wait_for_function("document.querySelector('#participants tbody td:nth-child(5)')?.textContent === '82.5'",
+                                 timeout=30_000)
+    assert researcher.inner_text("#participants tbody td:nth-child(6)") == "50.0"
+    researcher.click("#participants .replay")
+    researcher.wait_for_function("document.getElementById('scrub-label').textContent.includes('event')", timeout=30_000)
+    researcher.screenshot(path=str(OUT / "study_report.png"), full_page=True)
+    with researcher.expect_download(timeout=30_000) as download:
+        researcher.click("#x-scores")
+    assert "82.5" in Path(download.value.path()).read_text()
+    context.close()
+    assert not errors, errors

@@ -5,6 +5,7 @@
 import { Connection } from "./connection.js";
 import { SketchPad } from "./canvas.js";
 import { Viewer } from "./viewer.js";
+import { StudyPanel, fetchParticipant } from "./study_panel.js";
 
 const $ = (id) => document.getElementById(id);
 const pad = new SketchPad($("sketch"));
@@ -12,12 +13,23 @@ const viewer = new Viewer($("viewer"), $("lasso"));
 const stats = { latencies: [], meshes: 0, errors: [] };   // read by the browser tests
 window.sens = { stats, pad, viewer };
 
-const shared = new URLSearchParams(location.hash.slice(1)).get("s");
+const hash = new URLSearchParams(location.hash.slice(1));
+const studyToken = hash.get("study");
+let studyInfo = null;
+if (studyToken) {
+  try { studyInfo = await fetchParticipant(studyToken); } catch (err) { $("message").textContent = err.message; }
+}
+const shared = studyInfo ? studyInfo.session : hash.get("s");
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
 const ownSession = sessionStorage.getItem("sens-session");
 const session = shared || ownSession;
 const conn = new Connection(wsUrl, session, session === ownSession ? sessionStorage.getItem("sens-participant") : null,
-  localStorage.getItem("sens-name"));
+  studyInfo ? studyInfo.label : localStorage.getItem("sens-name"));
+if (studyInfo) {
+  document.querySelector(".panes").classList.add("with-study");
+  $("share").hidden = true;
+  conn.addEventListener("state", () => { if (!window.sens.study) window.sens.study = new StudyPanel($("study"), studyToken, studyInfo, conn, say); });
+}
 window.sens.conn = conn;
 
 let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: true };
@@ -51,7 +63,6 @@ function applyState(detail) {
   state = detail;
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
-  if (location.hash) history.replaceState(null, "", location.pathname);   // the link did its job
   showPeople(detail.participants);
   pad.setStrokes(detail.strokes);
   viewer.setSelection(detail.selection);
