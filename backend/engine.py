@@ -169,6 +169,13 @@ class Engine:
         presence[parts] = result.presence[parts]
         return self._shape(z, presence, sketch)
 
+    def take(self, shape: Shape, source_z: torch.Tensor, source_presence: np.ndarray, parts: list[int]) -> Shape:
+        """Part-based modelling across shapes: the listed parts' latents from another shape."""
+        z = self.pipeline.space.replace_parts(shape.z, torch.as_tensor(source_z), parts)
+        presence = shape.presence.copy()
+        presence[parts] = np.asarray(source_presence)[parts]
+        return self._shape(z, presence)
+
     # ------------------------------------------------------------ selection and outline
 
     def parts_in_lasso(self, shape: Shape, view: View, polygon: np.ndarray, width: int = 320,

@@ -214,6 +214,22 @@ def _cursor(m, limits):
             "y": _number(m.get("y"), "y", -limits.coordinate, limits.coordinate)}
 
 
+def _save(m, limits):
+    return {"name": _string(m.get("name", "untitled"), "name", 80)}
+
+
+def _take(m, limits):
+    """Parts from another session's shape or a saved shape: {session} or {shape}, and `parts`
+    (slot ids; by default the sender's selection)."""
+    if ("session" in m) == ("shape" in m):
+        raise ProtocolError("bad_field", "take needs exactly one of session (a session id) or shape (a saved shape id)")
+    out = {"session": _string(m["session"], "session")} if "session" in m else \
+        {"shape": _integer(m["shape"], "shape", 1, 2 ** 62)}
+    if "parts" in m:
+        out["parts"] = _int_list(m["parts"], "parts", 1024, 10 ** 6)
+    return out
+
+
 def _task(m, limits):
     if m.get("action") not in ("start", "end"):
         raise ProtocolError("bad_field", "action must be start or end")
@@ -247,6 +263,8 @@ OPERATIONS = {
     "export": ({"format"}, _export),
     "cursor": ({"x", "y"}, _cursor),
     "task": ({"task", "action"}, _task),
+    "save": ({"name"}, _save),
+    "take": ({"session", "shape", "parts"}, _take),
     "ping": ({"t"}, _ping),
 }
 

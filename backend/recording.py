@@ -37,6 +37,13 @@ CREATE TABLE IF NOT EXISTS events (
     arrays {blob}
 );
 CREATE INDEX IF NOT EXISTS events_by_session ON events (session, id);
+CREATE TABLE IF NOT EXISTS shapes (
+    id {id_column},
+    name TEXT NOT NULL,
+    session TEXT NOT NULL,
+    created REAL NOT NULL,
+    arrays {blob} NOT NULL
+);
 """
 
 
@@ -114,6 +121,23 @@ class Store:
         event_id = cur.fetchone()[0] if self.postgres else cur.lastrowid
         self._commit()
         return event_id
+
+    def save_shape(self, name: str, session: str, arrays: dict[str, np.ndarray]) -> int:
+        """Keep a shape (part latents, presence, mesh) in the library; returns its id."""
+        cur = self._execute("INSERT INTO shapes (name, session, created, arrays) VALUES (?, ?, ?, ?)"
+                            + (" RETURNING id" if self.postgres else ""),
+                            (name, session, time.time(), pack_arrays(**arrays)))
+        shape_id = cur.fetchone()[0] if self.postgres else cur.lastrowid
+        self._commit()
+        return shape_id
+
+    def shape(self, shape_id: int) -> dict[str, np.ndarray] | None:
+        row = self._execute("SELECT arrays FROM shapes WHERE id = ?", (shape_id,)).fetchone()
+        return None if row is None else unpack_arrays(row[0])
+
+    def shapes(self) -> list[dict]:
+        rows = self._execute("SELECT id, name, created FROM shapes ORDER BY id DESC LIMIT 200").fetchall()
+        return [{"id": r[0], "name": r[1], "created": r[2]} for r in rows]
 
     # ------------------------------------------------------------ reading
 

@@ -17,7 +17,7 @@ from .engine import Shape, Stroke
 from .recording import Event
 from .session import Participant, Session
 
-SHAPE_EVENTS = ("generated", "refine", "replace")
+SHAPE_EVENTS = ("generated", "refine", "replace", "take")
 
 
 def shape_arrays(shape: Shape) -> dict[str, np.ndarray]:
@@ -64,7 +64,7 @@ def apply(session: Session, event: Event) -> None:
         who.selection = set(d["parts"])
     elif kind == "generated":
         session.generated(session.doc.strokes, shape_of(event.arrays))
-    elif kind in ("refine", "replace"):
+    elif kind in ("refine", "replace", "take"):
         session.edited(shape_of(event.arrays))
     # other kinds (export, questionnaire answers, task marks) change no modelling state
 

@@ -66,8 +66,8 @@ class ServerConfig:
 
 
 class Outbox:
-    """Frames waiting to go out on one connection. A frame with a `slot` replaces a waiting
-    frame of the same slot (only the newest mesh matters)."""
+    """Frames waiting to go out on one connection. A frame with a `slot` drops a waiting
+    frame of the same slot (only the newest state or mesh matters)."""
 
     def __init__(self, limit: int):
         self.items: deque = deque()
@@ -77,10 +77,11 @@ class Outbox:
 
     def put(self, frame: str | bytes, slot: str | None = None) -> None:
         if slot is not None:
+            # the newer frame goes to the back: it must not overtake what was queued before it
             for i, (s, _) in enumerate(self.items):
                 if s == slot:
-                    self.items[i] = (slot, frame)
-                    return
+                    del self.items[i]
+                    break
         if len(self.items) >= self.limit:
             self.overflowed = True  # the client stopped reading: it is disconnected
         self.items.append((slot, frame))
@@ -399,6 +400,31 @@ class Hub:
         self.publish(session)
         return {"strokes": len(strokes), "width": width}
 
+    async def op_save(self, conn, session, args):
+        shape = session.require_shape()
+        loop = asyncio.get_running_loop()
+        shape_id = await loop.run_in_executor(self.recorder, self.store.save_shape, args["name"], session.token,
+                                              shape_arrays(shape))
+        await self.record(session, conn.participant, "save", {"name": args["name"], "shape": shape_id})
+        return {"shape": shape_id}
+
+    async def op_take(self, conn, session, args):
+        """Part-based modelling across people: parts of another session's shape, or of a saved one."""
+        shape = session.require_shape()
+        if "session" in args:
+            source = (await self.restore(args["session"])).require_shape()
+            z, presence = source.z, source.presence
+        else:
+            arrays = await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.shape, args["shape"])
+            if arrays is None:
+                raise SessionError("unknown_shape", f"no saved shape {args['shape']}")
+            z, presence = arrays["z"], arrays["presence"]
+        parts = args.get("parts") or session.require_selection(conn.participant)
+        if any(p >= len(shape.z) for p in parts):
+            raise SessionError("unknown_part", f"part slots go from 0 to {len(shape.z) - 1}")
+        await self._edit(conn, session, "take", parts, self.engine.take, shape, z, presence, parts)
+        return {"parts": parts}
+
     async def op_task(self, conn, session, args):
         await self.record(session, conn.participant, f"task.{args['action']}", {"task": args["task"]})
 
@@ -467,6 +493,12 @@ async def health(request: Request) -> JSONResponse:
                          "pending": len(hub.pending)})
 
 
+async def shapes(request: Request) -> JSONResponse:
+    """The library of saved shapes (newest first), to take parts from."""
+    hub: Hub = request.app.state.hub
+    return JSONResponse(await asyncio.get_running_loop().run_in_executor(hub.recorder, hub.store.shapes))
+
+
 async def export(request: Request) -> Response:
     hub: Hub = request.app.state.hub
     name = request.path_params["name"]
@@ -506,6 +538,7 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
     routes = [
         WebSocketRoute("/ws", websocket_endpoint),
         Route("/health", health),
+        Route("/api/shapes", shapes),
         Route("/export/{name}", export),
         *STUDY_ROUTES,
     ]

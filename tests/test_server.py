@@ -247,3 +247,34 @@ def test_two_members_of_a_session_see_each_others_strokes(server):
                 assert event["stroke"]["id"] == "shared-1" and "stroke.begin" in seen
                 assert len(event["stroke"]["points"]) == len(pts)
     run(main())
+
+
+def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
+    async def main():
+        async with Client.connect(server.ws) as mine, Client.connect(server.ws) as theirs:
+            await draw_chair(mine, seed=3)
+            await draw_chair(theirs, seed=12)
+            hub = server.app.state.hub
+            me, them = hub_session(server, mine), hub_session(server, theirs)
+            parts = them.doc.shape.parts[:2]
+            z_mine = me.doc.shape.z.clone()
+            await theirs.request("select", parts=parts)
+            saved = (await theirs.request("save", name="their chair"))["shape"]
+            mine.drain_meshes()
+            reply = await mine.request("take", session=them.token, parts=parts)
+            assert reply["parts"] == parts
+            await mine.next_mesh()
+            z = me.doc.shape.z
+            others = [i for i in range(16) if i not in parts]
+            assert torch_equal(z[parts], them.doc.shape.z[parts]) and torch_equal(z[others], z_mine[others])
+            await mine.request("undo")
+            assert torch_equal(me.doc.shape.z, z_mine)
+            picked = me.doc.shape.parts[:1]
+            await mine.request("select", parts=picked)
+            await mine.request("take", shape=saved)          # the selected slots, from the library
+            assert torch_equal(me.doc.shape.z[picked], them.doc.shape.z[picked])
+            library = json.loads(urllib.request.urlopen(server.url + "/api/shapes", timeout=10).read())
+            assert library[0]["id"] == saved and library[0]["name"] == "their chair"
+            with pytest.raises(ServerError, match="unknown_shape"):
+                await mine.request("take", shape=10 ** 9)
+    run(main())
