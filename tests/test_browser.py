@@ -202,3 +202,33 @@ def test_a_study_in_the_browser(browser, server):
     assert "82.5" in Path(download.value.path()).read_text()
     context.close()
     assert not errors, errors
+
+
+def test_two_people_in_one_room(browser, server):
+    """A share link opens the same session: strokes, shape and cursors are seen by both."""
+    context = browser.new_context(viewport={"width": 1280, "height": 760})
+    errors = []
+    ann, bob = context.new_page(), browser.new_context(viewport={"width": 1280, "height": 760}).new_page()
+    for page in (ann, bob):
+        page.on("pageerror", lambda e: errors.append(str(e)))
+    ann.goto(server.url + "/")
+    ann.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    token = ann.evaluate("window.sens.conn.session")
+    bob.goto(f"{server.url}/#s={token}")
+    bob.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    assert bob.evaluate("window.sens.conn.session") == token
+    ann.wait_for_function("document.getElementById('people').textContent.includes('Guest 2')", timeout=20_000)
+    draw(ann, drawn_strokes("chair", 3)[:4])
+    bob.wait_for_function("window.sens.pad.strokes.size === 4 && window.sens.stats.meshes > 0", timeout=60_000)
+    box = bob.locator("#sketch").bounding_box()
+    bob.mouse.move(box["x"] + 100, box["y"] + 120)
+    bob.mouse.move(box["x"] + 140, box["y"] + 150)
+    ann.wait_for_selector(".cursor", timeout=20_000)
+    ann.wait_for_function("window.sens.stats.meshes > 0", timeout=60_000)
+    same = "() => Array.from(window.sens.viewer.frame.vertices.slice(0, 300))"
+    ann.wait_for_function(f"window.sens.viewer.frame.header.revision === {bob.evaluate('window.sens.viewer.frame.header.revision')}",
+                          timeout=30_000)
+    assert ann.evaluate(same) == bob.evaluate(same)
+    ann.screenshot(path=str(OUT / "room.png"))
+    context.close()
+    assert not errors, errors

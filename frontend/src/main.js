@@ -241,6 +241,26 @@ const actions = {
     catch (_) { say(`Share this link: ${link}`); }
   },
   partColours: () => viewer.setPartColours($("part-colours").checked),
+  save: async () => {
+    const name = prompt("A name for this shape in the library:", "my shape");
+    if (name === null) return;
+    try { const r = await request("save", { name: name.trim() || "untitled" }); say(`Saved to the library as #${r.shape}.`); }
+    catch (_) { /* reported */ }
+  },
+  take: async () => {
+    if (!(state.selection || []).length) { say("Select the parts to replace first.", true); return; }
+    const shapes = await (await fetch("/api/shapes")).json();
+    $("library-list").replaceChildren(...(shapes.length ? shapes : []).map((s) => {
+      const li = document.createElement("li");
+      const b = document.createElement("button");
+      b.textContent = "Take";
+      b.onclick = (e) => { e.preventDefault(); $("library").close(); modelOp("take", { shape: s.id }); };
+      li.append(`#${s.id} ${s.name}`, b);
+      return li;
+    }));
+    if (!shapes.length) $("library-list").textContent = "The library is empty: Save a shape first.";
+    $("library").showModal();
+  },
   deselect: () => { if (state.selection.length) request("select", { parts: [], mode: "set" }).catch(() => {}); },
 };
 
@@ -251,7 +271,7 @@ viewer.addEventListener("select", ({ detail }) => {
 
 for (const [id, action] of [["tool-pen", "pen"], ["tool-eraser", "eraser"], ["tool-select", "select"], ["undo", "undo"],
   ["redo", "redo"], ["clear", "clear"], ["generate", "generate"], ["refine", "refine"], ["replace", "replace"],
-  ["outline", "outline"], ["export", "export"], ["share", "share"]]) {
+  ["outline", "outline"], ["export", "export"], ["share", "share"], ["save", "save"], ["take", "take"]]) {
   $(id).addEventListener("click", actions[action]);
 }
 $("live").addEventListener("change", actions.live);
@@ -265,7 +285,14 @@ $("name").addEventListener("change", () => {
   if (conn.open && name) conn.hello().then(applyState, failed);
 });
 
-const KEYS = { p: "pen", e: "eraser", s: "select", g: "generate", r: "refine", d: "replace", o: "outline", x: "export", n: "clear" };
+const KEYS = { p: "pen", e: "eraser", s: "select", g: "generate", r: "refine", d: "replace", o: "outline", x: "export", n: "clear",
+  t: "take" };
+$("take-from-link").addEventListener("click", (e) => {
+  const link = $("take-link").value.trim();
+  const token = new URLSearchParams(link.split("#")[1] || "").get("s") || link;
+  if (!token) { e.preventDefault(); return; }
+  modelOp("take", { session: token });
+});
 window.addEventListener("keydown", (e) => {
   if (e.target.closest("input, select, textarea")) return;
   const key = e.key.toLowerCase();
@@ -289,6 +316,8 @@ function refresh() {
   $("replace").disabled = !online || !selected;
   $("outline").disabled = !online || !shape;
   $("export").disabled = !online || !shape;
+  $("save").disabled = !online || !shape;
+  $("take").disabled = !online || !selected;
   $("tool-select").disabled = !shape;
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
 }
