@@ -27,22 +27,22 @@ CREATE TABLE IF NOT EXISTS sessions (
     created REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS events (
-    id {id_column},
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
     session TEXT NOT NULL,
     participant TEXT,
     mono REAL NOT NULL,
     wall REAL NOT NULL,
     kind TEXT NOT NULL,
     data TEXT NOT NULL,
-    arrays {blob}
+    arrays BLOB
 );
 CREATE INDEX IF NOT EXISTS events_by_session ON events (session, id);
 CREATE TABLE IF NOT EXISTS shapes (
-    id {id_column},
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
     name TEXT NOT NULL,
     session TEXT NOT NULL,
     created REAL NOT NULL,
-    arrays {blob} NOT NULL
+    arrays BLOB NOT NULL
 );
 """
 
@@ -82,7 +82,6 @@ class Store:
 
             self.db = psycopg.connect(url)
             self.postgres = True
-            schema = SCHEMA.format(id_column="BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY", blob="BYTEA")
         else:
             path = Path(url.removeprefix("sqlite:///"))
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -90,10 +89,17 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")   # committed means on disk
             self.postgres = False
-            schema = SCHEMA.format(id_column="INTEGER PRIMARY KEY AUTOINCREMENT", blob="BLOB")
-        for statement in filter(str.strip, schema.split(";")):
-            self._execute(statement)
+        for statement in filter(str.strip, SCHEMA.split(";")):
+            self._execute(self.dialect(statement))
         self._commit()
+
+    def dialect(self, sql: str) -> str:
+        """Table definitions written for SQLite, in this database's words."""
+        if not self.postgres:
+            return sql
+        return (sql.replace("INTEGER PRIMARY KEY AUTOINCREMENT", "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")
+                .replace(" REAL", " DOUBLE PRECISION")     # PostgreSQL's REAL has 4 bytes: no room for timestamps
+                .replace(" BLOB", " BYTEA"))
 
     def _execute(self, sql: str, args=()):
         cur = self.db.cursor()

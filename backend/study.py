@@ -143,10 +143,7 @@ class Studies:
     def __init__(self, store: Store):
         self.store = store
         for statement in filter(str.strip, SCHEMA.split(";")):
-            sql = statement
-            if store.postgres:
-                sql = sql.replace("INTEGER PRIMARY KEY AUTOINCREMENT", "BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY")
-            store._execute(sql)
+            store._execute(store.dialect(statement))
         store._commit()
 
     def _one(self, sql, args):
