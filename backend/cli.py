@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -208,12 +209,10 @@ def _training_args(p: argparse.ArgumentParser, batch: bool = True) -> None:
 
 
 def _serve(args) -> int:
-    import logging
-
     from backend.server import ServerConfig, serve
 
     config = ServerConfig.from_env()
-    for name in ("host", "port"):
+    for name in ("host", "port", "database"):
         if getattr(args, name) is not None:
             setattr(config, name, getattr(args, name))
     for name in ("model", "weights", "resolution", "threads"):
@@ -221,10 +220,10 @@ def _serve(args) -> int:
             setattr(config.engine, name, getattr(args, name))
     if args.faces is not None:
         config.engine.face_budget = args.faces
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO)
-    if not args.quiet:
+    json_logs = args.log_json or os.environ.get("SENS_LOG_FORMAT") == "json"
+    if not args.quiet and not json_logs:
         print(f"SENS studio on http://{config.host}:{config.port}/ (model {config.engine.model})")
-    serve(config, quiet=args.quiet)
+    serve(config, quiet=args.quiet, json_logs=json_logs)
     return 0
 
 
@@ -348,6 +347,8 @@ def parser() -> argparse.ArgumentParser:
     srv.add_argument("--resolution", type=int, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
     srv.add_argument("--faces", type=int, help="face budget of a live mesh (SENS_FACES), default 8000")
     srv.add_argument("--threads", type=int, help="torch threads (SENS_THREADS), default the cores, at most 4")
+    srv.add_argument("--database", help="SQLite file or postgresql:// URL (SENS_DATABASE), default data/sens.db")
+    srv.add_argument("--log-json", action="store_true", help="one JSON object a log line (SENS_LOG_FORMAT=json)")
     srv.add_argument("--quiet", action="store_true", help="log warnings only")
     srv.set_defaults(run=_serve)
 

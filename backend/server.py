@@ -29,6 +29,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View
+from .metrics import Metrics
 from .recording import Store
 from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
@@ -156,13 +157,18 @@ class Hub:
         self.recorder = ThreadPoolExecutor(1, thread_name_prefix="sens-record")   # one thread: the log's order
         self.store = Store(config.database)
         self.studies = Studies(self.store)
+        self.metrics = Metrics()
         self.sessions: dict[str, Session] = {}
         self.members: dict[str, set[Connection]] = {}
         self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
         self.exports: dict[tuple[str, int, str], bytes] = {}
 
     async def compute(self, fn, *args):
-        return await asyncio.get_running_loop().run_in_executor(self.worker, fn, *args)
+        started = time.perf_counter()
+        try:
+            return await asyncio.get_running_loop().run_in_executor(self.worker, fn, *args)
+        finally:
+            self.metrics.observe(fn.__name__, time.perf_counter() - started)
 
     def record(self, session: Session, who: Participant | None, kind: str, data: dict, arrays=None):
         """Commit one event to the log; await the result before acknowledging. The write is
@@ -297,6 +303,7 @@ class Hub:
                            slot=f"cursor-{conn.participant.id}")
             return
         reply = await getattr(self, "op_" + op.replace(".", "_"))(conn, session, args)
+        self.metrics.messages[op] += 1
         conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, "undo": len(session.undo_stack),
                    "redo": len(session.redo_stack), **(reply or {})})
 
@@ -470,8 +477,10 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 op, seq, args = P.parse(text if text is not None else message.get("bytes", b""), limits)
                 await hub.handle(conn, op, seq, args)
             except P.ProtocolError as exc:
+                hub.metrics.errors[exc.code] += 1
                 conn.send(exc.frame())
             except SessionError as exc:
+                hub.metrics.errors[exc.code] += 1
                 conn.send({"op": "error", "code": exc.code, "message": str(exc), "about": op, "seq": seq})
             except ValueError as exc:   # the model refused (a blank sketch, an empty decode)
                 conn.send({"op": "error", "code": "failed", "message": str(exc), "about": op, "seq": seq})
@@ -491,6 +500,16 @@ async def health(request: Request) -> JSONResponse:
     return JSONResponse({"status": "ok", "protocol": P.VERSION, "model": hub.config.engine.model,
                          "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values()),
                          "pending": len(hub.pending)})
+
+
+async def metrics(request: Request) -> Response:
+    hub: Hub = request.app.state.hub
+    text = hub.metrics.render({
+        "sens_sessions": ("Sessions held in memory.", len(hub.sessions)),
+        "sens_connections": ("Open WebSocket connections.", sum(len(c) for c in hub.members.values())),
+        "sens_queue_depth": ("Sessions with a generation running or waiting.", len(hub.pending)),
+    })
+    return Response(text, media_type="text/plain; version=0.0.4")
 
 
 async def shapes(request: Request) -> JSONResponse:
@@ -530,14 +549,15 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
         task = asyncio.create_task(_expire_sessions(hub))
         yield
         task.cancel()
-        hub.worker.shutdown(wait=False, cancel_futures=True)
-        hub.exporter.shutdown(wait=False, cancel_futures=True)
+        hub.worker.shutdown(wait=True, cancel_futures=True)    # the running job ends, queued ones do not start
+        hub.exporter.shutdown(wait=True, cancel_futures=True)
         hub.recorder.shutdown(wait=True)   # every queued event reaches the log
         hub.store.close()
 
     routes = [
         WebSocketRoute("/ws", websocket_endpoint),
         Route("/health", health),
+        Route("/metrics", metrics),
         Route("/api/shapes", shapes),
         Route("/export/{name}", export),
         *STUDY_ROUTES,
@@ -549,10 +569,15 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
     return app
 
 
-def serve(config: ServerConfig, quiet: bool = False) -> None:
+def serve(config: ServerConfig, quiet: bool = False, json_logs: bool = False) -> None:
     import uvicorn
 
+    from .logs import configure
+
+    configure(logging.WARNING if quiet else logging.INFO, json_logs)
     app = create_app(config)
-    # frames above our own limit are refused by us with an error frame; far larger ones close
+    # frames above our own limit are refused by us with an error frame; far larger ones close.
+    # On SIGTERM uvicorn stops accepting, and the lifespan below finishes the model job in
+    # flight and writes every queued event before the process ends.
     uvicorn.run(app, host=config.host, port=config.port, ws_max_size=4 * config.limits.message_bytes,
-                log_level="warning" if quiet else "info")
+                log_config=None, log_level="warning" if quiet else "info", timeout_graceful_shutdown=10)

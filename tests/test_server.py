@@ -278,3 +278,17 @@ def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
             with pytest.raises(ServerError, match="unknown_shape"):
                 await mine.request("take", shape=10 ** 9)
     run(main())
+
+
+def test_metrics_in_the_prometheus_format(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            with pytest.raises(ServerError):
+                await c.request("redo")
+    run(main())
+    text = urllib.request.urlopen(server.url + "/metrics", timeout=10).read().decode()
+    count = [line for line in text.splitlines() if line.startswith('sens_inference_seconds_count{op="generate"}')]
+    assert count and int(count[0].split()[-1]) >= 1
+    assert 'sens_errors_total{code="nothing_to_redo"}' in text and "sens_queue_depth " in text
+    assert any(line.startswith('sens_messages_total{op="stroke.end"}') for line in text.splitlines())

@@ -143,7 +143,6 @@ conn.addEventListener("mesh", ({ detail }) => {
   viewer.setMesh(detail);
   state.shape = { parts: detail.header.parts, presence: detail.header.presence };
   $("spinner").hidden = true;
-  $("viewer-hint").hidden = true;
   requestAnimationFrame(() => {            // on screen once the next frame has been drawn
     stats.meshes += 1;
     if (penUp !== null) {
@@ -158,7 +157,6 @@ conn.addEventListener("mesh", ({ detail }) => {
 
 function clearViewer() {
   if (viewer.mesh) { viewer.scene.remove(viewer.mesh); viewer.mesh = null; viewer.render(); }
-  $("viewer-hint").hidden = false;
 }
 
 // ---------------------------------------------------------------- drawing
@@ -320,6 +318,10 @@ function refresh() {
   $("take").disabled = !online || !selected;
   $("tool-select").disabled = !shape;
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
+  // the next step, for someone who has never seen the studio
+  $("viewer-hint").textContent = !shape ? "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom."
+    : !selected ? "Next: press Select (S) and drag a lasso around a part, or click one."
+      : "Refine (R) regenerates the orange parts; or draw them anew and press Redraw parts (D).";
 }
 setTool("pen");
 refresh();
