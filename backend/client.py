@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
+import secrets
 import time
 from contextlib import asynccontextmanager
 
@@ -41,12 +42,15 @@ class Client:
     @classmethod
     @asynccontextmanager
     async def connect(cls, url: str, session: str | None = None, hello: bool = True):
-        async with websockets.connect(url, max_size=2 ** 24) as ws:
+        """Join `session`, or create a new one under a fresh id. The id also goes in the URL
+        (`?session=`), which is what a router hashes to keep a room on one replica."""
+        create = session is None
+        session = session or secrets.token_urlsafe(16)
+        async with websockets.connect(f"{url}?session={session}", max_size=2 ** 24) as ws:
             client = cls(ws)
             try:
                 if hello:
-                    client.state = await client.request("hello", version=P.VERSION,
-                                                        **({"session": session} if session else {}))
+                    client.state = await client.request("hello", version=P.VERSION, session=session, create=create)
                 yield client
             finally:
                 client.reader.cancel()

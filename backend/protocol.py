@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 VERSION = 1
+SESSION_ID = re.compile(r"[A-Za-z0-9_-]{22}")   # 16 random bytes, URL-safe base64
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,12 @@ def _hello(m, limits):
         raise ProtocolError("version", f"this server speaks protocol version {VERSION}, not {out['version']}")
     if "session" in m:
         out["session"] = _string(m["session"], "session")
+    if m.get("create") is not None:
+        if not isinstance(m["create"], bool) or "session" not in out:
+            raise ProtocolError("bad_field", "create is true or false, with the session id to create")
+        if m["create"] and not SESSION_ID.fullmatch(out["session"]):
+            raise ProtocolError("bad_field", "a new session id is 22 URL-safe base64 characters (128 random bits)")
+        out["create"] = m["create"]
     if "participant" in m:
         out["participant"] = _string(m["participant"], "participant")
         if "session" not in out:
@@ -246,7 +254,7 @@ def _nothing(m, limits):
 
 # op -> (allowed fields besides op and seq, checker)
 OPERATIONS = {
-    "hello": ({"version", "session", "participant", "name"}, _hello),
+    "hello": ({"version", "session", "create", "participant", "name"}, _hello),
     "stroke.begin": ({"id", "width", "points"}, _stroke_begin),
     "stroke.points": ({"id", "points"}, _stroke_points),
     "stroke.end": ({"id", "points"}, _stroke_end),

@@ -48,6 +48,7 @@ class ServerConfig:
     engine: EngineConfig = field(default_factory=EngineConfig)
     limits: P.Limits = field(default_factory=P.Limits)
     database: str = "data/sens.db"    # SQLite file, or a postgresql:// URL
+    replica: str = "main"             # this process's name among several (the router sends a room to one)
     session_ttl: float = 3600.0       # seconds an unattended session stays in memory (the log keeps it)
     outbox: int = 2000                # frames queued for one connection before it is dropped
     frontend: str = str(FRONTEND)
@@ -56,7 +57,7 @@ class ServerConfig:
     def from_env(cls, env=os.environ) -> "ServerConfig":
         """The defaults, overridden by the SENS_* environment variables that are set."""
         config = cls(host=env.get("SENS_HOST", cls.host), port=int(env.get("SENS_PORT", cls.port)),
-                     database=env.get("SENS_DATABASE", cls.database))
+                     database=env.get("SENS_DATABASE", cls.database), replica=env.get("SENS_REPLICA", cls.replica))
         engine = config.engine
         engine.model = env.get("SENS_MODEL", engine.model)
         engine.weights = env.get("SENS_WEIGHTS", engine.weights)
@@ -178,25 +179,41 @@ class Hub:
 
     # ------------------------------------------------------------ membership
 
-    async def restore(self, token: str) -> Session:
-        """Session `token` from memory, or rebuilt from the log (after a restart or expiry)."""
+    async def snapshot(self, token: str) -> Session:
+        """Session `token` to read from (take, export): the live one, or rebuilt from the log
+        without taking it over (with several replicas it may live on another)."""
+        if token in self.sessions:
+            return self.sessions[token]
+        loop = asyncio.get_running_loop()
+        events = await loop.run_in_executor(self.recorder, self.store.events, token)
+        if not events:
+            raise SessionError("unknown_session", f"no session {token!r}")
+        return replay(token, events, self.config.limits)
+
+    async def restore(self, token: str, create: bool = False) -> Session:
+        """Session `token` from memory, or rebuilt from the log (after a restart or expiry);
+        with `create`, a new session of that id if there is none."""
         if token in self.sessions:
             return self.sessions[token]
         loop = asyncio.get_running_loop()
         if not await loop.run_in_executor(self.recorder, self.store.has_session, token):
-            raise SessionError("unknown_session", f"no session {token!r}; start a new one")
+            if not create:
+                raise SessionError("unknown_session", f"no session {token!r}; start a new one")
+            session = self.sessions[token] = Session(token, self.config.limits)
+            await loop.run_in_executor(self.recorder, self.store.open_session, token)
+            return session
         events = await loop.run_in_executor(self.recorder, self.store.events, token)
         return self.sessions.setdefault(token, replay(token, events, self.config.limits))
 
     async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
-                     name: str | None = None) -> Session:
+                     name: str | None = None, create: bool = False) -> Session:
         """Join (or resume in) session `token`, or start a new one; as `participant` again
         after a reconnection, or as a new participant."""
         if token is None:
             session = Session(limits=self.config.limits)
             await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.open_session, session.token)
         else:
-            session = await self.restore(token)
+            session = await self.restore(token, create)
         known = set(session.participants)
         who = session.join(participant, name)
         if who.id not in known or name:
@@ -239,7 +256,7 @@ class Hub:
 
     def state(self, session: Session, conn: Connection) -> dict:
         return {"op": "state", "version": P.VERSION, **session.summary(conn.participant),
-                "participants": self.people(session)}
+                "participants": self.people(session), "replica": self.config.replica}
 
     def publish(self, session: Session, started: float | None = None) -> None:
         """The session's state (each member's own view of it) and its mesh to every member."""
@@ -287,7 +304,8 @@ class Hub:
 
     async def handle(self, conn: Connection, op: str, seq, args: dict) -> None:
         if op == "hello":
-            session = await self.attach(conn, args.get("session"), args.get("participant"), args.get("name"))
+            session = await self.attach(conn, args.get("session"), args.get("participant"), args.get("name"),
+                                        args.get("create", False))
             conn.send(self.state(session, conn) | {"seq": seq})
             if session.doc.shape is not None:
                 conn.outbox.put(mesh_frame(session, session.doc.shape), "mesh")
@@ -419,7 +437,7 @@ class Hub:
         """Part-based modelling across people: parts of another session's shape, or of a saved one."""
         shape = session.require_shape()
         if "session" in args:
-            source = (await self.restore(args["session"])).require_shape()
+            source = (await self.snapshot(args["session"])).require_shape()
             z, presence = source.z, source.presence
         else:
             arrays = await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.shape, args["shape"])
@@ -438,13 +456,11 @@ class Hub:
     async def op_export(self, conn, session, args):
         session.require_shape()
         await self.record(session, conn.participant, "export", args)
-        return {"url": f"/export/{session.token}.{args['format']}?revision={session.revision}"}
+        # ?session= lets a router send the download to this session's replica
+        return {"url": f"/export/{session.token}.{args['format']}?session={session.token}&revision={session.revision}"}
 
     async def export(self, token: str, file_type: str) -> bytes:
-        session = self.sessions.get(token)
-        if session is None:
-            raise SessionError("unknown_session", f"no session {token!r}")
-        shape = session.require_shape()
+        shape = (await self.snapshot(token)).require_shape()
         key = (token, id(shape), file_type)
         if key not in self.exports:
             data = await asyncio.get_running_loop().run_in_executor(self.exporter, self.engine.export, shape, file_type)
@@ -498,6 +514,7 @@ async def websocket_endpoint(ws: WebSocket) -> None:
 async def health(request: Request) -> JSONResponse:
     hub: Hub = request.app.state.hub
     return JSONResponse({"status": "ok", "protocol": P.VERSION, "model": hub.config.engine.model,
+                         "replica": hub.config.replica,
                          "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values()),
                          "pending": len(hub.pending)})
 

@@ -3,11 +3,6 @@ for the test in a temporary folder (`./dev test` installs it)."""
 from __future__ import annotations
 
 import asyncio
-import glob
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 
 import numpy as np
@@ -16,35 +11,17 @@ import pytest
 from backend.client import Client
 from backend.recording import Store
 from backend.study import Studies
+from backend.topology import LocalPostgres
 from model.data.build import drawn_strokes
 
 from conftest import RunningServer, free_port
 
 
-def _as_postgres(*cmd):
-    return subprocess.run(["runuser", "-u", "postgres", "--", *cmd] if os.geteuid() == 0 else list(cmd),
-                          check=True, capture_output=True, text=True)
-
-
 @pytest.fixture(scope="module")
 def postgres_url():
-    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
-    if not found:
-        pytest.fail("no PostgreSQL server: `./dev test` installs Debian's postgresql package")
-    bin_dir = os.path.dirname(found[-1])
-    root = tempfile.mkdtemp(prefix="sens-pg-")
-    if os.geteuid() == 0:
-        shutil.chown(root, "postgres")
-    data, port = os.path.join(root, "data"), free_port()
-    _as_postgres(f"{bin_dir}/initdb", "-D", data, "-A", "trust", "-U", "postgres")
-    _as_postgres(f"{bin_dir}/pg_ctl", "-D", data, "-l", os.path.join(root, "log"), "-w",
-                 "-o", f"-p {port} -k {root} -c listen_addresses=''", "start")
-    try:
-        _as_postgres(f"{bin_dir}/createdb", "-h", root, "-p", str(port), "-U", "postgres", "sens")
-        yield f"postgresql://postgres@/sens?host={root}&port={port}"
-    finally:
-        _as_postgres(f"{bin_dir}/pg_ctl", "-D", data, "-m", "immediate", "stop")
-        shutil.rmtree(root, ignore_errors=True)
+    pg = LocalPostgres().start()
+    yield pg.url
+    pg.stop()
 
 
 def test_events_studies_and_shapes_round_trip(postgres_url):

@@ -18,6 +18,11 @@ export function readMeshFrame(buffer) {
   return { header, vertices, faces, parts };
 }
 
+function newSessionId() {
+  const bytes = crypto.getRandomValues(new Uint8Array(16));
+  return btoa(String.fromCharCode(...bytes)).replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, "");
+}
+
 export class Connection extends EventTarget {
   constructor(url, session, participant, name) {
     super();
@@ -38,7 +43,10 @@ export class Connection extends EventTarget {
 
   connect() {
     this.emit("status", { state: "connecting" });
-    const ws = new WebSocket(this.url);
+    // a new session gets its id here, so that the id is in the URL from the first connection:
+    // a router keeps every member of a room on the same replica by hashing it
+    if (!this.session) { this.session = newSessionId(); this.create = true; this.participant = null; }
+    const ws = new WebSocket(`${this.url}?session=${encodeURIComponent(this.session)}`);
     ws.binaryType = "arraybuffer";
     this.ws = ws;
     ws.onopen = async () => {
@@ -87,9 +95,11 @@ export class Connection extends EventTarget {
   async hello() {
     const fields = { version: VERSION };
     if (this.session) fields.session = this.session;
+    if (this.create) fields.create = true;
     if (this.session && this.participant) fields.participant = this.participant;
     if (this.name) fields.name = this.name;
     const state = await this.request("hello", fields);
+    this.create = false;
     this.session = state.session;
     this.participant = state.you.id;
     return state;

@@ -1,0 +1,53 @@
+"""The scale-out topology on loopback: nginx hashing the room id over two `sens serve`
+replicas, both recording into one PostgreSQL."""
+from __future__ import annotations
+
+import asyncio
+import json
+import urllib.request
+
+import pytest
+
+from backend.client import Client
+from backend.recording import Store
+from backend.topology import Topology
+from model.data.build import drawn_strokes
+
+
+@pytest.fixture(scope="module")
+def topology():
+    t = Topology(replicas=2).start()
+    yield t
+    t.stop()
+
+
+def test_a_room_stays_on_one_replica_and_both_replicas_record(topology):
+    ws = topology.url.replace("http://", "ws://") + "/ws"
+
+    async def main():
+        replicas, rooms = {}, []
+        for _ in range(10):                       # rooms spread over the replicas by their id
+            async with Client.connect(ws) as c:
+                replicas.setdefault(c.state["replica"], []).append(c.state["session"])
+                rooms.append(c.state["session"])
+                await c.draw(drawn_strokes("chair", 3)[0] * 2 + 30)
+        assert set(replicas) == {"r1", "r2"}
+        room = rooms[0]
+        async with Client.connect(ws, session=room) as a, Client.connect(ws, session=room) as b:
+            assert a.state["replica"] == b.state["replica"]
+            await a.draw(drawn_strokes("chair", 3)[1] * 2 + 30, stroke_id="from-a")
+            while True:
+                event = await asyncio.wait_for(b.events.get(), 30)
+                if event["op"] == "stroke.end":
+                    break
+            assert event["stroke"]["id"] == "from-a"
+            _, header, *_ = await b.next_mesh(timeout=60)
+            assert header["faces"] > 0
+        return replicas
+
+    replicas = asyncio.run(asyncio.wait_for(main(), 240))
+    recorded = {s["session"]: s["events"] for s in Store(topology.database).sessions()}
+    for name, sessions in replicas.items():
+        assert all(recorded.get(s, 0) >= 2 for s in sessions), name   # join + the stroke, from each replica
+    health = json.loads(urllib.request.urlopen(topology.url + "/health", timeout=10).read())
+    assert health["status"] == "ok"
