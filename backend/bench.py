@@ -1,11 +1,12 @@
 """`sens bench serve`: simulated users drawing real strokes over real WebSockets.
 
-A `sens serve` is started as a separate process on loopback (or an existing one is used
-with --url). Each user draws freehand sketches of generated shapes, streaming the points at
-pen speed; after each pen-up it waits for the mesh of that sketch, then thinks a little and
-draws the next stroke. Printed: latency from stroke end to mesh frame received (p50, p95,
-max), messages per second both ways, mesh frame sizes, the server's CPU use, and whether any
-generation was still waiting at the end (a backlog).
+A `sens serve` is started as a separate process on loopback (or an existing one, or a
+whole topology behind a router, is used with --url). Each user draws freehand sketches of
+generated shapes, streaming the points at pen speed; after each pen-up it waits for the mesh
+of that sketch, then thinks a little and draws the next stroke. With --rooms, the users share
+that many rooms. Printed: latency from stroke end to mesh frame received (p50, p95, max; and
+per replica behind a router), messages per second, mesh frame sizes, the server's CPU use,
+and whether any generation was still waiting at the end (a backlog).
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ class BenchConfig:
     chunk: int = 2             # points per stroke.points message
     think: float = 0.4         # seconds between a mesh and the next stroke
     seed: int = 0
+    rooms: int = 0             # 0: every user alone in their own session
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -54,8 +56,9 @@ def user_strokes(user: int, count: int, seed: int) -> list[np.ndarray]:
     return strokes[:count]
 
 
-async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats: dict) -> None:
-    async with Client.connect(url) as c:
+async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats: dict, room: str | None) -> None:
+    async with Client.connect(url, session=room) as c:
+        replica = c.state.get("replica", "main")
         await c.request("ping", t=0)
         for i, pts in enumerate(strokes):
             sid = f"u{i}"
@@ -69,6 +72,7 @@ async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats:
             ack = await c.request("stroke.end", id=sid)
             received, header, *_ = await c.next_mesh(timeout=60, revision=ack["revision"])
             stats["latency"].append(received - ended)
+            stats["replica"].append(replica)
             stats["compute"].append(header.get("compute_ms", 0) / 1000)
             await asyncio.sleep(config.think)
         stats["frames"] += c.mesh_bytes
@@ -76,9 +80,16 @@ async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats:
 
 async def run_users(url: str, config: BenchConfig) -> dict:
     strokes = [user_strokes(u, config.strokes, config.seed) for u in range(config.users)]
-    stats = {"latency": [], "compute": [], "frames": [], "sent": 0}
+    stats = {"latency": [], "compute": [], "frames": [], "sent": 0, "replica": []}
+    rooms = [None] * config.users
+    if config.rooms:
+        ids = []
+        for _ in range(config.rooms):          # open the rooms, then everyone joins one
+            async with Client.connect(url) as c:
+                ids.append(c.state["session"])
+        rooms = [ids[u % config.rooms] for u in range(config.users)]
     started = time.perf_counter()
-    await asyncio.gather(*(_user(url, s, config, stats) for s in strokes))
+    await asyncio.gather(*(_user(url, s, config, stats, room) for s, room in zip(strokes, rooms)))
     stats["seconds"] = time.perf_counter() - started
     return stats
 
@@ -115,7 +126,10 @@ def bench_serve(config: BenchConfig, url: str | None = None, port: int = 8765) -
             process.terminate()
             process.wait(10)
     latency = np.array(stats["latency"]) * 1000
-    return {"users": config.users, "strokes": len(latency),
+    replicas = np.array(stats["replica"])
+    per_replica = {r: {"strokes": int((replicas == r).sum()), "p50_ms": float(np.percentile(latency[replicas == r], 50)),
+                       "p95_ms": float(np.percentile(latency[replicas == r], 95))} for r in sorted(set(replicas))}
+    return {"users": config.users, "rooms": config.rooms, "strokes": len(latency), "per_replica": per_replica,
             "p50_ms": float(np.percentile(latency, 50)), "p95_ms": float(np.percentile(latency, 95)),
             "max_ms": float(latency.max()), "compute_p50_ms": float(np.median(stats["compute"]) * 1000),
             "messages_per_s": (stats["sent"] + len(latency) * 2) / stats["seconds"],
@@ -126,8 +140,10 @@ def bench_serve(config: BenchConfig, url: str | None = None, port: int = 8765) -
 
 def report(result: dict) -> str:
     cpu = "n/a" if result["server_cpu_cores"] is None else f"{result['server_cpu_cores']:.2f} cores"
+    replicas = "; ".join(f"replica {r}: p50 {v['p50_ms']:.0f} ms, p95 {v['p95_ms']:.0f} ms over {v['strokes']} strokes"
+                         for r, v in result["per_replica"].items())
     return (f"{result['users']} user(s), {result['strokes']} strokes: stroke end -> mesh p50 {result['p50_ms']:.0f} ms, "
             f"p95 {result['p95_ms']:.0f} ms, max {result['max_ms']:.0f} ms (server compute p50 "
             f"{result['compute_p50_ms']:.0f} ms); {result['messages_per_s']:.0f} messages/s; mesh frames "
             f"{result['mesh_frame_kb_mean']:.0f} KB mean, {result['mesh_frame_kb_max']:.0f} KB max; server CPU {cpu}; "
-            f"generations waiting at the end: {result['pending_at_end']}")
+            f"generations waiting at the end: {result['pending_at_end']}\n{replicas}")

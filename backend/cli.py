@@ -13,6 +13,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
     sens bench serve        simulated users over real WebSockets: latency, throughput, CPU
+    sens topology up        nginx, several replicas and PostgreSQL on this machine
     sens sample             decode a random plausible shape to a mesh file
 """
 from __future__ import annotations
@@ -227,10 +228,27 @@ def _serve(args) -> int:
     return 0
 
 
+def _topology(args) -> int:
+    import time
+
+    from backend.topology import Topology
+
+    topology = Topology(args.replicas, args.port, args.database, args.threads).start()
+    print(f"{args.replicas} replicas behind nginx at {topology.url}/ (database {topology.database}); Ctrl+C stops")
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        topology.stop()
+    return 0
+
+
 def _bench_serve(args) -> int:
     from backend.bench import BenchConfig, bench_serve, report
 
-    config = BenchConfig(users=args.users, strokes=args.strokes, think=args.think)
+    config = BenchConfig(users=args.users, strokes=args.strokes, think=args.think, rooms=args.rooms)
     result = bench_serve(config, url=args.url, port=args.port)
     print(report(result))
     print(json.dumps(result))
@@ -352,12 +370,21 @@ def parser() -> argparse.ArgumentParser:
     srv.add_argument("--quiet", action="store_true", help="log warnings only")
     srv.set_defaults(run=_serve)
 
+    topo = top.add_parser("topology", help="the deployment on this machine: nginx, N replicas, PostgreSQL")
+    topo.add_argument("action", choices=["up"])
+    topo.add_argument("--replicas", type=int, default=2)
+    topo.add_argument("--port", type=int, default=8080, help="the router's port")
+    topo.add_argument("--database", help="a postgresql:// URL (default: a throw-away local cluster)")
+    topo.add_argument("--threads", type=int, default=1, help="torch threads per replica")
+    topo.set_defaults(run=_topology)
+
     bench = top.add_parser("bench", help="benchmarks that print their figures").add_subparsers(dest="what", required=True)
     bs = bench.add_parser("serve", help="N simulated users drawing over real WebSockets")
     bs.add_argument("--users", type=int, default=1)
     bs.add_argument("--strokes", type=int, default=12, help="strokes per user")
     bs.add_argument("--think", type=float, default=0.4, help="seconds between a mesh and the next stroke")
-    bs.add_argument("--url", help="an already running server's ws:// URL (default: start one)")
+    bs.add_argument("--rooms", type=int, default=0, help="users share this many rooms (0: each alone)")
+    bs.add_argument("--url", help="an already running server's or router's ws:// URL (default: start one)")
     bs.add_argument("--port", type=int, default=8765, help="port of the server the benchmark starts")
     bs.set_defaults(run=_bench_serve)
     return p
