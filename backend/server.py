@@ -196,7 +196,10 @@ class Hub:
         if token in self.sessions:
             return self.sessions[token]
         loop = asyncio.get_running_loop()
-        if not await loop.run_in_executor(self.recorder, self.store.has_session, token):
+        known = await loop.run_in_executor(self.recorder, self.store.has_session, token)
+        if token in self.sessions:       # another hello made it meanwhile
+            return self.sessions[token]
+        if not known:
             if not create:
                 raise SessionError("unknown_session", f"no session {token!r}; start a new one")
             session = self.sessions[token] = Session(token, self.config.limits)

@@ -28,6 +28,7 @@ class SketchTrainConfig:
     categories: list[str] | None = None   # None: every category (the multi-class network)
     styles: list[str] = field(default_factory=lambda: list(S.STYLES))  # an ablation drops "abstract" or "partial"
     out: str = "runs/sketch"
+    init: str | None = None   # weights to start from (e.g. the multi-class network, to fine-tune on chairs)
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -98,9 +99,14 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles)
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
+    if config.init:
+        tensors, meta = load_weights(Path(config.init))
+        if meta["net"] != asdict(config.net):
+            raise ValueError(f"{config.init} is a network of another shape: {meta['net']}")
+        net.load_state_dict(tensors)
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=0.01)
     run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
-                      [len(data)], asdict(config), rank)
+                      [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     rng = np.random.default_rng([config.seed, rank, run.start])
