@@ -121,6 +121,7 @@ class EngineConfig:
     model: str = "multi"              # which shipped sketch network: "multi" or "chair"
     weights: str = str(WEIGHTS)
     resolution: int = 65              # live meshing grid (2^k + 1)
+    dilate: int = 0                   # live meshing refines only the cells the surface crosses
     face_budget: int = 8000           # faces of a live mesh
     export_resolution: int = 129      # exports are meshed again at this grid, in float32
     export_faces: int = 40000
@@ -133,7 +134,8 @@ class Engine:
         self.config = config
         self.pipeline = pipeline or SketchPipeline.load(config.model, Path(config.weights))
         fast = bfloat16_is_fast() if config.bfloat16 is None else config.bfloat16
-        self.live_mesher = LatentMesher(self.pipeline.space.decoder, bfloat16=fast)
+        self.live_mesher = LatentMesher(self.pipeline.space.decoder, bfloat16=fast, dilate=config.dilate,
+                                        grid_parts=True)
         self.parts = self.pipeline.space.config.parts
         torch.set_num_threads(config.threads)
         torch.set_flush_denormal(True)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
@@ -153,8 +154,9 @@ class Hub:
     def __init__(self, config: ServerConfig, engine: Engine | None = None):
         self.config = config
         self.engine = engine or Engine(config.engine)
-        self.worker = ThreadPoolExecutor(1, thread_name_prefix="sens-model")
-        self.exporter = ThreadPoolExecutor(1, thread_name_prefix="sens-export")
+        # denormal flushing is a per-thread CPU flag: without it the networks run several times slower
+        self.worker = ThreadPoolExecutor(1, "sens-model", initializer=torch.set_flush_denormal, initargs=(True,))
+        self.exporter = ThreadPoolExecutor(1, "sens-export", initializer=torch.set_flush_denormal, initargs=(True,))
         self.recorder = ThreadPoolExecutor(1, thread_name_prefix="sens-record")   # one thread: the log's order
         self.store = Store(config.database)
         self.studies = Studies(self.store)
@@ -294,9 +296,11 @@ class Hub:
                                                  "about": "generate", "seq": None})
                     else:
                         if session.generated(strokes, shape):
-                            await self.record(session, None, "generated", {"revision": session.revision},
-                                              shape_arrays(shape))
+                            # queued first (the log keeps the order), sent while it is written
+                            written = self.record(session, None, "generated", {"revision": session.revision},
+                                                  shape_arrays(shape))
                             self.publish(session, started)
+                            await written
                 if not self.pending.get(token):
                     break
                 self.pending[token] = False
@@ -402,8 +406,9 @@ class Hub:
         if session.revision != revision:
             raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
         session.edited(shape)
-        await self.record(session, conn.participant, op, {"parts": parts}, shape_arrays(shape))
+        written = self.record(session, conn.participant, op, {"parts": parts}, shape_arrays(shape))
         self.publish(session, started)
+        await written   # the ack waits for the commit
 
     async def op_refine(self, conn, session, args):
         parts = session.require_selection(conn.participant)

@@ -54,7 +54,12 @@ class Gaussians:
 
     def mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
         """Squared Mahalanobis distance of points x (B, N, 3) to every part: (B, N, m)."""
-        local = torch.einsum("bnmk,bmkj->bnmj", x[:, :, None, :] - self.mean[:, None], self.axes)
+        B, N, _ = x.shape
+        m = self.mean.shape[1]
+        # one (N, 3) x (3, 3m) product for every part's axes, the means projected apart: the
+        # same numbers as projecting (x - mean_i) per part, several times faster on a CPU
+        axes = self.axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
+        local = (x @ axes).view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, self.axes)[:, None]
         return (local ** 2 / self.eigen[:, None]).sum(-1)
 
     def log_density(self, x: torch.Tensor) -> torch.Tensor:

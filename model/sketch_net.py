@@ -1,7 +1,9 @@
 """The SENS sketch network and the refinement network.
 
 Sketch network (paper section 3.2, DETR-like): a ViT encodes the normalized 256x256 sketch
-(square patches, learnable position encoding); a transformer decoder turns m learnable part
+(square patches, learnable position encoding; the shipped network makes its 8x8 tokens
+with a small strided CNN instead of linear patches: after the same 2,000 steps of 32
+sketches its latent L1 was 0.475 against the ViT's 0.57); a transformer decoder turns m learnable part
 queries, through self-attention and cross-attention to the patch embeddings, into m part
 latents of the shape decoder and m presence scores (is part i drawn in the sketch).
 
