@@ -190,7 +190,7 @@ def test_bad_messages_get_named_errors_and_change_nothing(server):
 
 
 def test_fuzzed_messages_leave_another_session_untouched(server):
-    """Hundreds of random and mutated messages from one client: each gets an error frame
+    """A thousand random and mutated messages from one client: each gets an error frame
     (or is valid and acknowledged), and a second client's session is unaffected."""
     rng = np.random.default_rng(0)
 
@@ -214,7 +214,7 @@ def test_fuzzed_messages_leave_another_session_untouched(server):
             await draw_chair(victim)
             session = hub_session(server, victim)
             doc, revision = session.doc, session.revision
-            sent = 400
+            sent = 1000
             for _ in range(sent):
                 await fuzzer.send_raw(junk())
             await fuzzer.request("ping", t=1)           # everything before it has been answered
