@@ -51,8 +51,9 @@ async def random_user(client: Client, view: RoomView, rng: np.random.Generator, 
                 ack = await client.request("stroke.end", id=sid)
                 view.fold()
                 view.own_stroke(ack, sid, pts.tolist())
-            elif action == "erase" and view.strokes:
-                await client.request("erase", ids=[sorted(view.strokes)[int(rng.integers(len(view.strokes)))]])
+            elif action == "erase":
+                if view.strokes:
+                    await client.request("erase", ids=[sorted(view.strokes)[int(rng.integers(len(view.strokes)))]])
             elif action == "select":
                 await client.request("select", parts=[int(rng.integers(16))])
             else:
