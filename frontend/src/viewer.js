@@ -24,7 +24,8 @@ export class Viewer extends EventTarget {
     container.appendChild(this.renderer.domElement);
     this.scene = new THREE.Scene();
     this.camera = new THREE.PerspectiveCamera(40, 1, 0.05, 50);
-    this.camera.position.set(1.5, 1.0, 2.1);
+    // shapes live in the canonical box (longest side 1.8): 3.8 units away it fits a 40 degree view
+    this.camera.position.set(2.0, 1.35, 2.9);
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.enableDamping = false;
     this.controls.addEventListener("change", () => this.render());
