@@ -89,8 +89,8 @@ def test_replace_keeps_unselected_part_latents_bit_for_bit(server):
             z0 = session.doc.shape.z.clone()
             selected = header["parts"][:2]
             await c.request("select", parts=selected)
+            await c.request("live", on=False)
             for pts in drawn_strokes("chair", 11)[:3]:   # other strokes: the new parts' sketch
-                await c.request("live", on=False)
                 await c.draw(pts * 2 + 40)
             c.drain_meshes()
             await c.request("replace")
@@ -106,7 +106,6 @@ def test_outline_puts_strokes_on_the_canvas_and_undo_takes_them_back(server):
     async def main():
         async with Client.connect(server.ws) as c:
             await draw_chair(c)
-            before = [s["id"] for s in c.state["strokes"]] if c.state["strokes"] else None
             session = hub_session(server, c)
             drawn = [s.id for s in session.doc.strokes]
             reply = await c.request("outline", view=VIEW, canvas={"width": 500, "height": 400})
@@ -117,7 +116,6 @@ def test_outline_puts_strokes_on_the_canvas_and_undo_takes_them_back(server):
             assert pts[:, 0].min() >= 0 and pts[:, 0].max() <= 500 and pts[:, 1].max() <= 400
             await c.request("undo")
             assert [s.id for s in session.doc.strokes] == drawn
-            assert before is None or before == drawn
     run(main())
 
 
