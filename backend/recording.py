@@ -89,7 +89,14 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")   # committed means on disk
             self.postgres = False
-        for statement in filter(str.strip, SCHEMA.split(";")):
+        self.create_tables(SCHEMA)
+
+    def create_tables(self, schema: str) -> None:
+        """CREATE TABLE IF NOT EXISTS ... in one transaction. On PostgreSQL under a lock:
+        two replicas creating the same table at once would otherwise clash in its catalog."""
+        if self.postgres:
+            self._execute("SELECT pg_advisory_xact_lock(7206)")
+        for statement in filter(str.strip, schema.split(";")):
             self._execute(self.dialect(statement))
         self._commit()
 

@@ -495,10 +495,11 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 break
             text, op, seq = message.get("text"), None, None
             try:
-                if not conn.allow():
-                    raise P.ProtocolError("rate_limited", f"more than {limits.messages_per_second:.0f} messages "
-                                                          "per second; this one was dropped")
+                allowed = conn.allow()   # every frame costs a token, malformed or not
                 op, seq, args = P.parse(text if text is not None else message.get("bytes", b""), limits)
+                if not allowed:
+                    raise P.ProtocolError("rate_limited", f"more than {limits.messages_per_second:.0f} messages "
+                                                          "per second; this one was dropped", op, seq)
                 await hub.handle(conn, op, seq, args)
             except P.ProtocolError as exc:
                 hub.metrics.errors[exc.code] += 1

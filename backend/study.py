@@ -142,9 +142,7 @@ class Studies:
 
     def __init__(self, store: Store):
         self.store = store
-        for statement in filter(str.strip, SCHEMA.split(";")):
-            store._execute(store.dialect(statement))
-        store._commit()
+        store.create_tables(SCHEMA)
 
     def _one(self, sql, args):
         return self.store._execute(sql, args).fetchone()

@@ -147,6 +147,8 @@ class Topology:
             wait_http(self.url + "/health", 30, self.nginx)
             return self
         except BaseException:
+            for log in sorted(self.root.glob("*.log")):   # what the failed parts said, before it is cleaned up
+                print(f"--- {log.name}\n" + log.read_text()[-3000:], file=sys.stderr)
             self.stop()
             raise
 

@@ -215,6 +215,7 @@ def test_fuzzed_messages_leave_another_session_untouched(server):
             sent = 1000
             for _ in range(sent):
                 await fuzzer.send_raw(junk())
+            await asyncio.sleep(2.5)                    # the rate limit's bucket fills again
             await fuzzer.request("ping", t=1)           # everything before it has been answered
             answers = []
             while not fuzzer.events.empty():
