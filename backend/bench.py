@@ -13,8 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import subprocess
-import sys
 import time
 import urllib.request
 from dataclasses import dataclass
@@ -99,22 +97,15 @@ def _health(http: str) -> dict:
 
 
 def bench_serve(config: BenchConfig, url: str | None = None, port: int = 8765) -> dict:
+    from .topology import spawn_serve, wait_http
+
     process = None
     if url is None:
-        process = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port), "--quiet"],
-                                   cwd=Path(__file__).resolve().parent.parent)
+        process = spawn_serve(port, None, "--quiet")
         url = f"ws://127.0.0.1:{port}/ws"
     http = url.replace("ws://", "http://").rsplit("/ws", 1)[0]
     try:
-        deadline = time.time() + 120
-        while True:
-            try:
-                _health(http)
-                break
-            except OSError:
-                if time.time() > deadline or (process and process.poll() is not None):
-                    raise RuntimeError("the server did not come up")
-                time.sleep(0.3)
+        wait_http(http + "/health", 120, process)
         # one warm-up sketch (first calls into torch are slow), not counted
         asyncio.run(run_users(url, BenchConfig(users=1, strokes=2, think=0.0, seed=config.seed + 1)))
         cpu0 = _cpu_seconds(process.pid) if process else None

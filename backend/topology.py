@@ -62,6 +62,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def spawn_serve(port: int, env: dict[str, str] | None = None, *args: str, **popen) -> subprocess.Popen:
+    """A `sens serve` process of this checkout on loopback `port`, with extra environment and flags."""
+    return subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port), *args], cwd=ROOT,
+                            env={**os.environ, **(env or {})}, **popen)
+
+
 def wait_http(url: str, seconds: float = 90, process: subprocess.Popen | None = None) -> None:
     deadline = time.time() + seconds
     while True:
@@ -129,11 +135,10 @@ class Topology:
                 self.database = self.postgres.url
             for i in range(self.replicas):
                 name, port = f"r{i + 1}", free_port()
-                env = {**os.environ, "SENS_DATABASE": self.database, "SENS_REPLICA": name,
-                       "SENS_THREADS": str(self.threads), "SENS_LOG_FORMAT": "json"}
+                env = {"SENS_DATABASE": self.database, "SENS_REPLICA": name, "SENS_THREADS": str(self.threads),
+                       "SENS_LOG_FORMAT": "json"}
                 log = open(self.root / f"{name}.log", "w")
-                process = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port)],
-                                           cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+                process = spawn_serve(port, env, stdout=log, stderr=subprocess.STDOUT)
                 self.servers.append((name, port, process))
             for name, port, process in self.servers:
                 wait_http(f"http://127.0.0.1:{port}/health", process=process)

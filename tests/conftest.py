@@ -1,17 +1,12 @@
 """A real `sens serve` on loopback, shared by the server and browser tests."""
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import pytest
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from backend.topology import free_port
 
 
 class RunningServer:

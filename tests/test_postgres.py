@@ -11,10 +11,10 @@ import pytest
 from backend.client import Client
 from backend.recording import Store
 from backend.study import Studies
-from backend.topology import LocalPostgres
+from backend.topology import LocalPostgres, free_port
 from model.data.build import drawn_strokes
 
-from conftest import RunningServer, free_port
+from conftest import RunningServer
 
 
 @pytest.fixture(scope="module")

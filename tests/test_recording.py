@@ -5,9 +5,6 @@ import asyncio
 import os
 import signal
 import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +12,8 @@ import numpy as np
 from backend.client import Client
 from backend.recording import Store
 from backend.replay import replay
+from backend.topology import free_port, spawn_serve, wait_http
 from model.data.build import drawn_strokes
-
-from conftest import free_port
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(coro):
@@ -63,19 +57,13 @@ def test_replaying_the_log_gives_back_the_session_bit_for_bit(server):
 
 
 def start_server(port: int, database: Path) -> subprocess.Popen:
-    env = {**os.environ, "SENS_DATABASE": str(database), "SENS_THREADS": "1"}
-    process = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port), "--quiet"],
-                               cwd=ROOT, env=env)
-    deadline = time.time() + 90
-    while True:
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2)
-            return process
-        except OSError:
-            if time.time() > deadline or process.poll() is not None:
-                process.kill()
-                raise RuntimeError("sens serve did not start")
-            time.sleep(0.3)
+    process = spawn_serve(port, {"SENS_DATABASE": str(database), "SENS_THREADS": "1"}, "--quiet")
+    try:
+        wait_http(f"http://127.0.0.1:{port}/health", 90, process)
+    except RuntimeError:
+        process.kill()
+        raise
+    return process
 
 
 def test_sigkill_loses_no_acknowledged_event_and_the_session_comes_back(tmp_path):

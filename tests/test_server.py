@@ -253,7 +253,6 @@ def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
         async with Client.connect(server.ws) as mine, Client.connect(server.ws) as theirs:
             await draw_chair(mine, seed=3)
             await draw_chair(theirs, seed=12)
-            hub = server.app.state.hub
             me, them = hub_session(server, mine), hub_session(server, theirs)
             parts = them.doc.shape.parts[:2]
             z_mine = me.doc.shape.z.clone()
