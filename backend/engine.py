@@ -19,7 +19,7 @@ from model.data import sketch as S
 from model.data.render import Camera, Render, render
 from model.data.surface import Mesh
 from model.meshing import LatentMesher, export_mesh
-from model.pipeline import COMPLETION, SketchPipeline
+from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
 F = np.float32
@@ -156,8 +156,6 @@ class Engine:
 
     def refine(self, shape: Shape, parts: list[int]) -> Shape:
         """Regenerate the selected parts' latents from the others (refinement)."""
-        from model.pipeline import Result
-
         refined = self.pipeline.refine(Result(shape.z, shape.presence), parts)
         return self._shape(refined.z, shape.presence)
 

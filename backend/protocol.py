@@ -40,7 +40,12 @@ class ProtocolError(ValueError):
         self.code, self.op, self.seq = code, op, seq
 
     def frame(self) -> dict:
-        return {"op": "error", "code": self.code, "message": str(self), "about": self.op, "seq": self.seq}
+        return error_frame(self.code, str(self), self.op, self.seq)
+
+
+def error_frame(code: str, message: str, about: str | None = None, seq: int | None = None) -> dict:
+    """The one shape of every error the server sends: what, why, about which op and message."""
+    return {"op": "error", "code": code, "message": message, "about": about, "seq": seq}
 
 
 # ---------------------------------------------------------------- field checks
@@ -327,6 +332,17 @@ def mesh_frame(header: dict, vertices: np.ndarray, faces: np.ndarray, face_part:
               "index": "uint16" if index is np.uint16 else "uint32"}
     pad = np.zeros((-(len(faces) * 3 * np.dtype(index).itemsize)) % 4, np.uint8)
     return pack(header, vertices.astype(np.float32), faces.astype(index), pad, face_part.astype(np.uint8))
+
+
+def shape_frame(shape, header: dict) -> bytes:
+    """The mesh frame of a shape (an `engine.Shape`, or None for an empty frame): its mesh and,
+    in the header, its parts, presence scores and completed parts besides `header`."""
+    if shape is None:
+        return mesh_frame(header, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8))
+    m = shape.mesh
+    header = {**header, "presence": np.round(shape.presence, 4).tolist(),
+              "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts}
+    return mesh_frame(header, m.vertices, m.faces, np.maximum(m.face_part, 0))
 
 
 def read_mesh_frame(frame: bytes) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:

@@ -140,12 +140,10 @@ def jsonable(value):
 
 
 def mesh_frame(session: Session, shape: Shape, started: float | None = None) -> bytes:
-    m = shape.mesh
-    header = {"revision": session.revision, "presence": np.round(shape.presence, 4).tolist(),
-              "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts}
+    header = {"revision": session.revision}
     if started is not None:
         header["compute_ms"] = round(1000 * (time.perf_counter() - started), 1)
-    return P.mesh_frame(header, m.vertices, m.faces, np.maximum(m.face_part, 0))
+    return P.shape_frame(shape, header)
 
 
 class Hub:
@@ -181,34 +179,36 @@ class Hub:
 
     # ------------------------------------------------------------ membership
 
+    async def _from_log(self, token: str) -> Session | None:
+        """Session `token` rebuilt from the recording; None when the log never heard of it."""
+        loop = asyncio.get_running_loop()
+        events = await loop.run_in_executor(self.recorder, self.store.events, token)
+        if not events and not await loop.run_in_executor(self.recorder, self.store.has_session, token):
+            return None
+        return replay(token, events, self.config.limits)
+
     async def snapshot(self, token: str) -> Session:
         """Session `token` to read from (take, export): the live one, or rebuilt from the log
         without taking it over (with several replicas it may live on another)."""
-        if token in self.sessions:
-            return self.sessions[token]
-        loop = asyncio.get_running_loop()
-        events = await loop.run_in_executor(self.recorder, self.store.events, token)
-        if not events:
+        session = self.sessions.get(token) or await self._from_log(token)
+        if session is None:
             raise SessionError("unknown_session", f"no session {token!r}")
-        return replay(token, events, self.config.limits)
+        return session
 
     async def restore(self, token: str, create: bool = False) -> Session:
         """Session `token` from memory, or rebuilt from the log (after a restart or expiry);
         with `create`, a new session of that id if there is none."""
         if token in self.sessions:
             return self.sessions[token]
-        loop = asyncio.get_running_loop()
-        known = await loop.run_in_executor(self.recorder, self.store.has_session, token)
+        session = await self._from_log(token)
         if token in self.sessions:       # another hello made it meanwhile
             return self.sessions[token]
-        if not known:
+        if session is None:
             if not create:
                 raise SessionError("unknown_session", f"no session {token!r}; start a new one")
-            session = self.sessions[token] = Session(token, self.config.limits)
-            await loop.run_in_executor(self.recorder, self.store.open_session, token)
-            return session
-        events = await loop.run_in_executor(self.recorder, self.store.events, token)
-        return self.sessions.setdefault(token, replay(token, events, self.config.limits))
+            session = Session(token, self.config.limits)
+            await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.open_session, token)
+        return self.sessions.setdefault(token, session)
 
     async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
                      name: str | None = None, create: bool = False) -> Session:
@@ -292,8 +292,7 @@ class Hub:
                     try:
                         shape = await self.compute(self.engine.generate, list(strokes))
                     except ValueError as exc:
-                        self.broadcast(session, {"op": "error", "code": "generation_failed", "message": str(exc),
-                                                 "about": "generate", "seq": None})
+                        self.broadcast(session, P.error_frame("generation_failed", str(exc), "generate"))
                     else:
                         if session.generated(strokes, shape):
                             # queued first (the log keeps the order), sent while it is written
@@ -506,13 +505,12 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 conn.send(exc.frame())
             except SessionError as exc:
                 hub.metrics.errors[exc.code] += 1
-                conn.send({"op": "error", "code": exc.code, "message": str(exc), "about": op, "seq": seq})
+                conn.send(P.error_frame(exc.code, str(exc), op, seq))
             except ValueError as exc:   # the model refused (a blank sketch, an empty decode)
-                conn.send({"op": "error", "code": "failed", "message": str(exc), "about": op, "seq": seq})
+                conn.send(P.error_frame("failed", str(exc), op, seq))
             except Exception as exc:    # a bug: reported, logged, and the connection goes on
                 log.exception("while handling %s", op)
-                conn.send({"op": "error", "code": "internal", "message": f"internal error: {exc}", "about": op,
-                           "seq": seq})
+                conn.send(P.error_frame("internal", f"internal error: {exc}", op, seq))
     except WebSocketDisconnect:
         pass
     finally:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import asyncio
 import json
 
-import numpy as np
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 from starlette.routing import Route
@@ -118,14 +117,7 @@ async def session_at(request: Request):
     events = await _db(request, request.app.state.hub.store.events, session, until)
     state = replay(session, events)
     header = {"revision": state.revision, "event": until, "strokes": [s.as_json() for s in state.doc.strokes]}
-    shape = state.doc.shape
-    if shape is None:
-        frame = P.mesh_frame(header, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8))
-    else:
-        header |= {"parts": shape.parts, "presence": np.round(shape.presence, 4).tolist(),
-                   "completed": np.nonzero(shape.completed)[0].tolist()}
-        frame = P.mesh_frame(header, shape.mesh.vertices, shape.mesh.faces, np.maximum(shape.mesh.face_part, 0))
-    return Response(frame, media_type="application/octet-stream")
+    return Response(P.shape_frame(state.doc.shape, header), media_type="application/octet-stream")
 
 
 @_guarded

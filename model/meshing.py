@@ -124,10 +124,11 @@ class LatentMesher:
         """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where
         `present` (m,) is false are left out. Face part ids index the m slots."""
         state = self._prepare(z, present)
-        node_part = np.full((res,) * 3, -1, np.int16)   # the part of each finest-grid node evaluated
+        # with grid_parts, the part of each finest-grid node evaluated (-1: not evaluated)
+        node_part = np.full((res,) * 3, -1, np.int16) if self.grid_parts else None
 
         def near(points):
-            if not self.grid_parts:
+            if node_part is None:
                 return self._query(state, points, False)
             logits, part = self._query(state, points, True)
             index = np.round((points + BOX) * ((res - 1) / (2 * BOX))).astype(np.int64)
@@ -147,8 +148,11 @@ class LatentMesher:
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the
         # decoder was asked there already); the decoder is asked at the centroids otherwise
         centroids = verts[faces].mean(1).astype(F)
-        index = np.clip(np.round((centroids + BOX) * ((res - 1) / (2 * BOX))).astype(np.int64), 0, res - 1)
-        part = node_part[index[:, 0], index[:, 1], index[:, 2]]
+        if node_part is None:
+            part = np.full(len(faces), -1, np.int16)
+        else:
+            index = np.clip(np.round((centroids + BOX) * ((res - 1) / (2 * BOX))).astype(np.int64), 0, res - 1)
+            part = node_part[index[:, 0], index[:, 1], index[:, 2]]
         missing = part < 0
         if missing.any():
             part[missing] = self._query(state, np.ascontiguousarray(centroids[missing]), True)[1]
