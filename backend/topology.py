@@ -93,7 +93,8 @@ class LocalPostgres:
 
     def _run(self, *cmd):
         as_postgres = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
-        subprocess.run([*as_postgres, *cmd], check=True, capture_output=True, text=True)
+        # run from the cluster's own folder: the postgres user may not enter the checkout's
+        subprocess.run([*as_postgres, *cmd], check=True, capture_output=True, text=True, cwd=self.root)
 
     @property
     def url(self) -> str:
