@@ -54,12 +54,13 @@ def user_strokes(user: int, count: int, seed: int) -> list[np.ndarray]:
     return strokes[:count]
 
 
-async def _user(url: str, strokes: list[np.ndarray], config: BenchConfig, stats: dict, room: str | None) -> None:
+async def _user(url: str, user: int, strokes: list[np.ndarray], config: BenchConfig, stats: dict,
+                room: str | None) -> None:
     async with Client.connect(url, session=room) as c:
         replica = c.state.get("replica", "main")
         await c.request("ping", t=0)
         for i, pts in enumerate(strokes):
-            sid = f"u{i}"
+            sid = f"u{user}-{i}"            # unique in a shared room
             pts = np.c_[pts, np.full(len(pts), 0.6)].round(2).tolist()
             await c.send("stroke.begin", id=sid, width=2.0, points=pts[:config.chunk])
             for j in range(config.chunk, len(pts), config.chunk):
@@ -87,7 +88,7 @@ async def run_users(url: str, config: BenchConfig) -> dict:
                 ids.append(c.state["session"])
         rooms = [ids[u % config.rooms] for u in range(config.users)]
     started = time.perf_counter()
-    await asyncio.gather(*(_user(url, s, config, stats, room) for s, room in zip(strokes, rooms)))
+    await asyncio.gather(*(_user(url, u, s, config, stats, room) for u, (s, room) in enumerate(zip(strokes, rooms))))
     stats["seconds"] = time.perf_counter() - started
     return stats
 

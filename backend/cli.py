@@ -229,17 +229,19 @@ def _serve(args) -> int:
 
 
 def _topology(args) -> int:
-    import time
+    import signal
+    import threading
 
     from backend.topology import Topology
 
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):   # a background job ignores SIGINT unless told otherwise
+        signal.signal(sig, lambda *_: stop.set())
     topology = Topology(args.replicas, args.port, args.database, args.threads).start()
-    print(f"{args.replicas} replicas behind nginx at {topology.url}/ (database {topology.database}); Ctrl+C stops")
+    print(f"{args.replicas} replicas behind nginx at {topology.url}/ (database {topology.database}); "
+          "Ctrl+C or SIGTERM stops", flush=True)
     try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+        stop.wait()
     finally:
         topology.stop()
     return 0
