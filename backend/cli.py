@@ -366,7 +366,7 @@ def parser() -> argparse.ArgumentParser:
     srv.add_argument("--weights", help="weights folder (SENS_WEIGHTS), default the shipped weights/")
     srv.add_argument("--resolution", type=int, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
     srv.add_argument("--faces", type=int, help="face budget of a live mesh (SENS_FACES), default 8000")
-    srv.add_argument("--threads", type=int, help="torch threads (SENS_THREADS), default the cores, at most 4")
+    srv.add_argument("--threads", type=int, help="torch threads (SENS_THREADS), default the cores less one, at most 4")
     srv.add_argument("--database", help="SQLite file or postgresql:// URL (SENS_DATABASE), default data/sens.db")
     srv.add_argument("--log-json", action="store_true", help="one JSON object a log line (SENS_LOG_FORMAT=json)")
     srv.add_argument("--quiet", action="store_true", help="log warnings only")

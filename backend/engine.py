@@ -10,6 +10,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -126,7 +127,10 @@ class EngineConfig:
     export_resolution: int = 129      # exports are meshed again at this grid, in float32
     export_faces: int = 40000
     bfloat16: bool | None = None      # None: where the CPU has bfloat16 units
-    threads: int = max(1, min(4, os.cpu_count() or 1))
+    # torch threads: the cores less one (for the event loop, the recorder and the rest), at most 4.
+    # Under load a team of OpenMP threads that wait for each other at every operation loses to
+    # fewer threads: on 2 cores beside a browser, 1 thread gave p50 317 ms pen-up -> shape, 2 gave 461.
+    threads: int = max(1, min(4, (os.cpu_count() or 2) - 1))
 
 
 class Engine:
@@ -142,17 +146,19 @@ class Engine:
 
     # ------------------------------------------------------------ shapes
 
-    def _shape(self, z: torch.Tensor, presence: np.ndarray, sketch: np.ndarray | None = None) -> Shape:
-        mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget)
+    def _shape(self, z: torch.Tensor, presence: np.ndarray, sketch: np.ndarray | None = None,
+               cancelled: Callable[[], bool] | None = None) -> Shape:
+        mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget, cancelled=cancelled)
         if len(mesh.faces) == 0:
             raise ValueError("the shape decoded to nothing; add strokes or undo")
         return Shape(z, presence.astype(F), mesh, sketch)
 
-    def generate(self, strokes: list[Stroke]) -> Shape:
-        """The SENS inference: the sketch network's part latents, meshed."""
+    def generate(self, strokes: list[Stroke], cancelled: Callable[[], bool] | None = None) -> Shape:
+        """The SENS inference: the sketch network's part latents, meshed. `cancelled()` is asked
+        between the stages; when it says true, `Cancelled` is raised."""
         sketch = rasterize(strokes)
         result = self.pipeline.infer(sketch)
-        return self._shape(result.z, result.presence, sketch)
+        return self._shape(result.z, result.presence, sketch, cancelled)
 
     def refine(self, shape: Shape, parts: list[int]) -> Shape:
         """Regenerate the selected parts' latents from the others (refinement)."""

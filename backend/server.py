@@ -28,6 +28,8 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from model.meshing import Cancelled
+
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View
 from .metrics import Metrics
@@ -137,6 +139,11 @@ def jsonable(value):
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]
     return value
+
+
+def _report_failed_write(future) -> None:
+    if not future.cancelled() and future.exception() is not None:
+        log.error("a shape event could not be recorded", exc_info=future.exception())
 
 
 def mesh_frame(session: Session, shape: Shape, started: float | None = None) -> bytes:
@@ -290,16 +297,21 @@ class Hub:
                     started = time.perf_counter()
                     self.broadcast(session, {"op": "busy", "what": "generate", "revision": session.revision})
                     try:
-                        shape = await self.compute(self.engine.generate, list(strokes))
+                        # stopped part way once the sketch changes: its result would be dropped
+                        shape = await self.compute(self.engine.generate, list(strokes),
+                                                   lambda: session.doc.strokes is not strokes)
+                    except Cancelled:
+                        pass                        # the newer sketch's generation follows
                     except ValueError as exc:
                         self.broadcast(session, P.error_frame("generation_failed", str(exc), "generate"))
                     else:
                         if session.generated(strokes, shape):
-                            # queued first (the log keeps the order), sent while it is written
+                            # queued first (the log keeps the order), sent while it is written; the
+                            # next generation does not wait for the disk either
                             written = self.record(session, None, "generated", {"revision": session.revision},
                                                   shape_arrays(shape))
+                            written.add_done_callback(_report_failed_write)
                             self.publish(session, started)
-                            await written
                 if not self.pending.get(token):
                     break
                 self.pending[token] = False

@@ -9,6 +9,7 @@ finest grid node nearest it, asked while the field was evaluated), after decimat
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -18,6 +19,16 @@ from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_poi
 
 F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
+
+
+def pad_rows(a: np.ndarray, multiple: int) -> np.ndarray:
+    """`a` with zero rows appended up to a multiple of `multiple` rows."""
+    extra = -len(a) % multiple
+    return a if extra == 0 else np.concatenate([a, np.zeros((extra, *a.shape[1:]), a.dtype)])
+
+
+class Cancelled(Exception):
+    """A meshing job stopped part way because nobody wants its result any more."""
 
 
 def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 1) -> np.ndarray:
@@ -66,9 +77,12 @@ class LatentMesher:
     (0 is a quarter faster and may miss details thinner than a coarse cell).
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
-    (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders)."""
+    (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders).
+    `chunk`: points go to the network in batches of exactly this many (the last one padded):
+    the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
+    than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
 
-    def __init__(self, decoder, chunk: int = 65536, cull: float | None = 25.0, bfloat16: bool = False,
+    def __init__(self, decoder, chunk: int = 4096, cull: float | None = 25.0, bfloat16: bool = False,
                  dilate: int = 1, grid_parts: bool = False):
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
@@ -85,10 +99,10 @@ class LatentMesher:
         return self.decoder.mix(z.float(), present)
 
     @torch.no_grad()
-    def _field(self, state, points: np.ndarray) -> np.ndarray:
+    def _field(self, state, points: np.ndarray, check=None) -> np.ndarray:
         """Occupancy logits for meshing: the network near the Gaussians, FAR outside elsewhere."""
         if self.cull is None:
-            return self._query(state, points, False)
+            return self._query(state, points, False, check)
         _, g, present = state
         out = np.full(len(points), -FAR, F)
         near = np.zeros(len(points), bool)
@@ -96,22 +110,27 @@ class LatentMesher:
             m = g.mahalanobis(torch.from_numpy(points[i:i + self.chunk])[None])[0]
             near[i:i + self.chunk] = (m.masked_fill(~present[0], float("inf")).min(-1).values < self.cull).numpy()
         if near.any():
-            out[near] = self._query(state, np.ascontiguousarray(points[near]), False)
+            out[near] = self._query(state, np.ascontiguousarray(points[near]), False, check)
         return out
 
     @torch.no_grad()
-    def _query(self, state, points: np.ndarray, with_parts: bool):
+    def _query(self, state, points: np.ndarray, with_parts: bool, check=None):
+        """Logits (and with `with_parts` the part) of every point, a chunk at a time;
+        `check()` runs before each chunk (it may raise to stop the job)."""
         mixed, g, present = state
         logits, parts = [], []
         for i in range(0, len(points), self.chunk):
-            x = torch.from_numpy(points[i:i + self.chunk])[None]
+            if check is not None:
+                check()
+            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
+            n = min(self.chunk, len(points) - i)
             with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and x.device.type == "cpu"):
                 out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
             if with_parts:
-                logits.append(out[0][0].float().numpy())
-                parts.append(out[1][0].argmax(-1).numpy())
+                logits.append(out[0][0, :n].float().numpy())
+                parts.append(out[1][0, :n].argmax(-1).numpy())
             else:
-                logits.append(out[0].float().numpy())
+                logits.append(out[0, :n].float().numpy())
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 
@@ -120,17 +139,26 @@ class LatentMesher:
         return self._query(self._prepare(z, present), np.ascontiguousarray(points, F), False)
 
     def mesh(self, z: torch.Tensor, res: int = 129, present=None, max_faces: int | None = 8000,
-             dense: bool = False) -> Mesh:
+             dense: bool = False, cancelled: Callable[[], bool] | None = None) -> Mesh:
         """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where
-        `present` (m,) is false are left out. Face part ids index the m slots."""
+        `present` (m,) is false are left out. Face part ids index the m slots. `cancelled()`
+        is asked before each batch of points and before the surface is extracted; when it
+        says true, `Cancelled` is raised."""
+        def check():
+            if cancelled is not None and cancelled():
+                raise Cancelled
+
         state = self._prepare(z, present)
         # with grid_parts, the part of each finest-grid node evaluated (-1: not evaluated)
         node_part = np.full((res,) * 3, -1, np.int16) if self.grid_parts else None
 
+        def coarse(points):
+            return self._field(state, points, check)
+
         def near(points):
             if node_part is None:
-                return self._query(state, points, False)
-            logits, part = self._query(state, points, True)
+                return self._query(state, points, False, check)
+            logits, part = self._query(state, points, True, check)
             index = np.round((points + BOX) * ((res - 1) / (2 * BOX))).astype(np.int64)
             node_part[index[:, 0], index[:, 1], index[:, 2]] = part   # the last (finest) level wins
             return logits
@@ -139,7 +167,8 @@ class LatentMesher:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
             # the cull pays on the coarse grid only: finer points all lie by the surface
-            field = refine_occupancy(lambda p: self._field(state, p), res, near=near, dilate=self.dilate)
+            field = refine_occupancy(coarse, res, near=near, dilate=self.dilate)
+        check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(-field)  # field_mesh expects negative inside

@@ -47,6 +47,5 @@ def server(tmp_path_factory):
     from backend.server import ServerConfig, create_app
 
     config = ServerConfig(database=str(tmp_path_factory.mktemp("db") / "sens.db"))
-    config.engine.threads = 2
     with RunningServer(create_app(config), free_port()) as running:
         yield running

@@ -5,18 +5,48 @@ to runs/e2e/, and the pen-up -> shape-on-screen times to runs/e2e/latency.json.
 """
 from __future__ import annotations
 
+import asyncio
 import json
 import os
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import trimesh
 
+from backend.client import Client
+from backend.topology import free_port, spawn_serve, wait_http
 from model.data.build import drawn_strokes
 
 CHROMIUM = os.environ.get("SENS_CHROMIUM", "/usr/bin/chromium")
 OUT = Path(__file__).resolve().parent.parent / "runs" / "e2e"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """`sens serve` in a process of its own, as a person runs it, on a fresh database file
+    (the test driver's own Python threads stay out of the server's way)."""
+    port = free_port()
+    database = tmp_path_factory.mktemp("db") / "sens.db"
+    process = spawn_serve(port, {"SENS_DATABASE": str(database)}, "--quiet")
+    try:
+        wait_http(f"http://127.0.0.1:{port}/health", 120, process)
+        yield SimpleNamespace(url=f"http://127.0.0.1:{port}")
+    finally:
+        process.terminate()
+        process.wait(30)
+
+
+def strokes_on_server(server, session: str) -> int:
+    """How many strokes the server's copy of `session` holds, asked over the protocol."""
+    async def ask():
+        async with Client.connect(server.url.replace("http://", "ws://") + "/ws", session=session) as c:
+            return len(c.state["strokes"])
+    with ThreadPoolExecutor(1) as thread:    # Playwright's sync API holds this thread's event loop
+        return thread.submit(asyncio.run, ask()).result()
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +57,10 @@ def browser():
         pytest.fail(f"no Chromium at {CHROMIUM}: `./dev test` installs Debian's chromium package")
     OUT.mkdir(parents=True, exist_ok=True)
     with sync_playwright() as p:
-        # WebGL without a GPU: SwiftShader
-        b = p.chromium.launch(executable_path=CHROMIUM, args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        # WebGL without a GPU: SwiftShader. The page is composited in software: compositing it
+        # through SwiftShader's GL took 1.5 cores while the pen moved, a core taken from the server
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                                                              "--disable-gpu-compositing"])
         yield b
         b.close()
 
@@ -40,21 +72,42 @@ def page(browser, server):
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(server.url + "/")
-    page.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
     yield page
     context.close()
     assert not errors, errors
 
 
+# Conditions are polled on a timer: Playwright's default, every animation frame, keeps the page
+# drawing frames non-stop, over a core of software WebGL taken from the server being measured.
+POLL_MS = 50
+POINTER_HZ = 120      # a mouse's event rate; the hand draws and travels at about 700 px/s
+
+
 def draw(page, strokes, offset=30.0, scale=2.0):
+    """Draw the strokes with the mouse as a hand does: one pointer event every 1/120 s, and
+    between strokes the pointer travels (hovering) to the next stroke's start."""
     box = page.locator("#sketch").bounding_box()
+    clock = [time.perf_counter()]
+
+    def move(x, y):
+        clock[0] += 1 / POINTER_HZ
+        time.sleep(max(0.0, clock[0] - time.perf_counter()))
+        page.mouse.move(box["x"] + float(x), box["y"] + float(y))
+
+    last = None
     for pts in strokes:
-        pts = (np.asarray(pts) * scale + offset).tolist()
-        page.mouse.move(box["x"] + pts[0][0], box["y"] + pts[0][1])
+        pts = np.asarray(pts) * scale + offset
+        if last is not None:
+            steps = int(np.linalg.norm(pts[0] - last) / 6)
+            for t in np.linspace(0, 1, steps + 2)[1:-1]:
+                move(*(last + t * (pts[0] - last)))
+        move(*pts[0])
         page.mouse.down()
         for x, y in pts[1:]:
-            page.mouse.move(box["x"] + x, box["y"] + y)
+            move(x, y)
         page.mouse.up()
+        last = pts[-1]
 
 
 def meshes(page) -> int:
@@ -62,7 +115,7 @@ def meshes(page) -> int:
 
 
 def wait_for_mesh(page, after: int):
-    page.wait_for_function(f"window.sens.stats.meshes > {after}", timeout=60_000)
+    page.wait_for_function(polling=POLL_MS, expression=f"window.sens.stats.meshes > {after}", timeout=60_000)
 
 
 def frame(page) -> dict:
@@ -74,13 +127,14 @@ def frame(page) -> dict:
 def test_draw_select_refine_undo_outline_export(page):
     chair = drawn_strokes("chair", 3)
     draw(page, chair)
-    page.wait_for_function(f"window.sens.stats.latencies.length >= {len(chair)}", timeout=90_000)
+    page.wait_for_function(polling=POLL_MS, expression=f"window.sens.stats.latencies.length >= {len(chair)}", timeout=90_000)
     page.wait_for_timeout(300)
     first = frame(page)
     assert first["faces"] > 500 and len(first["parts"]) >= 2
     page.screenshot(path=str(OUT / "drawn.png"))
     latencies = page.evaluate("window.sens.stats.latencies")
     (OUT / "latency.json").write_text(json.dumps({"pen_up_to_shape_ms": latencies,
+                                                  "breakdown": page.evaluate("window.sens.stats.breakdown"),
                                                   "p50_ms": float(np.median(latencies))}))
     assert np.median(latencies) < 10_000   # a hang, not a speed check: `sens bench serve` measures speed
 
@@ -93,7 +147,7 @@ def test_draw_select_refine_undo_outline_export(page):
     for fx, fy in [(0.65, 0.3), (0.65, 0.7), (0.35, 0.7), (0.35, 0.31)]:
         page.mouse.move(x0 + fx * w, y0 + fy * h, steps=5)
     page.mouse.up()
-    page.wait_for_function("document.getElementById('selection-info').textContent.startsWith('selected')", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="document.getElementById('selection-info').textContent.startsWith('selected')", timeout=20_000)
     page.screenshot(path=str(OUT / "selected.png"))
     assert page.is_enabled("#refine")
     before = meshes(page)
@@ -111,7 +165,7 @@ def test_draw_select_refine_undo_outline_export(page):
     # outline: the shape's contours land on the canvas as strokes, replacing the sketch
     strokes_before = page.evaluate("window.sens.pad.strokes.size")
     page.click("#outline")
-    page.wait_for_function("[...window.sens.pad.strokes.keys()].some(k => k.startsWith('o'))", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="[...window.sens.pad.strokes.keys()].some(k => k.startsWith('o'))", timeout=20_000)
     ids = page.evaluate("[...window.sens.pad.strokes.keys()]")
     assert len(ids) >= 3 and all(i.startswith("o") for i in ids) and strokes_before == len(chair)
     page.screenshot(path=str(OUT / "outline.png"))
@@ -127,10 +181,9 @@ def test_draw_select_refine_undo_outline_export(page):
 
 def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
     draw(page, drawn_strokes("chair", 5)[:3])
-    page.wait_for_function("window.sens.pad.strokes.size === 3", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 3", timeout=20_000)
     session = page.evaluate("window.sens.conn.session")
-    hub_session = server.app.state.hub.sessions[session]
-    page.wait_for_function("!document.getElementById('undo').disabled", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="!document.getElementById('undo').disabled", timeout=20_000)
     # wipe across the whole canvas with the eraser: every stroke is cut or removed
     page.click("#tool-eraser")
     box = page.locator("#sketch").bounding_box()
@@ -139,13 +192,13 @@ def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
     for y in range(5, int(box["height"]), 16):
         page.mouse.move(box["x"] + (box["width"] - 5 if (y // 16) % 2 else 5), box["y"] + y, steps=2)
     page.mouse.up()
-    page.wait_for_function("window.sens.pad.strokes.size === 0", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 0", timeout=20_000)
     page.wait_for_timeout(500)
-    assert len(hub_session.doc.strokes) == 0
+    assert strokes_on_server(server, session) == 0
     page.keyboard.press("Control+z")
-    page.wait_for_function("window.sens.pad.strokes.size === 3", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 3", timeout=20_000)
     page.reload()
-    page.wait_for_function("window.sens.conn.open && window.sens.pad.strokes.size === 3", timeout=30_000)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.conn.open && window.sens.pad.strokes.size === 3", timeout=30_000)
     assert page.evaluate("window.sens.conn.session") == session
 
 
@@ -173,7 +226,7 @@ def test_a_study_in_the_browser(browser, server):
         participant.wait_for_selector("#task-finish")
         if task == 0:
             draw(participant, drawn_strokes("chair", 3)[:3])
-            participant.wait_for_function("window.sens.stats.meshes > 0", timeout=60_000)
+            participant.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes > 0", timeout=60_000)
         participant.click("#task-finish")
     participant.wait_for_selector("#q-sus")
     for i, value in enumerate([4, 1, 5, 2, 4, 2, 5, 1, 4, 3]):
@@ -191,11 +244,11 @@ def test_a_study_in_the_browser(browser, server):
     participant.screenshot(path=str(OUT / "study_participant.png"))
 
     researcher.reload()
-    researcher.wait_for_function("document.querySelector('#participants tbody td:nth-child(5)')?.textContent === '82.5'",
+    researcher.wait_for_function(polling=POLL_MS, expression="document.querySelector('#participants tbody td:nth-child(5)')?.textContent === '82.5'",
                                  timeout=30_000)
     assert researcher.inner_text("#participants tbody td:nth-child(6)") == "50.0"
     researcher.click("#participants .replay")
-    researcher.wait_for_function("document.getElementById('scrub-label').textContent.includes('event')", timeout=30_000)
+    researcher.wait_for_function(polling=POLL_MS, expression="document.getElementById('scrub-label').textContent.includes('event')", timeout=30_000)
     researcher.screenshot(path=str(OUT / "study_report.png"), full_page=True)
     with researcher.expect_download(timeout=30_000) as download:
         researcher.click("#x-scores")
@@ -212,21 +265,21 @@ def test_two_people_in_one_room(browser, server):
     for page in (ann, bob):
         page.on("pageerror", lambda e: errors.append(str(e)))
     ann.goto(server.url + "/")
-    ann.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    ann.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
     token = ann.evaluate("window.sens.conn.session")
     bob.goto(f"{server.url}/#s={token}")
-    bob.wait_for_function("window.sens && window.sens.conn.open", timeout=30_000)
+    bob.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
     assert bob.evaluate("window.sens.conn.session") == token
-    ann.wait_for_function("document.getElementById('people').textContent.includes('Guest 2')", timeout=20_000)
+    ann.wait_for_function(polling=POLL_MS, expression="document.getElementById('people').textContent.includes('Guest 2')", timeout=20_000)
     draw(ann, drawn_strokes("chair", 3)[:4])
-    bob.wait_for_function("window.sens.pad.strokes.size === 4 && window.sens.stats.meshes > 0", timeout=60_000)
+    bob.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 4 && window.sens.stats.meshes > 0", timeout=60_000)
     box = bob.locator("#sketch").bounding_box()
     bob.mouse.move(box["x"] + 100, box["y"] + 120)
     bob.mouse.move(box["x"] + 140, box["y"] + 150)
     ann.wait_for_selector(".cursor", timeout=20_000)
-    ann.wait_for_function("window.sens.stats.meshes > 0", timeout=60_000)
+    ann.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes > 0", timeout=60_000)
     same = "() => Array.from(window.sens.viewer.frame.vertices.slice(0, 300))"
-    ann.wait_for_function(f"window.sens.viewer.frame.header.revision === {bob.evaluate('window.sens.viewer.frame.header.revision')}",
+    ann.wait_for_function(polling=POLL_MS, expression=f"window.sens.viewer.frame.header.revision === {bob.evaluate('window.sens.viewer.frame.header.revision')}",
                           timeout=30_000)
     assert ann.evaluate(same) == bob.evaluate(same)
     ann.screenshot(path=str(OUT / "room.png"))

@@ -5,7 +5,7 @@ import torch
 import trimesh
 
 from model.decoder import ShapeDecoderConfig, build_decoder, orthonormal
-from model.meshing import LatentMesher, export_mesh, refine_occupancy
+from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
 from model.data.surface import grid_points
 from model.slots import assign_slots, slot_moments
 
@@ -78,26 +78,31 @@ def test_coarse_to_fine_meshing_of_a_sphere_is_watertight_and_exact():
     assert np.abs(np.linalg.norm(v, axis=1) - 0.6).max() < 0.01
 
 
+class Ball(torch.nn.Module):
+    """A decoder whose field is a sphere whatever the latents say (the parts come from a real
+    decoder), so that a test is about the mesher. It notes the size of every batch."""
+
+    def __init__(self, inner):
+        super().__init__()
+        self.inner = inner
+        self.batches = []
+
+    def mix(self, z, present=None):
+        return self.inner.mix(z, present)
+
+    def occupancy(self, mixed, g, present, x, with_parts=False):
+        self.batches.append(x.shape[1])
+        _, parts = self.inner.occupancy(mixed, g, present, x, with_parts=True)
+        logits = (0.5 - x.norm(dim=-1)) * 10
+        return (logits, parts) if with_parts else logits
+
+    def eval(self):
+        return self
+
+
 def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
     torch.manual_seed(2)
     net = build_decoder(TINY)
-    # make the field a sphere whatever the latents say, so the test is about the mesher
-    class Ball(torch.nn.Module):
-        def __init__(self, inner):
-            super().__init__()
-            self.inner = inner
-
-        def mix(self, z, present=None):
-            return self.inner.mix(z, present)
-
-        def occupancy(self, mixed, g, present, x, with_parts=False):
-            _, parts = self.inner.occupancy(mixed, g, present, x, with_parts=True)
-            logits = (0.5 - x.norm(dim=-1)) * 10
-            return (logits, parts) if with_parts else logits
-
-        def eval(self):
-            return self
-
     mesher = LatentMesher(Ball(net), cull=None)  # random Gaussians say nothing about the ball
     z = torch.randn(4, 16)
     full = mesher.mesh(z, 65, max_faces=None)
@@ -150,3 +155,19 @@ def test_training_resumes_and_exports(tmp_path):
     space = ShapeSpace.load(tmp_path / "run" / "shape_decoder")
     assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
     assert (tmp_path / "run" / "checkpoint.safetensors").exists()
+
+
+def test_meshing_batches_have_one_size_and_a_cancelled_job_stops():
+    torch.manual_seed(3)
+    z = torch.randn(4, 16)
+    ball = Ball(build_decoder(TINY))
+    small = LatentMesher(ball, cull=None, chunk=512).mesh(z, 33, max_faces=None)
+    assert set(ball.batches) == {512}           # the last batch of each level padded to the chunk
+    large = LatentMesher(Ball(ball.inner), cull=None, chunk=1 << 16).mesh(z, 33, max_faces=None)
+    np.testing.assert_allclose(small.vertices, large.vertices, atol=1e-5)   # padding changes nothing
+
+    asked = []
+    ball.batches.clear()
+    with pytest.raises(Cancelled):
+        LatentMesher(ball, cull=None, chunk=512).mesh(z, 33, cancelled=lambda: asked.append(1) or len(asked) > 3)
+    assert len(asked) == 4 and len(ball.batches) == 3     # it stopped at once: no batch after the "yes"

@@ -3,6 +3,7 @@
 // canvas CSS pixels, as the protocol wants them; the canvas draws them at device resolution.
 
 const ERASER_RADIUS = 10;
+const INK = "#1d1d1f", REMOTE_INK = "#3566b8";
 
 export class SketchPad extends EventTarget {
   constructor(canvas) {
@@ -72,14 +73,19 @@ export class SketchPad extends EventTarget {
       return;
     }
     if (!this.current) return;
+    const points = this.current.points, from = points.length;
     const events = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
     for (const ev of events.length ? events : [e]) {
       const p = this.point(ev);
-      const last = this.current.points[this.current.points.length - 1];
-      if (Math.hypot(p[0] - last[0], p[1] - last[1]) >= 1.5) this.current.points.push(p);
+      const last = points[points.length - 1];
+      if (Math.hypot(p[0] - last[0], p[1] - last[1]) >= 1.5) points.push(p);
     }
     this.emit("points", this.current);
-    this.redraw();
+    // only the new pieces of the stroke, unless a whole repaint is on its way anyway
+    if (!this.repaint && points.length > from) {
+      this.ctx.strokeStyle = INK;
+      drawSmooth(this.ctx, points, this.current.width, from, false);
+    }
   }
 
   up(e) {
@@ -91,8 +97,17 @@ export class SketchPad extends EventTarget {
       return;
     }
     if (!this.current) return;
-    const stroke = this.current;
+    const stroke = this.current, points = stroke.points, n = points.length;
     this.current = null;
+    if (n >= 2 && !this.repaint) {      // the last piece, from the last midpoint to the pen's end
+      const a = points[n - 2], b = points[n - 1];
+      this.ctx.strokeStyle = INK;
+      this.ctx.lineWidth = stroke.width * (0.6 + 0.8 * (a[2] ?? 0.5));
+      this.ctx.beginPath();
+      this.ctx.moveTo(...mid(a, b));
+      this.ctx.lineTo(b[0], b[1]);
+      this.ctx.stroke();
+    }
     this.emit("end", stroke);
   }
 
@@ -137,22 +152,30 @@ export class SketchPad extends EventTarget {
 
   isEmpty() { return this.strokes.size === 0; }
 
+  // Repaint everything at the next animation frame (at most once a frame, however often asked).
   redraw() {
+    if (!this.repaint) this.repaint = requestAnimationFrame(() => this.paint());
+  }
+
+  paint() {
+    this.repaint = null;
     const { width, height } = this.size;
     const ctx = this.ctx;
     ctx.clearRect(0, 0, width, height);
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
     for (const s of this.strokes.values()) {
-      ctx.strokeStyle = s.remote ? "#3566b8" : "#1d1d1f";
-      drawSmooth(ctx, s.points, s.width);
+      ctx.strokeStyle = s.remote ? REMOTE_INK : INK;
+      drawSmooth(ctx, s.points, s.width, 1, s !== this.current);
     }
     this.emit("redraw", { count: this.strokes.size });
   }
 }
 
 // Quadratic curves through the midpoints: smooth strokes from jittery pointer samples.
-function drawSmooth(ctx, points, width) {
+// Draws the pieces that end at points[from..]; `finished`: the last piece reaches the end point
+// (a stroke being drawn stops at the last midpoint, so that later pieces continue it seamlessly).
+function drawSmooth(ctx, points, width, from = 1, finished = true) {
   if (!points.length) return;
   if (points.length === 1) {
     ctx.beginPath();
@@ -161,7 +184,7 @@ function drawSmooth(ctx, points, width) {
     ctx.fill();
     return;
   }
-  for (let i = 1; i < points.length; i++) {
+  for (let i = Math.max(1, from); i < points.length; i++) {
     const a = points[i - 1], b = points[i];
     const p0 = i > 1 ? mid(points[i - 2], a) : a;
     const p1 = mid(a, b);
@@ -169,7 +192,7 @@ function drawSmooth(ctx, points, width) {
     ctx.beginPath();
     ctx.moveTo(p0[0], p0[1]);
     ctx.quadraticCurveTo(a[0], a[1], p1[0], p1[1]);
-    if (i === points.length - 1) ctx.lineTo(b[0], b[1]);
+    if (finished && i === points.length - 1) ctx.lineTo(b[0], b[1]);
     ctx.stroke();
   }
 }

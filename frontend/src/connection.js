@@ -65,7 +65,12 @@ export class Connection extends EventTarget {
       }
     };
     ws.onmessage = (event) => {
-      if (event.data instanceof ArrayBuffer) { this.emit("mesh", readMeshFrame(event.data)); return; }
+      if (event.data instanceof ArrayBuffer) {
+        const frame = readMeshFrame(event.data);
+        frame.received = performance.now();
+        this.emit("mesh", frame);
+        return;
+      }
       const message = JSON.parse(event.data);
       const pending = message.seq != null ? this.waiting.get(message.seq) : null;
       if (pending) {

@@ -10,7 +10,7 @@ import { StudyPanel, fetchParticipant } from "./study_panel.js";
 const $ = (id) => document.getElementById(id);
 const pad = new SketchPad($("sketch"));
 const viewer = new Viewer($("viewer"), $("lasso"));
-const stats = { latencies: [], meshes: 0, errors: [] };   // read by the browser tests
+const stats = { latencies: [], breakdown: [], meshes: 0, errors: [] };   // read by the browser tests
 window.sens = { stats, pad, viewer };
 
 const hash = new URLSearchParams(location.hash.slice(1));
@@ -34,6 +34,7 @@ window.sens.conn = conn;
 
 let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: true };
 let penUp = null;        // when the last stroke ended, for the pen-up -> shape latency
+let acked = null;        // when the server acknowledged it
 
 // ---------------------------------------------------------------- messages
 
@@ -67,7 +68,7 @@ function applyState(detail) {
   pad.setStrokes(detail.strokes);
   viewer.setSelection(detail.selection);
   $("live").checked = detail.live;
-  if (!detail.shape) clearViewer();
+  if (!detail.shape) viewer.clear();
   refresh();
 }
 
@@ -108,7 +109,8 @@ conn.addEventListener("cursor", ({ detail }) => {
 let lastCursor = 0;
 $("sketch").addEventListener("pointermove", (e) => {
   const now = performance.now();
-  if (now - lastCursor < 50 || !conn.open) return;
+  // while the pen is down the stroke itself shows where it is
+  if (e.buttons || now - lastCursor < 50 || !conn.open) return;
   lastCursor = now;
   const r = $("sketch").getBoundingClientRect();
   conn.send("cursor", { x: Math.round(e.clientX - r.left), y: Math.round(e.clientY - r.top) });
@@ -141,6 +143,7 @@ for (const op of ["stroke.begin", "stroke.points", "stroke.end"]) {
 }
 conn.addEventListener("mesh", ({ detail }) => {
   viewer.setMesh(detail);
+  const built = performance.now();
   state.shape = { parts: detail.header.parts, presence: detail.header.presence };
   $("spinner").hidden = true;
   requestAnimationFrame(() => {            // on screen once the next frame has been drawn
@@ -148,6 +151,8 @@ conn.addEventListener("mesh", ({ detail }) => {
     if (penUp !== null) {
       const ms = performance.now() - penUp;
       stats.latencies.push(ms);
+      stats.breakdown.push({ total: ms, compute: detail.header.compute_ms, received: detail.received - penUp,
+                             built: built - penUp, acked: acked - penUp });
       $("latency").textContent = `shape in ${ms.toFixed(0)} ms`;
       penUp = null;
     }
@@ -155,9 +160,6 @@ conn.addEventListener("mesh", ({ detail }) => {
   refresh();
 });
 
-function clearViewer() {
-  if (viewer.mesh) { viewer.scene.remove(viewer.mesh); viewer.mesh = null; viewer.render(); }
-}
 
 // ---------------------------------------------------------------- drawing
 
@@ -179,7 +181,7 @@ pad.addEventListener("points", ({ detail }) => {
 pad.addEventListener("end", ({ detail }) => {
   const rest = detail.points.slice(detail.sent);
   penUp = state.live ? performance.now() : null;
-  request("stroke.end", { id: detail.id, points: rest }).catch(resync);
+  request("stroke.end", { id: detail.id, points: rest }).then(() => { acked = performance.now(); }).catch(resync);
 });
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);

@@ -36,6 +36,18 @@ export class Viewer extends EventTarget {
     this.scene.add(this.camera);
     this.mesh = null;
     this.frame = null;
+    // one material for every mesh, its shader compiled now: compiling it when the first shape
+    // arrives held that shape back by a few hundred milliseconds
+    this.material = new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.65, metalness: 0.0, side: THREE.DoubleSide });
+    const probe = new THREE.BufferGeometry();
+    probe.setAttribute("position", new THREE.BufferAttribute(new Float32Array(9), 3));
+    probe.setAttribute("normal", new THREE.BufferAttribute(new Float32Array(9), 3));
+    probe.setAttribute("color", new THREE.BufferAttribute(new Float32Array(9), 3));
+    const warm = new THREE.Mesh(probe, this.material);
+    this.scene.add(warm);
+    this.renderer.compile(this.scene, this.camera);
+    this.scene.remove(warm);
+    probe.dispose();
     this.selection = new Set();
     this.others = new Map();        // part -> colour of another participant who selected it
     this.partColours = false;
@@ -59,7 +71,16 @@ export class Viewer extends EventTarget {
     this.render();
   }
 
-  render() { this.renderer.render(this.scene, this.camera); }
+  // Draw at the next animation frame, once however often asked: a state message repaints the
+  // selection and the people, then the new mesh arrives, and software WebGL draws slowly.
+  render() {
+    if (this.renderQueued) return;
+    this.renderQueued = true;
+    requestAnimationFrame(() => {
+      this.renderQueued = false;
+      this.renderer.render(this.scene, this.camera);
+    });
+  }
 
   // The client's view, as the protocol names it.
   view() {
@@ -76,11 +97,18 @@ export class Viewer extends EventTarget {
     const geometry = indexed.toNonIndexed();     // one colour per face: part ids live on faces
     geometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(frame.header.faces * 9), 3));
     if (this.mesh) { this.scene.remove(this.mesh); this.mesh.geometry.dispose(); }
-    const material = new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.65, metalness: 0.0, side: THREE.DoubleSide });
-    this.mesh = new THREE.Mesh(geometry, material);
+    this.mesh = new THREE.Mesh(geometry, this.material);
     this.scene.add(this.mesh);
     this.completed = new Set(frame.header.completed || []);
     this.paint();
+  }
+
+  clear() {
+    if (!this.mesh) return;
+    this.scene.remove(this.mesh);
+    this.mesh.geometry.dispose();
+    this.mesh = this.frame = null;
+    this.render();
   }
 
   setSelection(parts) { this.selection = new Set(parts); this.paint(); }
