@@ -99,14 +99,9 @@ export class SketchPad extends EventTarget {
     if (!this.current) return;
     const stroke = this.current, points = stroke.points, n = points.length;
     this.current = null;
-    if (n >= 2 && !this.repaint) {      // the last piece, from the last midpoint to the pen's end
-      const a = points[n - 2], b = points[n - 1];
+    if (n >= 2 && !this.repaint) {      // the last piece again, now reaching the pen's end
       this.ctx.strokeStyle = INK;
-      this.ctx.lineWidth = stroke.width * (0.6 + 0.8 * (a[2] ?? 0.5));
-      this.ctx.beginPath();
-      this.ctx.moveTo(...mid(a, b));
-      this.ctx.lineTo(b[0], b[1]);
-      this.ctx.stroke();
+      drawSmooth(this.ctx, points, stroke.width, n - 1, true);
     }
     this.emit("end", stroke);
   }
