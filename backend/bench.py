@@ -1,4 +1,10 @@
-"""`sens bench serve`: simulated users drawing real strokes over real WebSockets.
+"""Benchmarks that print their figures.
+
+`sens bench infer`: the model path alone, in this process: growing freehand sketches of each
+category (stroke by stroke, as a person draws) -> part latents (rasterize + sketch network),
+and -> the decimated live mesh (`Engine.generate`: 65^3 coarse-to-fine, 8000 faces).
+
+`sens bench serve`: simulated users drawing real strokes over real WebSockets.
 
 A `sens serve` is started as a separate process on loopback (or an existing one, or a
 whole topology behind a router, is used with --url). Each user draws freehand sketches of
@@ -139,3 +145,45 @@ def report(result: dict) -> str:
             f"{result['compute_p50_ms']:.0f} ms); {result['messages_per_s']:.0f} messages/s; mesh frames "
             f"{result['mesh_frame_kb_mean']:.0f} KB mean, {result['mesh_frame_kb_max']:.0f} KB max; server CPU {cpu}; "
             f"generations waiting at the end: {result['pending_at_end']}\n{replicas}")
+
+
+def bench_infer(model: str = "multi", sketches: int = 4, threads: int | None = None) -> dict:
+    """p50 / p95 of sketch -> part latents and sketch -> decimated mesh, over `sketches`
+    freehand sketches per category, each timed after every stroke (warm-up not counted)."""
+    from model.data.build import drawn_strokes
+
+    from .engine import Engine, EngineConfig, Stroke, rasterize
+
+    config = EngineConfig(model=model)
+    if threads:
+        config.threads = threads
+    engine = Engine(config)
+    growing = []
+    for k in range(sketches):
+        for category in CATEGORIES:
+            strokes = [Stroke(str(i), np.c_[s * 2 + 40, np.full(len(s), 0.6)].astype(np.float32))
+                       for i, s in enumerate(drawn_strokes(category, 95_000 + k))]
+            growing += [strokes[:n] for n in range(1, len(strokes) + 1)]
+    latents, meshes, faces = [], [], []
+    for i, strokes in enumerate([growing[0]] * 3 + growing):   # three warm-up calls
+        started = time.perf_counter()
+        engine.pipeline.infer(rasterize(strokes))
+        middle = time.perf_counter()
+        try:
+            shape = engine.generate(strokes)
+        except ValueError:            # decoded to nothing: no mesh to time
+            continue
+        if i >= 3:
+            latents.append(middle - started)
+            meshes.append(time.perf_counter() - middle)
+            faces.append(len(shape.mesh.faces))
+    ms = lambda a, q: float(np.percentile(np.array(a) * 1000, q))  # noqa: E731
+    return {"model": model, "threads": engine.config.threads, "sketches": len(meshes),
+            "latents_p50_ms": ms(latents, 50), "latents_p95_ms": ms(latents, 95),
+            "mesh_p50_ms": ms(meshes, 50), "mesh_p95_ms": ms(meshes, 95), "faces_mean": float(np.mean(faces))}
+
+
+def report_infer(r: dict) -> str:
+    return (f"{r['sketches']} sketches, model {r['model']}, {r['threads']} torch thread(s): sketch -> part latents "
+            f"p50 {r['latents_p50_ms']:.1f} ms, p95 {r['latents_p95_ms']:.1f} ms; sketch -> decimated mesh "
+            f"({r['faces_mean']:.0f} faces on average) p50 {r['mesh_p50_ms']:.0f} ms, p95 {r['mesh_p95_ms']:.0f} ms")

@@ -257,6 +257,15 @@ def _bench_serve(args) -> int:
     return 0
 
 
+def _bench_infer(args) -> int:
+    from backend.bench import bench_infer, report_infer
+
+    result = bench_infer(args.model, args.sketches, args.threads)
+    print(report_infer(result))
+    print(json.dumps(result))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
@@ -389,6 +398,11 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--url", help="an already running server's or router's ws:// URL (default: start one)")
     bs.add_argument("--port", type=int, default=8765, help="port of the server the benchmark starts")
     bs.set_defaults(run=_bench_serve)
+    bi = bench.add_parser("infer", help="sketch -> part latents and sketch -> decimated mesh, in this process")
+    bi.add_argument("--model", default="multi", choices=["multi", "chair"])
+    bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
+    bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
+    bi.set_defaults(run=_bench_infer)
     return p
 
 
