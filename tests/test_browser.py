@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import subprocess
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -23,6 +24,10 @@ from model.data.build import drawn_strokes
 
 CHROMIUM = os.environ.get("SENS_CHROMIUM", "/usr/bin/chromium")
 OUT = Path(__file__).resolve().parent.parent / "runs" / "e2e"
+# Conditions are polled on a timer: Playwright's default, every animation frame, keeps the page
+# drawing frames non-stop, over a core of software WebGL taken from the server being measured.
+POLL_MS = 50
+POINTER_HZ = 120      # a mouse's event rate; the hand draws and travels at about 700 px/s
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +42,10 @@ def server(tmp_path_factory):
         yield SimpleNamespace(url=f"http://127.0.0.1:{port}")
     finally:
         process.terminate()
-        process.wait(30)
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
 
 
 def strokes_on_server(server, session: str) -> int:
@@ -76,12 +84,6 @@ def page(browser, server):
     yield page
     context.close()
     assert not errors, errors
-
-
-# Conditions are polled on a timer: Playwright's default, every animation frame, keeps the page
-# drawing frames non-stop, over a core of software WebGL taken from the server being measured.
-POLL_MS = 50
-POINTER_HZ = 120      # a mouse's event rate; the hand draws and travels at about 700 px/s
 
 
 def draw(page, strokes, offset=30.0, scale=2.0):
