@@ -170,17 +170,16 @@ class Engine:
         sketch, every other part's latent kept bit for bit."""
         sketch = rasterize(strokes)
         result = self.pipeline.infer(sketch)
-        z = self.pipeline.space.replace_parts(shape.z, result.z, parts)
-        presence = shape.presence.copy()
-        presence[parts] = result.presence[parts]
-        return self._shape(z, presence, sketch)
+        return self.take(shape, result.z, result.presence, parts, sketch)
 
-    def take(self, shape: Shape, source_z: torch.Tensor, source_presence: np.ndarray, parts: list[int]) -> Shape:
-        """Part-based modelling across shapes: the listed parts' latents from another shape."""
+    def take(self, shape: Shape, source_z: torch.Tensor, source_presence: np.ndarray, parts: list[int],
+             sketch: np.ndarray | None = None) -> Shape:
+        """Part-based modelling across shapes: the listed parts' latents (and presence) from
+        another shape, every other part's latent kept bit for bit."""
         z = self.pipeline.space.replace_parts(shape.z, torch.as_tensor(source_z), parts)
         presence = shape.presence.copy()
         presence[parts] = np.asarray(source_presence)[parts]
-        return self._shape(z, presence)
+        return self._shape(z, presence, sketch)
 
     # ------------------------------------------------------------ selection and outline
 

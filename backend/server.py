@@ -178,19 +178,21 @@ class Hub:
         finally:
             self.metrics.observe(fn.__name__, time.perf_counter() - started)
 
+    def database(self, fn, *args) -> asyncio.Future:
+        """`fn(*args)` on the recorder's thread, the one thread that touches the database."""
+        return asyncio.get_running_loop().run_in_executor(self.recorder, fn, *args)
+
     def record(self, session: Session, who: Participant | None, kind: str, data: dict, arrays=None):
         """Commit one event to the log; await the result before acknowledging. The write is
         queued at once, so the log's order is the order in which the server applied things."""
-        return asyncio.get_running_loop().run_in_executor(
-            self.recorder, self.store.append, session.token, who.id if who else None, kind, data, arrays)
+        return self.database(self.store.append, session.token, who.id if who else None, kind, data, arrays)
 
     # ------------------------------------------------------------ membership
 
     async def _from_log(self, token: str) -> Session | None:
         """Session `token` rebuilt from the recording; None when the log never heard of it."""
-        loop = asyncio.get_running_loop()
-        events = await loop.run_in_executor(self.recorder, self.store.events, token)
-        if not events and not await loop.run_in_executor(self.recorder, self.store.has_session, token):
+        events = await self.database(self.store.events, token)
+        if not events and not await self.database(self.store.has_session, token):
             return None
         return replay(token, events, self.config.limits)
 
@@ -214,7 +216,7 @@ class Hub:
             if not create:
                 raise SessionError("unknown_session", f"no session {token!r}; start a new one")
             session = Session(token, self.config.limits)
-            await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.open_session, token)
+            await self.database(self.store.open_session, token)
         return self.sessions.setdefault(token, session)
 
     async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
@@ -223,7 +225,7 @@ class Hub:
         after a reconnection, or as a new participant."""
         if token is None:
             session = Session(limits=self.config.limits)
-            await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.open_session, session.token)
+            await self.database(self.store.open_session, session.token)
         else:
             session = await self.restore(token, create)
         known = set(session.participants)
@@ -446,9 +448,7 @@ class Hub:
 
     async def op_save(self, conn, session, args):
         shape = session.require_shape()
-        loop = asyncio.get_running_loop()
-        shape_id = await loop.run_in_executor(self.recorder, self.store.save_shape, args["name"], session.token,
-                                              shape_arrays(shape))
+        shape_id = await self.database(self.store.save_shape, args["name"], session.token, shape_arrays(shape))
         await self.record(session, conn.participant, "save", {"name": args["name"], "shape": shape_id})
         return {"shape": shape_id}
 
@@ -459,7 +459,7 @@ class Hub:
             source = (await self.snapshot(args["session"])).require_shape()
             z, presence = source.z, source.presence
         else:
-            arrays = await asyncio.get_running_loop().run_in_executor(self.recorder, self.store.shape, args["shape"])
+            arrays = await self.database(self.store.shape, args["shape"])
             if arrays is None:
                 raise SessionError("unknown_shape", f"no saved shape {args['shape']}")
             z, presence = arrays["z"], arrays["presence"]
@@ -551,7 +551,7 @@ async def metrics(request: Request) -> Response:
 async def shapes(request: Request) -> JSONResponse:
     """The library of saved shapes (newest first), to take parts from."""
     hub: Hub = request.app.state.hub
-    return JSONResponse(await asyncio.get_running_loop().run_in_executor(hub.recorder, hub.store.shapes))
+    return JSONResponse(await hub.database(hub.store.shapes))
 
 
 async def export(request: Request) -> Response:

@@ -5,7 +5,6 @@ endpoints need the study's admin token, as `X-Admin-Token` or `?admin=`.
 """
 from __future__ import annotations
 
-import asyncio
 import json
 
 from starlette.requests import Request
@@ -20,8 +19,7 @@ from .study import SUS_ITEMS, TLX_SCALES, StudyError
 
 
 async def _db(request: Request, fn, *args):
-    hub = request.app.state.hub
-    return await asyncio.get_running_loop().run_in_executor(hub.recorder, fn, *args)
+    return await request.app.state.hub.database(fn, *args)
 
 
 async def _json_body(request: Request, limit: int = 8_000_000):
