@@ -9,6 +9,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens train refine       train the refinement network on the same latents
     sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
     sens eval sketch        the sketch network on held-out shapes, with baselines
+    sens eval parts         presence scores on partial sketches, refinement of masked parts
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
@@ -127,6 +128,20 @@ def _eval_sketch(args) -> int:
     print(f"command: sens eval sketch --model {args.model} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}")
     print(markdown(results))
+    return 0
+
+
+def _eval_parts(args) -> int:
+    from model.eval_parts import evaluate_presence, evaluate_refinement, markdown
+    from model.pipeline import SketchPipeline
+
+    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    categories = args.categories.split(",")
+    presence = evaluate_presence(pipe, categories, args.shapes, args.views)
+    refinement = evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
+    print(f"command: sens eval parts --model {args.model} --categories {args.categories} --shapes {args.shapes} "
+          f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}")
+    print(markdown(presence, refinement))
     return 0
 
 
@@ -341,6 +356,16 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--points", type=int, default=100_000, help="surface points for CD")
     es.add_argument("--gallery", help="PNG: sketch, output, top-4 nearest training shapes")
     es.set_defaults(run=_eval_sketch)
+
+    ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
+    ep.add_argument("--model", default="multi", choices=["multi", "chair"])
+    ep.add_argument("--weights", default=str(WEIGHTS))
+    ep.add_argument("--categories", default="chair,lamp,airplane")
+    ep.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
+    ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")
+    ep.add_argument("--trials", type=int, default=8, help="random 25 %% masks per shape")
+    ep.add_argument("--invert-steps", type=int, default=100)
+    ep.set_defaults(run=_eval_parts)
 
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
     inv.add_argument("mesh")

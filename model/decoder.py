@@ -1,11 +1,14 @@
 """The part-aware implicit shape decoder (after SPAGHETTI).
 
 A shape is m part latents z (m, d). Each part latent becomes a 3D Gaussian (mean,
-orthonormal axes, eigenvalues, mixture weight) and a part embedding; a mixing transformer
-over the parts keeps the shape coherent; the occupancy head answers a query point by
-cross-attention over the mixed parts, biased towards the parts whose Gaussians hold the
-point, then an MLP. That bias is what makes the latent space part-local: changing one part
-latent changes the surface near that part's Gaussian and little else.
+orthonormal axes, eigenvalues, mixture weight) and a small occupancy field of its own, in the
+Gaussian's frame, reaching `window` standard deviations from its mean. The shape is the
+smooth union of the part fields. So the latent space is part-local by construction:
+changing part latent i changes the shape only inside part i's window (old or new), a point
+far from every Gaussian costs no network evaluation, and a point's part is the part whose
+field is largest there. SPAGHETTI mixes the parts with a transformer before decoding, which
+makes every part latent reach the whole shape; here the sketch and refinement networks,
+which see all parts, keep them coherent instead (see docs/shape_decoder.md).
 """
 from __future__ import annotations
 
@@ -23,12 +26,13 @@ import torch.nn.functional as Fn
 class ShapeDecoderConfig:
     parts: int = 16             # m: part latents per shape
     latent: int = 128           # d: size of one part latent
-    width: int = 128            # part embedding and attention width
-    heads: int = 4
-    mixing_layers: int = 2      # transformer encoder layers over the parts
-    frequencies: int = 6        # positional encoding of the query point: sin/cos at 2^0 .. 2^(k-1)
-    hidden: int = 192           # occupancy MLP width (its cost per query point dominates meshing)
+    width: int = 128            # part code width (and the part encoder's)
+    heads: int = 4              # attention heads of the part encoder
+    frequencies: int = 6        # positional encoding of a point in a part's frame: sin/cos at 2^0 .. 2^(k-1)
+    hidden: int = 128           # part field MLP width (its cost per (point, part) pair dominates meshing)
     hidden_layers: int = 3
+    window: float = 3.0         # a part's field reaches this many standard deviations from its mean
+    neighbours: int = 4         # the most parts one query point asks (the nearest by Mahalanobis distance)
     min_eigenvalue: float = 1e-4  # variance floor of a part Gaussian (canonical units^2)
     symmetric: bool = False     # reflect the field about x = 0
 
@@ -52,15 +56,19 @@ class Gaussians:
         """(B, m, 3, 3) = axes diag(eigen) axes^T."""
         return self.axes @ torch.diag_embed(self.eigen) @ self.axes.transpose(-1, -2)
 
-    def mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
-        """Squared Mahalanobis distance of points x (B, N, 3) to every part: (B, N, m)."""
+    def local(self, x: torch.Tensor) -> torch.Tensor:
+        """Points x (B, N, 3) in every part's frame, in standard deviations: (B, N, m, 3)."""
         B, N, _ = x.shape
         m = self.mean.shape[1]
         # one (N, 3) x (3, 3m) product for every part's axes, the means projected apart: the
         # same numbers as projecting (x - mean_i) per part, several times faster on a CPU
         axes = self.axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
         local = (x @ axes).view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, self.axes)[:, None]
-        return (local ** 2 / self.eigen[:, None]).sum(-1)
+        return local / self.eigen.sqrt()[:, None]
+
+    def mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
+        """Squared Mahalanobis distance of points x (B, N, 3) to every part: (B, N, m)."""
+        return (self.local(x) ** 2).sum(-1)
 
     def log_density(self, x: torch.Tensor) -> torch.Tensor:
         """log N(x; mean_i, cov_i), (B, N, m)."""
@@ -84,50 +92,54 @@ def positional_encoding(x: torch.Tensor, frequencies: int) -> torch.Tensor:
     return torch.cat([x, torch.sin(angles).flatten(-2), torch.cos(angles).flatten(-2)], -1)
 
 
-class GaussianBiasedAttention(nn.Module):
-    """Cross-attention from query points to parts, logits biased by the Gaussians' log density."""
+class PartFields(nn.Module):
+    """One small occupancy field per part, in that part's own frame.
 
-    def __init__(self, width: int, heads: int):
+    A part's field sees the query point in its Gaussian's coordinates (axes, in standard
+    deviations, divided by the window) and its part latent, which scales and shifts every
+    hidden layer (FiLM), so the cost per (point, part) pair is one plain MLP."""
+
+    def __init__(self, c: "ShapeDecoderConfig"):
         super().__init__()
-        self.heads = heads
-        self.q = nn.Linear(width, width)
-        self.kv = nn.Linear(width, 2 * width)
-        self.out = nn.Linear(width, width)
-        self.bias_scale = nn.Parameter(torch.ones(heads))
+        self.code = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, c.width))
+        self.slot = nn.Parameter(torch.zeros(c.parts, c.width))   # what slot i usually is (a seat, a leg...)
+        self.film = nn.Linear(c.width, 2 * c.hidden * c.hidden_layers)
+        self.point_in = nn.Linear(3 + 6 * c.frequencies, c.hidden)
+        self.layers = nn.ModuleList(nn.Linear(c.hidden, c.hidden) for _ in range(c.hidden_layers - 1))
+        self.out = nn.Linear(c.hidden, 1)
+        self.frequencies, self.hidden = c.frequencies, c.hidden
 
-    def forward(self, queries, parts, bias, present):
-        """queries (B, N, w), parts (B, m, w), bias (B, N, m), present (B, m) bool
-        -> (B, N, w) attended features and (B, N, m) attention averaged over heads."""
-        B, N, w = queries.shape
-        h, dh = self.heads, w // self.heads
-        q = self.q(queries).view(B, N, h, dh).transpose(1, 2)            # (B, h, N, dh)
-        k, v = self.kv(parts).view(B, -1, 2, h, dh).permute(2, 0, 3, 1, 4)  # (B, h, m, dh) each
-        logits = q @ k.transpose(-1, -2) / math.sqrt(dh)                 # (B, h, N, m)
-        logits = logits + self.bias_scale.view(1, h, 1, 1) * bias[:, None]
-        logits = logits.masked_fill(~present[:, None, None, :], float("-inf"))
-        attn = logits.softmax(-1)
-        out = (attn @ v).transpose(1, 2).reshape(B, N, w)
-        return self.out(out), attn.mean(1)
+    def modulation(self, z: torch.Tensor) -> torch.Tensor:
+        """z (B, m, d) -> per part scale and shift of every hidden layer, (B, m, 2 L h)."""
+        return self.film(self.code(z) + self.slot)
+
+    def forward(self, u: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """u (P, 3) points in their part's frame, film (P, 2 L h) of their part -> logits (P,)."""
+        h = self.point_in(positional_encoding(u, self.frequencies))
+        # unbind, not indexing: its backward is one stack instead of a zero tensor per slice
+        for layer, mod in zip([None, *self.layers], film.view(len(u), len(self.layers) + 1, 2, self.hidden).unbind(1)):
+            scale, shift = mod.unbind(1)
+            h = Fn.gelu((h if layer is None else layer(h)) * (1 + scale) + shift)
+        return self.out(h).squeeze(-1)
+
+
+EMPTY = -12.0   # logit of a point that no part's window holds: outside, without asking any network
+PAIRS = 2048    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
 class ShapeDecoder(nn.Module):
-    """Part latents -> Gaussians, mixed part embeddings, and an occupancy field."""
+    """Part latents -> Gaussians and an occupancy field made of part fields.
+
+    The occupancy at x is a smooth maximum (log-sum-exp) over the parts whose window (the
+    ellipsoid `window` standard deviations around their Gaussian) holds x, of those parts'
+    fields; outside every window it is EMPTY. So a part latent changes the shape only inside
+    its own window, and each point's part is the part whose field is largest there."""
 
     def __init__(self, config: ShapeDecoderConfig):
         super().__init__()
         c = self.config = config
         self.to_gaussian = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, 3 + 6 + 3 + 1))
-        self.to_embedding = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, c.width))
-        self.gaussian_code = nn.Linear(3 + 9, c.width)  # the Gaussian's mean and covariance, seen by the mixer
-        layer = nn.TransformerEncoderLayer(c.width, c.heads, 2 * c.width, dropout=0.0, batch_first=True, norm_first=True)
-        self.mixer = nn.TransformerEncoder(layer, c.mixing_layers, enable_nested_tensor=False)
-        self.point_in = nn.Linear(3 + 6 * c.frequencies, c.width)
-        self.attend = GaussianBiasedAttention(c.width, c.heads)
-        layers, size = [], 2 * c.width
-        for _ in range(c.hidden_layers):
-            layers += [nn.Linear(size, c.hidden), nn.GELU()]
-            size = c.hidden
-        self.occupancy_head = nn.Sequential(*layers, nn.Linear(size, 1))
+        self.fields = PartFields(c)
 
     def gaussians(self, z: torch.Tensor, present: torch.Tensor | None = None) -> Gaussians:
         """z (B, m, d) -> the part Gaussians."""
@@ -141,39 +153,49 @@ class ShapeDecoder(nn.Module):
         return Gaussians(mean, axes, eigen, logit.softmax(-1))
 
     def mix(self, z: torch.Tensor, present: torch.Tensor | None = None):
-        """z (B, m, d) -> (mixed part embeddings (B, m, w), Gaussians, present (B, m) bool).
+        """z (B, m, d) -> (per part modulation (B, m, 2 L h), Gaussians, present (B, m) bool):
+        everything about the parts that does not depend on the query point.
 
-        Parts where `present` is false are left out: nothing attends to them."""
+        Parts where `present` is false are left out: no point is in their window."""
         if present is None:
             present = torch.ones(z.shape[:2], dtype=torch.bool, device=z.device)
-        g = self.gaussians(z, present)
-        cov = g.covariance().flatten(-2)
-        e = self.to_embedding(z) + self.gaussian_code(torch.cat([g.mean, cov], -1))
-        mixed = self.mixer(e, src_key_padding_mask=~present)
-        return mixed, g, present
+        return self.fields.modulation(z), self.gaussians(z, present), present
 
-    def occupancy(self, mixed, g: Gaussians, present, x: torch.Tensor, with_parts: bool = False):
-        """Occupancy logits (B, N) at points x (B, N, 3); with `with_parts`, also the
-        attention over parts (B, N, m), whose argmax is the part a point belongs to."""
+    def occupancy(self, film, g: Gaussians, present, x: torch.Tensor, with_parts: bool = False):
+        """Occupancy logits (B, N) at points x (B, N, 3); with `with_parts`, also every
+        part's field there (B, N, m), -inf where its window does not reach."""
         if self.config.symmetric:
             mirrored = x * torch.tensor([-1.0, 1.0, 1.0], dtype=x.dtype, device=x.device)
-            a, pa = self._occupancy(mixed, g, present, x)
-            b, pb = self._occupancy(mixed, g, present, mirrored)
-            logits, parts = 0.5 * (a + b), 0.5 * (pa + pb)
+            a, pa = self._occupancy(film, g, present, x)
+            b, pb = self._occupancy(film, g, present, mirrored)
+            logits, parts = torch.maximum(a, b), torch.maximum(pa, pb)
         else:
-            logits, parts = self._occupancy(mixed, g, present, x)
+            logits, parts = self._occupancy(film, g, present, x)
         return (logits, parts) if with_parts else logits
 
-    def _occupancy(self, mixed, g, present, x):
-        q = self.point_in(positional_encoding(x, self.config.frequencies))
-        bias = g.log_density(x).clamp_min(-50.0)  # far from every Gaussian, fall back to content
-        attended, attn = self.attend(q, mixed, bias, present)
-        return self.occupancy_head(torch.cat([q, attended], -1)).squeeze(-1), attn
+    def _occupancy(self, film, g: Gaussians, present, x):
+        B, N, _ = x.shape
+        c = self.config
+        u = g.local(x) / c.window                                      # (B, N, m, 3): 1 = the window's edge
+        r2 = (u ** 2).sum(-1).masked_fill(~present[:, None], float("inf"))
+        k = min(c.neighbours, r2.shape[-1])
+        near, part = r2.topk(k, dim=-1, largest=False)                 # the k parts nearest each point
+        b, n, j = torch.nonzero(near < 1.0, as_tuple=True)             # the pairs inside a window
+        i = part[b, n, j]
+        m = r2.shape[-1]
+        pad = lambda t: Fn.pad(t, (0, -len(t) % PAIRS))               # padding pairs repeat pair 0
+        pu = u.reshape(-1, 3).index_select(0, pad((b * N + n) * m + i))
+        pf = film.reshape(B * m, -1).index_select(0, pad(b * m + i))
+        f = self.fields(pu, pf)[:len(b)].float()
+        parts = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
+        logits = torch.logsumexp(parts, -1)
+        logits = torch.where(torch.isfinite(logits), logits, torch.full_like(logits, EMPTY))
+        return logits, parts
 
     def forward(self, z: torch.Tensor, x: torch.Tensor, present: torch.Tensor | None = None):
         """z (B, m, d), x (B, N, 3) -> occupancy logits (B, N) and the Gaussians."""
-        mixed, g, present = self.mix(z, present)
-        return self.occupancy(mixed, g, present, x), g
+        film, g, present = self.mix(z, present)
+        return self.occupancy(film, g, present, x), g
 
 
 def build_decoder(config: ShapeDecoderConfig) -> ShapeDecoder:

@@ -3,7 +3,7 @@
 Coarse to fine: the occupancy logits are evaluated on a coarse grid, then, level by level,
 only in the cells whose corners disagree (the surface passes through them) and their
 neighbours; marching cubes runs on the finest level. Each face gets the part that the
-decoder's attention gives most weight to at its centroid (or, for live meshes, at the
+decoder's part fields rank highest at its centroid (or, for live meshes, at the
 finest grid node nearest it, asked while the field was evaluated), after decimation.
 """
 from __future__ import annotations
@@ -68,9 +68,6 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
 class LatentMesher:
     """Meshes latents with a decoder; one instance per decoder, reused across calls.
 
-    `cull`: points farther than sqrt(cull) standard deviations from every part Gaussian are
-    taken as outside without running the network (the Gaussians are tied to the parts'
-    surfaces, so the surface never reaches that far); None evaluates everything.
     `bfloat16`: the occupancy network runs in bfloat16 (about twice as fast on CPUs with
     AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews.
     `dilate`: rings of cells refined around those the surface crosses on the coarser grid
@@ -82,12 +79,10 @@ class LatentMesher:
     the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
     than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
 
-    def __init__(self, decoder, chunk: int = 4096, cull: float | None = 25.0, bfloat16: bool = False,
-                 dilate: int = 1, grid_parts: bool = False):
+    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, dilate: int = 1, grid_parts: bool = False):
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
         self.chunk = chunk
-        self.cull = cull
         self.bfloat16 = bfloat16
         self.dilate = dilate
 
@@ -97,21 +92,6 @@ class LatentMesher:
         if present is not None:
             present = present[None] if present.dim() == 1 else present
         return self.decoder.mix(z.float(), present)
-
-    @torch.no_grad()
-    def _field(self, state, points: np.ndarray, check=None) -> np.ndarray:
-        """Occupancy logits for meshing: the network near the Gaussians, FAR outside elsewhere."""
-        if self.cull is None:
-            return self._query(state, points, False, check)
-        _, g, present = state
-        out = np.full(len(points), -FAR, F)
-        near = np.zeros(len(points), bool)
-        for i in range(0, len(points), self.chunk):
-            m = g.mahalanobis(torch.from_numpy(points[i:i + self.chunk])[None])[0]
-            near[i:i + self.chunk] = (m.masked_fill(~present[0], float("inf")).min(-1).values < self.cull).numpy()
-        if near.any():
-            out[near] = self._query(state, np.ascontiguousarray(points[near]), False, check)
-        return out
 
     @torch.no_grad()
     def _query(self, state, points: np.ndarray, with_parts: bool, check=None):
@@ -152,9 +132,6 @@ class LatentMesher:
         # with grid_parts, the part of each finest-grid node evaluated (-1: not evaluated)
         node_part = np.full((res,) * 3, -1, np.int16) if self.grid_parts else None
 
-        def coarse(points):
-            return self._field(state, points, check)
-
         def near(points):
             if node_part is None:
                 return self._query(state, points, False, check)
@@ -166,8 +143,7 @@ class LatentMesher:
         if dense:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
-            # the cull pays on the coarse grid only: finer points all lie by the surface
-            field = refine_occupancy(coarse, res, near=near, dilate=self.dilate)
+            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, dilate=self.dilate)
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))

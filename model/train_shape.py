@@ -23,7 +23,7 @@ from .decoder import ShapeDecoder, ShapeDecoderConfig
 from .part_encoder import PartEncoder
 from .shape_set import ShapeSet
 from .training import TrainingRun, distributed
-from .weights import save_weights
+from .weights import load_weights, save_weights
 
 
 @dataclass
@@ -43,6 +43,13 @@ class ShapeTrainConfig:
     checkpoint_every: int = 250
     minutes: float | None = None  # wall-clock budget: the schedule follows whichever of steps and time runs out first
     max_shapes: int | None = None
+    # a shipped latent table (e.g. "weights/latents"): the training shapes keep those latents
+    # and only the decoder learns, so networks that predict latents (the sketch networks)
+    # stay valid for the new decoder; the encoder is not trained then
+    latents: str | None = None
+    # shipped shape weights (e.g. "weights/shape_decoder") whose tensors of the same name and
+    # size start this run (the Gaussian head, the encoder)
+    init: str | None = None
     threads: int = 2
     seed: int = 0
 
@@ -54,17 +61,24 @@ class ShapeTrainConfig:
 
 
 class ShapeModel(nn.Module):
-    """Decoder, encoder and the per-shape latent residuals of one training run."""
+    """Decoder, encoder and the per-shape latent residuals of one training run; with `fixed`
+    (N, m, d), the shapes' latents are those and neither encoder nor residuals train."""
 
-    def __init__(self, config: ShapeDecoderConfig, shapes: int, sparse: bool = True):
+    def __init__(self, config: ShapeDecoderConfig, shapes: int, sparse: bool = True, fixed: torch.Tensor | None = None):
         super().__init__()
         self.decoder = ShapeDecoder(config)
         self.encoder = PartEncoder(config)
         self.residual = nn.Embedding(shapes, config.parts * config.latent, sparse=sparse)
         nn.init.zeros_(self.residual.weight)
+        self.fixed = fixed
+        if fixed is not None:
+            self.encoder.requires_grad_(False)
+            self.residual.requires_grad_(False)
 
     def latents(self, batch: dict) -> torch.Tensor:
         """Part latents (B, m, d) of the batch's shapes."""
+        if self.fixed is not None:
+            return self.fixed[batch["index"].cpu()].to(batch["x"].device)
         z = self.encoder(batch["surface"], batch["surface_slot"], batch["slot_mean"], batch["slot_cov"], batch["slot_share"])
         return z + self.residual(batch["index"]).view_as(z)
 
@@ -75,12 +89,19 @@ class ShapeModel(nn.Module):
         return logits, g, z
 
 
+def gaussian_kl(g, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean, cov) || part Gaussian) per part, (B, m): zero when they agree, and as
+    strict about a thin part's thickness as about its length (no unit scale)."""
+    a = g.axes.transpose(-1, -2) @ cov @ g.axes                     # the slot's covariance in the part's frame
+    d = (g.axes.transpose(-1, -2) @ (mean - g.mean)[..., None])[..., 0]
+    trace = (torch.diagonal(a, dim1=-2, dim2=-1) / g.eigen).sum(-1)
+    return 0.5 * (trace + (d ** 2 / g.eigen).sum(-1) - 3 + torch.log(g.eigen).sum(-1) - torch.logdet(cov))
+
+
 def losses(logits, g, z: torch.Tensor, batch: dict, config: ShapeTrainConfig) -> dict[str, torch.Tensor]:
     occupancy = Fn.binary_cross_entropy_with_logits(logits, batch["inside"])
     labelled = batch["labelled"].float()
-    tied = ((g.mean - batch["slot_mean"]).abs().mean((1, 2))
-            + 10 * (g.covariance() - batch["slot_cov"]).abs().mean((1, 2, 3))
-            + (g.weight - batch["slot_share"]).abs().sum(1))
+    tied = 0.1 * gaussian_kl(g, batch["slot_mean"], batch["slot_cov"]).mean(1) + (g.weight - batch["slot_share"]).abs().sum(1)
     mixture = -torch.logsumexp(torch.log(g.weight.clamp_min(1e-8))[:, None] + g.log_density(batch["surface"]), -1).mean(1)
     gaussian = (labelled * tied + (1 - labelled) * 0.01 * mixture).mean()
     latent = (z ** 2).mean()
@@ -100,8 +121,11 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     shapes = shapes or ShapeSet.load([Path(c) for c in config.corpora], config.decoder.parts, config.max_shapes,
                                      progress=progress and rank == 0)
     torch.manual_seed(config.seed)
-    model = ShapeModel(config.decoder, len(shapes), sparse=world == 1).to(device)
-    nets = [p for n, p in model.named_parameters() if not n.startswith("residual")]
+    model = ShapeModel(config.decoder, len(shapes), sparse=world == 1,
+                       fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None).to(device)
+    if config.init:
+        start_from(model, Path(config.init))
+    nets = [p for n, p in model.named_parameters() if not n.startswith("residual") and p.requires_grad]
     optimizers = {"opt": torch.optim.AdamW(nets, lr=config.lr, weight_decay=0.0),
                   "residual_opt": (torch.optim.SparseAdam if world == 1 else torch.optim.Adam)(
                       model.residual.parameters(), lr=config.residual_lr)}
@@ -133,6 +157,26 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         run.checkpoint(done)
         export(model, shapes, config, out=Path(config.out))
     return last
+
+
+def fixed_latents(path: Path, ids: list[str]) -> torch.Tensor:
+    """The shipped latents of the shapes `ids`, in that order."""
+    tensors, meta = load_weights(path)
+    row = {k: i for i, k in enumerate(meta["ids"])}
+    missing = [k for k in ids if k not in row]
+    if missing:
+        raise ValueError(f"{len(missing)} training shapes have no latent in {path} (first: {missing[0]})")
+    return tensors["latents"][[row[k] for k in ids]]
+
+
+def start_from(model: ShapeModel, path: Path) -> None:
+    """Copy the tensors of shipped shape weights whose name and size match into `model`."""
+    tensors, _ = load_weights(path)
+    own = model.state_dict()
+    same = {k: v for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    if not same:
+        raise ValueError(f"no tensor of {path} fits this model")
+    model.load_state_dict(same, strict=False)
 
 
 def export(model: ShapeModel, shapes: ShapeSet, config: ShapeTrainConfig, out: Path) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+import torch.nn as nn
 
 from .data import sketch as S
 from .data.build import read_manifest
@@ -29,6 +30,12 @@ class SketchTrainConfig:
     styles: list[str] = field(default_factory=lambda: list(S.STYLES))  # an ablation drops "abstract" or "partial"
     out: str = "runs/sketch"
     init: str | None = None   # weights to start from (e.g. the multi-class network, to fine-tune on chairs)
+    # shape weights (e.g. "weights/shape_decoder") whose frozen decoder scores the predicted latents
+    # of full sketches by the occupancy they decode to, beside the paper's latent L1: the L1 weighs
+    # every latent number alike, the decoder knows which ones move the surface
+    decoder: str | None = None
+    occupancy_weight: float = 1.0
+    points: int = 1024        # occupancy samples per shape and step (half near the surface)
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -88,7 +95,29 @@ class SketchSet:
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
             images.append(ink(S.augment(image, rng) if augment else image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
-                "partial": self.partial[index]}
+                "partial": self.partial[index], "row": self.rows[index]}
+
+
+class OccupancyScore:
+    """A frozen shape decoder and the training shapes' occupancy samples: binary cross-entropy
+    of the occupancy that predicted latents decode to."""
+
+    def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device):
+        from .shape_set import ShapeSet
+        from .shape_space import ShapeSpace
+
+        self.decoder = ShapeSpace.load(weights, latents).decoder.to(device).requires_grad_(False)
+        ids = load_weights(latents)[1]["ids"]
+        self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids))
+        where = {sid: i for i, sid in enumerate(self.shapes.ids)}
+        self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
+        self.points, self.device = points, device
+
+    def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        index = self.shape_of_row[rows.cpu()]
+        samples = self.shapes.batch(index, self.points, 1, generator)
+        logits, _ = self.decoder(z, samples["x"].to(self.device))
+        return nn.functional.binary_cross_entropy_with_logits(logits, samples["inside"].to(self.device))
 
 
 def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
@@ -108,6 +137,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
+    score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
+                           device) if config.decoder else None
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
@@ -120,6 +151,10 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         batch = {k: v.to(device) for k, v in data.batch(index, rng).items()}
         z, presence = model(batch["sketch"])
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"])
+        if score is not None:
+            full = ~batch["partial"]
+            terms["occupancy"] = score(z[full], batch["row"][full], generator) if full.any() else z.new_zeros(())
+            terms["loss"] = terms["loss"] + config.occupancy_weight * terms["occupancy"]
         opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)

@@ -4,12 +4,12 @@ import pytest
 import torch
 import trimesh
 
-from model.decoder import ShapeDecoderConfig, build_decoder, orthonormal
+from model.decoder import EMPTY, ShapeDecoderConfig, build_decoder, orthonormal
 from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
 from model.data.surface import grid_points
 from model.slots import assign_slots, slot_moments
 
-TINY = ShapeDecoderConfig(parts=4, latent=16, width=32, heads=2, mixing_layers=1, frequencies=3, hidden=32, hidden_layers=2)
+TINY = ShapeDecoderConfig(parts=4, latent=16, width=32, heads=2, frequencies=3, hidden=32, hidden_layers=2)
 
 
 def test_forward_shapes_and_valid_gaussians():
@@ -25,19 +25,41 @@ def test_forward_shapes_and_valid_gaussians():
     assert torch.det(g.axes).sub(1).abs().max() < 1e-5          # proper rotations
     assert (g.eigen > 0).all()
     torch.testing.assert_close(g.weight.sum(-1), torch.ones(3))
-    mixed, g2, present = net.mix(z)
-    _, attention = net.occupancy(mixed, g2, present, x, with_parts=True)
-    assert attention.shape == (3, 50, 4)
-    torch.testing.assert_close(attention.sum(-1), torch.ones(3, 50))
+    film, g2, present = net.mix(z)
+    logits2, parts = net.occupancy(film, g2, present, x, with_parts=True)
+    assert parts.shape == (3, 50, 4)
+    # a part's field exists exactly inside its window; the shape is their smooth union
+    inside = g2.mahalanobis(x) < TINY.window ** 2
+    assert inside.any() and not inside.all()
+    assert torch.equal(torch.isfinite(parts), inside)
+    held = inside.any(-1)
+    torch.testing.assert_close(logits2[held], torch.logsumexp(parts, -1)[held])
+    assert (logits2[~held] == EMPTY).all()
+    torch.testing.assert_close(logits2, logits)
 
 
-def test_absent_parts_get_no_attention_and_no_weight():
+def test_absent_parts_hold_no_point_and_get_no_weight():
     net = build_decoder(TINY)
     z = torch.randn(1, 4, 16)
     present = torch.tensor([[True, False, True, True]])
-    mixed, g, present = net.mix(z, present)
-    _, attention = net.occupancy(mixed, g, present, torch.rand(1, 20, 3), with_parts=True)
-    assert attention[..., 1].abs().max() == 0 and g.weight[0, 1] == 0
+    film, g, present = net.mix(z, present)
+    _, parts = net.occupancy(film, g, present, torch.rand(1, 200, 3) - 0.5, with_parts=True)
+    assert torch.isinf(parts[..., 1]).all() and torch.isfinite(parts[..., 0]).any() and g.weight[0, 1] == 0
+
+
+def test_a_part_latent_changes_the_shape_only_inside_its_window():
+    torch.manual_seed(4)
+    net = build_decoder(TINY)
+    z = torch.randn(1, 4, 16)
+    other = z.clone()
+    other[0, 2] = torch.randn(16)
+    x = torch.rand(1, 4000, 3) * 2 - 1
+    with torch.no_grad():
+        a, ga = net(z, x)
+        b, gb = net(other, x)
+    changed = (a - b).abs()[0] > 0
+    window = (ga.mahalanobis(x)[0, :, 2] < TINY.window ** 2) | (gb.mahalanobis(x)[0, :, 2] < TINY.window ** 2)
+    assert changed.any() and not changed[~window].any()
 
 
 def test_orthonormal_of_degenerate_input_is_finite():
@@ -103,7 +125,7 @@ class Ball(torch.nn.Module):
 def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
     torch.manual_seed(2)
     net = build_decoder(TINY)
-    mesher = LatentMesher(Ball(net), cull=None)  # random Gaussians say nothing about the ball
+    mesher = LatentMesher(Ball(net))
     z = torch.randn(4, 16)
     full = mesher.mesh(z, 65, max_faces=None)
     small = mesher.mesh(z, 65, max_faces=800)
@@ -135,39 +157,17 @@ def test_slot_assignment_fills_every_slot_in_label_order():
         assign_slots(points, part, labels, [0, 0, 1, 2, 3], 4)
 
 
-def test_training_resumes_and_exports(tmp_path):
-    from model.data.build import CorpusConfig, build_corpus
-    from model.shape_space import ShapeSpace
-    from model.train_shape import ShapeTrainConfig, train_shape
-
-    build_corpus(tmp_path / "corpus", CorpusConfig(counts={"chair": 2}, views=1, styles_per_view=1, uniform_samples=256,
-                                                   near_samples=512, surface_samples=256), workers=1, progress=False)
-    config = ShapeTrainConfig(corpora=[str(tmp_path / "corpus")], out=str(tmp_path / "run"), steps=4, batch=2,
-                              points=64, surface=64, warmup=1, checkpoint_every=2, threads=1,
-                              decoder=ShapeDecoderConfig(latent=16, width=32, heads=2, mixing_layers=1, hidden=32))
-    train_shape(config, progress=False)
-    config.steps = 6
-    train_shape(config, progress=False)
-    import json
-
-    meta = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
-    assert meta["step"] == 6 and meta["ids"] == ["chair_000000", "chair_000001"]
-    space = ShapeSpace.load(tmp_path / "run" / "shape_decoder")
-    assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
-    assert (tmp_path / "run" / "checkpoint.safetensors").exists()
-
-
 def test_meshing_batches_have_one_size_and_a_cancelled_job_stops():
     torch.manual_seed(3)
     z = torch.randn(4, 16)
     ball = Ball(build_decoder(TINY))
-    small = LatentMesher(ball, cull=None, chunk=512).mesh(z, 33, max_faces=None)
+    small = LatentMesher(ball, chunk=512).mesh(z, 33, max_faces=None)
     assert set(ball.batches) == {512}           # the last batch of each level padded to the chunk
-    large = LatentMesher(Ball(ball.inner), cull=None, chunk=1 << 16).mesh(z, 33, max_faces=None)
+    large = LatentMesher(Ball(ball.inner), chunk=1 << 16).mesh(z, 33, max_faces=None)
     np.testing.assert_allclose(small.vertices, large.vertices, atol=1e-5)   # padding changes nothing
 
     asked = []
     ball.batches.clear()
     with pytest.raises(Cancelled):
-        LatentMesher(ball, cull=None, chunk=512).mesh(z, 33, cancelled=lambda: asked.append(1) or len(asked) > 3)
+        LatentMesher(ball, chunk=512).mesh(z, 33, cancelled=lambda: asked.append(1) or len(asked) > 3)
     assert len(asked) == 4 and len(ball.batches) == 3     # it stopped at once: no batch after the "yes"

@@ -7,7 +7,6 @@ import trimesh
 
 from backend.cli import main
 from model.data.surface import BOX
-from model.meshing import LatentMesher, refine_occupancy
 from model.shape_space import ShapeSpace
 from model.weights import load_weights
 
@@ -36,14 +35,6 @@ def test_training_latents_decode_to_labelled_meshes(space):
         assert np.abs(mesh.vertices).max() <= BOX
         assert mesh.face_part.min() >= 0 and mesh.face_part.max() < space.config.parts
         assert len(np.unique(mesh.face_part)) >= 4, category   # several parts show
-
-
-def test_gaussian_culling_does_not_change_the_shape(space):
-    z = space.latents.of("chair")[3]
-    culled, full = LatentMesher(space.decoder), LatentMesher(space.decoder, cull=None)
-    a = refine_occupancy(lambda p: culled._field(culled._prepare(z, None), p), 65)
-    b = refine_occupancy(lambda p: full._field(full._prepare(z, None), p), 65)
-    assert np.mean((a > 0) == (b > 0)) > 0.999
 
 
 def test_leaving_parts_out_removes_their_surface(space):

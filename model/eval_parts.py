@@ -1,0 +1,102 @@
+"""`sens eval parts`: the two part-level figures of the sketch network issue.
+
+- Presence: partial outlines of held-out shapes (seeds no training run used, drawn like the
+  corpus's "partial" style), one per view; a slot is drawn when the part behind it is, and
+  the network's presence score (> 0.5) should say so. Accuracy over all slots, and over the
+  slots that were left out of the drawing (the harder half).
+- Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
+  25 % of the slots masked at random; L1 between the refinement network's regenerated slots
+  and the true ones, against filling them with the mean training latent of each slot (and,
+  stricter, the mean of the shape's own category, which the network is not told).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .data.build import CorpusConfig, sketch_view, view_cameras
+from .data.shapes import generate, shape_rng
+from .data.surface import nearest_part, sample_shape, shape_mesh
+from .eval_shape import HELDOUT_SEED
+from .pipeline import SketchPipeline
+from .slots import assign_slots
+
+
+def heldout_samples(category: str, k: int):
+    """Held-out shape k of a category: (shape, mesh, occupancy and labelled surface samples)."""
+    shape = generate(category, HELDOUT_SEED + k)
+    mesh = shape_mesh(shape, 129, 16000)
+    return shape, mesh, sample_shape(shape.sdf, nearest_part(shape), mesh, np.random.default_rng(k), 8192, 16384, 4096)
+
+
+def slot_owners(shape, samples, slots: int) -> np.ndarray:
+    """(m,) the shape's part index behind each slot."""
+    return assign_slots(samples.surface_points, samples.surface_part, shape.labels,
+                        [p.instance for p in shape.parts], slots)[1]
+
+
+def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, log=print) -> dict:
+    out = {}
+    for category in categories:
+        right = total = dropped_right = dropped = 0
+        for k in range(shapes):
+            shape, mesh, samples = heldout_samples(category, k)
+            owner = slot_owners(shape, samples, pipe.space.config.parts)
+            rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
+            for camera in view_cameras(CorpusConfig(views=views), rng):
+                for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256):
+                    truth = np.isin(owner, np.nonzero(present)[0])
+                    guess = pipe.infer(image).presence > 0.5
+                    right += int((guess == truth).sum())
+                    total += len(truth)
+                    dropped_right += int((guess == truth)[~truth].sum())
+                    dropped += int((~truth).sum())
+            log(f"presence {category} {k + 1}/{shapes}")
+        out[category] = {"accuracy": right / max(total, 1), "left_out_accuracy": dropped_right / max(dropped, 1),
+                         "slots": total}
+    return out
+
+
+def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, trials: int = 8, share: float = 0.25,
+                        invert_steps: int = 100, log=print) -> dict:
+    if pipe.refine_net is None:
+        raise ValueError("no refinement network was loaded")
+    space = pipe.space
+    m = space.config.parts
+    every_mean = space.latents.z.mean(0)
+    out = {}
+    for category in categories:
+        own_mean = space.latents.of(category).mean(0)
+        errors = {"refined": [], "mean": [], "category_mean": []}
+        rng = np.random.default_rng(0)
+        for k in range(shapes):
+            shape, _, s = heldout_samples(category, k)
+            points = np.concatenate([s.uniform_points, s.near_points])
+            inside = np.concatenate([s.uniform_sdf, s.near_sdf]) < 0
+            z = space.invert(points, inside, s.surface_points, steps=invert_steps, part=s.surface_part,
+                             labels=shape.labels, instances=[p.instance for p in shape.parts])
+            for _ in range(trials):
+                mask = np.zeros(m, bool)
+                mask[rng.choice(m, max(1, round(share * m)), replace=False)] = True
+                with torch.no_grad():
+                    refined = pipe.refine_net(z[None], torch.from_numpy(mask)[None])[0]
+                for name, fill in (("refined", refined), ("mean", every_mean), ("category_mean", own_mean)):
+                    errors[name].append(float((fill[mask] - z[mask]).abs().mean()))
+            log(f"refinement {category} {k + 1}/{shapes}")
+        r = {name: float(np.mean(v)) for name, v in errors.items()}
+        r["ratio"] = r["refined"] / r["mean"]
+        r["ratio_category"] = r["refined"] / r["category_mean"]
+        out[category] = r
+    return out
+
+
+def markdown(presence: dict, refinement: dict) -> str:
+    lines = ["| category | presence accuracy | on left-out slots | slots | refined L1 | mean-latent L1 | ratio |"
+             " category-mean L1 | ratio |", "|" + "---|" * 9]
+    for c in sorted(presence.keys() | refinement.keys()):
+        p, r = presence.get(c), refinement.get(c)
+        left = f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']}" if p else " | | "
+        right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
+                 f"{r['ratio_category']:.2f}") if r else " | | | | "
+        lines.append(f"| {c} | {left} | {right} |")
+    return "\n".join(lines)

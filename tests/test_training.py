@@ -1,0 +1,63 @@
+"""The training commands end to end on a two-shape corpus and tiny networks: resuming,
+export, a new decoder over a fixed latent table, a sketch network scored by a decoder."""
+import json
+
+import pytest
+import torch
+
+from model.data.build import CorpusConfig, build_corpus
+from model.decoder import ShapeDecoderConfig
+from model.shape_space import ShapeSpace
+from model.sketch_net import SketchNetConfig
+from model.train_shape import ShapeTrainConfig, train_shape
+from model.train_sketch import SketchTrainConfig, train_sketch
+from model.weights import load_weights
+
+DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("corpus")
+    build_corpus(folder, CorpusConfig(counts={"chair": 2}, views=1, styles_per_view=2, uniform_samples=256,
+                                      near_samples=512, surface_samples=256), workers=1, progress=False)
+    return folder
+
+
+def shape_config(corpus, out, **extra) -> ShapeTrainConfig:
+    return ShapeTrainConfig(corpora=[str(corpus)], out=str(out), steps=4, batch=2, points=64, surface=64, warmup=1,
+                            checkpoint_every=2, threads=1, decoder=DECODER, **extra)
+
+
+def test_shape_training_resumes_and_exports(corpus, tmp_path):
+    config = shape_config(corpus, tmp_path / "run")
+    train_shape(config, progress=False)
+    config.steps = 6
+    train_shape(config, progress=False)
+    meta = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
+    assert meta["step"] == 6 and meta["ids"] == ["chair_000000", "chair_000001"]
+    space = ShapeSpace.load(tmp_path / "run" / "shape_decoder")
+    assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
+
+
+def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
+    first = tmp_path / "first"
+    train_shape(shape_config(corpus, tmp_path / "second", latents=str(first / "latents"), init=str(first / "shape_decoder")),
+                progress=False)
+    old, new = load_weights(first / "latents")[0], load_weights(tmp_path / "second" / "latents")[0]
+    torch.testing.assert_close(new["latents"], old["latents"])         # the table is the same
+    a, b = load_weights(first / "shape_decoder")[0], load_weights(tmp_path / "second" / "shape_decoder")[0]
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("encoder."))   # not trained
+    assert not torch.equal(a["decoder.fields.out.weight"], b["decoder.fields.out.weight"])   # trained
+
+
+def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
+    shape = tmp_path / "shape"
+    net = SketchNetConfig(image=256, patch=32, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=16, latent=16)
+    last = train_sketch(SketchTrainConfig(latents=str(shape / "latents"), corpora=[str(corpus)], out=str(tmp_path / "sketch"),
+                                          net=net, decoder=str(shape / "shape_decoder"), points=64, steps=3, batch=4,
+                                          warmup=1, threads=1), progress=False)
+    assert last["occupancy"] > 0 and last["loss"] > last["latent"] + last["cls"]
+    assert (tmp_path / "sketch" / "sketch_net.safetensors").exists()
