@@ -10,6 +10,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval shape         reconstruction, locality, meshing figures of the shipped decoder
     sens eval sketch        the sketch network on held-out shapes, with baselines
     sens eval parts         presence scores on partial sketches, refinement of masked parts
+    sens eval drawn         sketches not made by the generator: is the shape of the drawn category?
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
@@ -128,6 +129,19 @@ def _eval_sketch(args) -> int:
     print(f"command: sens eval sketch --model {args.model} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}")
     print(markdown(results))
+    return 0
+
+
+def _eval_drawn(args) -> int:
+    from model.eval_sketch import drawn_markdown, evaluate_drawn
+    from model.pipeline import SketchPipeline
+
+    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    rows = evaluate_drawn(pipe, Path(args.folder), Path(args.gallery) if args.gallery else None)
+    if not rows:
+        raise SystemExit(f"sens eval drawn: no .png sketch in {args.folder}")
+    print(f"command: sens eval drawn --model {args.model} --folder {args.folder}")
+    print(drawn_markdown(rows))
     return 0
 
 
@@ -356,6 +370,13 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--points", type=int, default=100_000, help="surface points for CD")
     es.add_argument("--gallery", help="PNG: sketch, output, top-4 nearest training shapes")
     es.set_defaults(run=_eval_sketch)
+
+    ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")
+    ed.add_argument("--model", default="multi", choices=["multi", "chair"])
+    ed.add_argument("--weights", default=str(WEIGHTS))
+    ed.add_argument("--folder", default="tests/sketches", help="<category>_*.png sketches")
+    ed.add_argument("--gallery", help="PNG: sketch, output, the 4 nearest training shapes")
+    ed.set_defaults(run=_eval_drawn)
 
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
     ep.add_argument("--model", default="multi", choices=["multi", "chair"])

@@ -111,7 +111,9 @@ class PartFields(nn.Module):
 
     def modulation(self, z: torch.Tensor) -> torch.Tensor:
         """z (B, m, d) -> per part scale and shift of every hidden layer, (B, m, 2 L h)."""
-        return self.film(self.code(z) + self.slot)
+        film = self.film(self.code(z) + self.slot)
+        one = torch.tensor([1.0, 0.0], dtype=film.dtype, device=film.device)   # scales are 1 + a learnt change
+        return (film.unflatten(-1, (-1, 2, self.hidden)) + one[:, None]).flatten(-3)
 
     def forward(self, u: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
         """u (P, 3) points in their part's frame, film (P, 2 L h) of their part -> logits (P,)."""
@@ -119,7 +121,7 @@ class PartFields(nn.Module):
         # unbind, not indexing: its backward is one stack instead of a zero tensor per slice
         for layer, mod in zip([None, *self.layers], film.view(len(u), len(self.layers) + 1, 2, self.hidden).unbind(1)):
             scale, shift = mod.unbind(1)
-            h = Fn.gelu((h if layer is None else layer(h)) * (1 + scale) + shift)
+            h = Fn.gelu(torch.addcmul(shift, h if layer is None else layer(h), scale))
         return self.out(h).squeeze(-1)
 
 

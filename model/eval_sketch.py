@@ -119,12 +119,13 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     return {key: {m: float(np.nanmean([r[m] for r in rs])) for m in rs[0]} for key, rs in results.items()}
 
 
-def novelty(space, z, category, cache, rng, top: int = 4) -> tuple[float, list[int]]:
+def novelty(space, z, category, cache, rng, top: int = 4, pool: int | None = None) -> tuple[float, list[int]]:
     """CD from the output to its nearest training shape (decoded training latents, 1k points),
-    and the rows of the `top` nearest training shapes."""
+    and the rows of the `top` nearest training shapes; `pool`: only the category's first
+    `pool` training shapes."""
     out = surface_samples(space.mesh(z, res=65, max_faces=None), 1000, rng)[0]
     best = []
-    for row in (i for i, c in enumerate(space.latents.categories) if c == category):
+    for row in [i for i, c in enumerate(space.latents.categories) if c == category][:pool]:
         if row not in cache:
             mesh = space.mesh(space.latents.z[row], res=33, max_faces=None)
             cache[row] = surface_samples(mesh, 1000, rng)[0] if len(mesh.faces) else None
@@ -132,6 +133,29 @@ def novelty(space, z, category, cache, rng, top: int = 4) -> tuple[float, list[i
             best.append((chamfer(out, cache[row]), row))
     best.sort()
     return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
+
+
+def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = None, pool: int = 300,
+                   log=print) -> list[dict]:
+    """Sketches not made by the corpus generator (`folder`/*.png, named `<category>_*.png` or
+    `<category>.png`): is the output recognizably of the drawn category? Its nearest training
+    shape (CD, as novelty, among the first `pool` of every category) should be of that category."""
+    space = pipe.space
+    categories = sorted(set(space.latents.categories))
+    caches = {c: {} for c in categories}
+    rows, gallery_rows = [], []
+    for path in sorted(Path(folder).glob("*.png")):
+        drawn = path.stem.split("_")[0]
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        z = pipe.infer(image).z
+        nearest = {c: novelty(space, z, c, caches[c], np.random.default_rng(0), pool=pool) for c in categories}
+        best = min(categories, key=lambda c: nearest[c][0])
+        rows.append({"sketch": path.name, "drawn": drawn, "nearest": best, **{f"cd_{c}": nearest[c][0] for c in categories}})
+        gallery_rows.append((image, z, nearest[best][1]))
+        log(f"{path.name}: nearest training shapes are {best}s")
+    if gallery is not None and gallery_rows:
+        write_gallery(space, gallery_rows, gallery)
+    return rows
 
 
 def write_gallery(space, rows, path: Path) -> None:
@@ -160,3 +184,13 @@ def markdown(results: dict) -> str:
         lines.append(f"| {category} | {style} | {method} | {r['cd']:.4f} | {r['emd']:.4f} | {r['iou']:.3f} | {r['f']:.3f} | {nov} |")
     return "\n".join(lines)
 
+
+
+def drawn_markdown(rows: list[dict]) -> str:
+    categories = sorted(k[3:] for k in rows[0] if k.startswith("cd_")) if rows else []
+    lines = ["| sketch | drawn | nearest training shape | " + " | ".join(f"CD to nearest {c}" for c in categories) + " |",
+             "|" + "---|" * (3 + len(categories))]
+    for r in rows:
+        lines.append(f"| {r['sketch']} | {r['drawn']} | {r['nearest']} | " + " | ".join(f"{r['cd_' + c]:.4f}" for c in categories) + " |")
+    right = sum(r["drawn"] == r["nearest"] for r in rows)
+    return "\n".join(lines + ["", f"{right} of {len(rows)} sketches give a shape of the drawn category."])

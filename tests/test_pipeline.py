@@ -1,6 +1,8 @@
 """The offline pipeline and `sens infer`: input handling, refinement, previews. Uses the
 shipped shape decoder with the shipped sketch network where present; input errors are
 checked on any network."""
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -77,3 +79,17 @@ def test_cli_infer_rejects_bad_input(tmp_path, weights):
     with pytest.raises(SystemExit, match="blank"):
         main(["infer", str(tmp_path / "blank.png"), "-o", str(tmp_path / "x.obj"), "--weights", str(weights)])
     assert not (tmp_path / "x.obj").exists()
+
+
+@pytest.mark.parametrize("name", ["chair_three_quarter", "chair_side", "lamp", "airplane"])
+def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
+    """tests/sketches/: line drawings whose strokes a developer wrote by hand (not the
+    corpus generator's renders) give a closed, non-empty mesh and a preview."""
+    import trimesh
+
+    sketch = Path(__file__).parent / "sketches" / f"{name}.png"
+    assert main(["infer", str(sketch), "-o", str(tmp_path / "out.obj"), "--res", "65", "--weights", str(weights),
+                 "--preview", str(tmp_path / "out.png")]) == 0
+    mesh = trimesh.load(tmp_path / "out.obj", force="mesh")
+    assert len(mesh.faces) > 200 and mesh.is_watertight
+    assert cv2.imread(str(tmp_path / "out.png")).shape == (512, 512, 3)
