@@ -205,7 +205,9 @@ def _infer(args) -> int:
             result = pipe.refine(result, [int(p) for p in args.refine.split(",")])
     except ValueError as exc:
         raise SystemExit(f"sens infer: {args.sketch}: {exc}")
-    mesh = pipe.mesh(result, res=args.res)
+    if args.faces < 0:
+        raise SystemExit("sens infer: --faces must be 0 (no decimation) or more")
+    mesh = pipe.mesh(result, res=args.res, max_faces=args.faces or None)
     export_mesh(mesh, Path(args.output))
     print(f"wrote {args.output}: {len(mesh.faces)} faces; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
     if args.preview:
@@ -401,6 +403,9 @@ def parser() -> argparse.ArgumentParser:
     inf.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
     inf.add_argument("--model", default="multi", choices=["multi", "chair"])
     inf.add_argument("--res", type=int, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
+    inf.add_argument("--faces", type=int, default=8000,
+                     help="decimate to this many faces; 0 keeps the full marching-cubes mesh, which is always "
+                          "watertight (decimation can pinch a few edges)")
     inf.add_argument("--refine", help="comma-separated part ids to regenerate from the others")
     inf.add_argument("--preview", help="PNG of the shape, completed parts (presence < 0.01) in orange")
     inf.add_argument("--weights", default=str(WEIGHTS))

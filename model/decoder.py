@@ -124,8 +124,26 @@ class PartFields(nn.Module):
             h = Fn.gelu(torch.addcmul(shift, h if layer is None else layer(h), scale))
         return self.out(h).squeeze(-1)
 
+    @torch.no_grad()
+    def grouped(self, u: torch.Tensor, film: torch.Tensor, counts: list[int]) -> torch.Tensor:
+        """The same logits for pairs sorted by part: u (P, 3) holds counts[g] points of part g
+        in turn (then padding), film (G, 2 L h) one row per part. Modulating slices in place
+        instead of gathering a modulation row per pair moves far fewer bytes (inference only)."""
+        h = self.point_in(positional_encoding(u, self.frequencies))
+        mods = film.view(len(film), len(self.layers) + 1, 2, self.hidden)
+        for k, layer in enumerate([None, *self.layers]):
+            h = h if layer is None else layer(h)
+            start = 0
+            for g, count in enumerate(counts):
+                if count:
+                    h[start:start + count].mul_(mods[g, k, 0]).add_(mods[g, k, 1])
+                    start += count
+            h = Fn.gelu(h)
+        return self.out(h).squeeze(-1)
+
 
 EMPTY = -12.0   # logit of a point that no part's window holds: outside, without asking any network
+UNREACHED = -1e4  # part score where the part's window does not reach (less the squared distance to it)
 PAIRS = 2048    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
@@ -165,7 +183,8 @@ class ShapeDecoder(nn.Module):
 
     def occupancy(self, film, g: Gaussians, present, x: torch.Tensor, with_parts: bool = False):
         """Occupancy logits (B, N) at points x (B, N, 3); with `with_parts`, also every
-        part's field there (B, N, m), -inf where its window does not reach."""
+        part's score there (B, N, m), whose argmax is the point's part: the part's field inside
+        its window, UNREACHED less the squared distance to the window outside, -inf if absent."""
         if self.config.symmetric:
             mirrored = x * torch.tensor([-1.0, 1.0, 1.0], dtype=x.dtype, device=x.device)
             a, pa = self._occupancy(film, g, present, x)
@@ -186,13 +205,20 @@ class ShapeDecoder(nn.Module):
         i = part[b, n, j]
         m = r2.shape[-1]
         pad = lambda t: Fn.pad(t, (0, -len(t) % PAIRS))               # padding pairs repeat pair 0
-        pu = u.reshape(-1, 3).index_select(0, pad((b * N + n) * m + i))
-        pf = film.reshape(B * m, -1).index_select(0, pad(b * m + i))
-        f = self.fields(pu, pf)[:len(b)].float()
-        parts = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
-        logits = torch.logsumexp(parts, -1)
+        if torch.is_grad_enabled():
+            pu = u.reshape(-1, 3).index_select(0, pad((b * N + n) * m + i))
+            f = self.fields(pu, film.reshape(B * m, -1).index_select(0, pad(b * m + i)))
+        else:  # the pairs sorted by part, each part's modulation applied to its slice
+            order = torch.argsort(b * m + i)
+            b, n, i = b[order], n[order], i[order]
+            pu = u.reshape(-1, 3).index_select(0, pad((b * N + n) * m + i))
+            f = self.fields.grouped(pu, film.reshape(B * m, -1), torch.bincount(b * m + i, minlength=B * m).tolist())
+        f = f[:len(b)].float()
+        fields = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
+        logits = torch.logsumexp(fields, -1)
         logits = torch.where(torch.isfinite(logits), logits, torch.full_like(logits, EMPTY))
-        return logits, parts
+        # a point no window holds (a surface cut at a window's edge, say) belongs to the nearest window
+        return logits, torch.where(torch.isfinite(fields), fields, UNREACHED - r2.to(f.dtype))
 
     def forward(self, z: torch.Tensor, x: torch.Tensor, present: torch.Tensor | None = None):
         """z (B, m, d), x (B, N, 3) -> occupancy logits (B, N) and the Gaussians."""

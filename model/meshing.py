@@ -91,7 +91,9 @@ class LatentMesher:
         z = z[None] if z.dim() == 2 else z
         if present is not None:
             present = present[None] if present.dim() == 1 else present
-        return self.decoder.mix(z.float(), present)
+        film, g, present = self.decoder.mix(z.float(), present)
+        # in bfloat16 the per-pair gather of the part modulation moves half the bytes
+        return (film.bfloat16() if self.bfloat16 else film), g, present
 
     @torch.no_grad()
     def _query(self, state, points: np.ndarray, with_parts: bool, check=None):
@@ -99,18 +101,19 @@ class LatentMesher:
         `check()` runs before each chunk (it may raise to stop the job)."""
         mixed, g, present = state
         logits, parts = [], []
-        for i in range(0, len(points), self.chunk):
-            if check is not None:
-                check()
-            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
-            n = min(self.chunk, len(points) - i)
-            with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and x.device.type == "cpu"):
+        # one autocast region for all chunks: the weights are cast to bfloat16 once, not per chunk
+        with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and g.mean.device.type == "cpu"):
+            for i in range(0, len(points), self.chunk):
+                if check is not None:
+                    check()
+                x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
+                n = min(self.chunk, len(points) - i)
                 out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
-            if with_parts:
-                logits.append(out[0][0, :n].float().numpy())
-                parts.append(out[1][0, :n].argmax(-1).numpy())
-            else:
-                logits.append(out[0, :n].float().numpy())
+                if with_parts:
+                    logits.append(out[0][0, :n].float().numpy())
+                    parts.append(out[1][0, :n].argmax(-1).numpy())
+                else:
+                    logits.append(out[0, :n].float().numpy())
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 

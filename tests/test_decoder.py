@@ -4,7 +4,7 @@ import pytest
 import torch
 import trimesh
 
-from model.decoder import EMPTY, ShapeDecoderConfig, build_decoder, orthonormal
+from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, orthonormal
 from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
 from model.data.surface import grid_points
 from model.slots import assign_slots, slot_moments
@@ -31,11 +31,13 @@ def test_forward_shapes_and_valid_gaussians():
     # a part's field exists exactly inside its window; the shape is their smooth union
     inside = g2.mahalanobis(x) < TINY.window ** 2
     assert inside.any() and not inside.all()
-    assert torch.equal(torch.isfinite(parts), inside)
+    assert torch.equal(parts > UNREACHED, inside)
     held = inside.any(-1)
     torch.testing.assert_close(logits2[held], torch.logsumexp(parts, -1)[held])
     assert (logits2[~held] == EMPTY).all()
     torch.testing.assert_close(logits2, logits)
+    with torch.no_grad():   # inference modulates pairs sorted by part, training gathers per pair: same field
+        torch.testing.assert_close(net(z, x)[0], logits.detach(), atol=1e-5, rtol=1e-5)
 
 
 def test_absent_parts_hold_no_point_and_get_no_weight():
@@ -44,7 +46,7 @@ def test_absent_parts_hold_no_point_and_get_no_weight():
     present = torch.tensor([[True, False, True, True]])
     film, g, present = net.mix(z, present)
     _, parts = net.occupancy(film, g, present, torch.rand(1, 200, 3) - 0.5, with_parts=True)
-    assert torch.isinf(parts[..., 1]).all() and torch.isfinite(parts[..., 0]).any() and g.weight[0, 1] == 0
+    assert torch.isinf(parts[..., 1]).all() and (parts[..., 0] > UNREACHED).any() and g.weight[0, 1] == 0
 
 
 def test_a_part_latent_changes_the_shape_only_inside_its_window():

@@ -88,8 +88,12 @@ def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     import trimesh
 
     sketch = Path(__file__).parent / "sketches" / f"{name}.png"
-    assert main(["infer", str(sketch), "-o", str(tmp_path / "out.obj"), "--res", "65", "--weights", str(weights),
-                 "--preview", str(tmp_path / "out.png")]) == 0
-    mesh = trimesh.load(tmp_path / "out.obj", force="mesh")
-    assert len(mesh.faces) > 200 and mesh.is_watertight
+    assert main(["infer", str(sketch), "-o", str(tmp_path / "full.obj"), "--res", "65", "--faces", "0",
+                 "--weights", str(weights), "--preview", str(tmp_path / "out.png")]) == 0
+    full = trimesh.load(tmp_path / "full.obj", force="mesh")
+    assert len(full.faces) > 200 and full.is_watertight
     assert cv2.imread(str(tmp_path / "out.png")).shape == (512, 512, 3)
+    assert main(["infer", str(sketch), "-o", str(tmp_path / "small.stl"), "--res", "65", "--faces", "1000",
+                 "--weights", str(weights)]) == 0
+    small = trimesh.load(tmp_path / "small.stl", force="mesh")
+    assert 0 < len(small.faces) <= 1000 < len(full.faces)

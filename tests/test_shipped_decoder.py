@@ -41,9 +41,14 @@ def test_leaving_parts_out_removes_their_surface(space):
     z = space.latents.of("chair")[5]
     whole = space.mesh(z, res=65, max_faces=None)
     present = np.ones(space.config.parts, bool)
-    present[np.bincount(whole.face_part, minlength=space.config.parts).argmax()] = False
+    gone = np.bincount(whole.face_part, minlength=space.config.parts).argmax()
+    present[gone] = False
     partial = space.mesh(z, res=65, max_faces=None, present=present)
-    assert 0 < len(partial.faces) < len(whole.faces)
+    assert len(partial.faces) > 0 and gone not in set(partial.face_part)
+    # the shape is a union of part fields: without one, it is a subset of the whole
+    grid = np.random.default_rng(0).uniform(-BOX, BOX, (50_000, 3)).astype(np.float32)
+    a, b = space.occupancy(z, grid) > 0, space.occupancy(z, grid, present=present) > 0
+    assert not (b & ~a).any() and b.sum() < a.sum()
     with pytest.raises(ValueError, match="no part"):
         space.mesh(z, present=np.zeros(space.config.parts, bool))
 
