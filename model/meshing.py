@@ -99,7 +99,7 @@ class LatentMesher:
     def _query(self, state, points: np.ndarray, with_parts: bool, check=None):
         """Logits (and with `with_parts` the part) of every point, a chunk at a time;
         `check()` runs before each chunk (it may raise to stop the job)."""
-        mixed, g, present = state
+        film, g, present = state
         logits, parts = [], []
         # one autocast region for all chunks: the weights are cast to bfloat16 once, not per chunk
         with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and g.mean.device.type == "cpu"):
@@ -108,7 +108,7 @@ class LatentMesher:
                     check()
                 x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
                 n = min(self.chunk, len(points) - i)
-                out = self.decoder.occupancy(mixed, g, present, x, with_parts=with_parts)
+                out = self.decoder.occupancy(film, g, present, x, with_parts=with_parts)
                 if with_parts:
                     logits.append(out[0][0, :n].float().numpy())
                     parts.append(out[1][0, :n].argmax(-1).numpy())

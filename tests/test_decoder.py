@@ -114,9 +114,9 @@ class Ball(torch.nn.Module):
     def mix(self, z, present=None):
         return self.inner.mix(z, present)
 
-    def occupancy(self, mixed, g, present, x, with_parts=False):
+    def occupancy(self, film, g, present, x, with_parts=False):
         self.batches.append(x.shape[1])
-        _, parts = self.inner.occupancy(mixed, g, present, x, with_parts=True)
+        _, parts = self.inner.occupancy(film, g, present, x, with_parts=True)
         logits = (0.5 - x.norm(dim=-1)) * 10
         return (logits, parts) if with_parts else logits
 
