@@ -52,10 +52,6 @@ class Gaussians:
     eigen: torch.Tensor    # (B, m, 3) positive variances along the axes
     weight: torch.Tensor   # (B, m) mixture weights, softmax over the present parts
 
-    def covariance(self) -> torch.Tensor:
-        """(B, m, 3, 3) = axes diag(eigen) axes^T."""
-        return self.axes @ torch.diag_embed(self.eigen) @ self.axes.transpose(-1, -2)
-
     def local(self, x: torch.Tensor) -> torch.Tensor:
         """Points x (B, N, 3) in every part's frame, in standard deviations: (B, N, m, 3)."""
         B, N, _ = x.shape

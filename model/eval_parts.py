@@ -15,18 +15,10 @@ import numpy as np
 import torch
 
 from .data.build import CorpusConfig, sketch_view, view_cameras
-from .data.shapes import generate, shape_rng
-from .data.surface import nearest_part, sample_shape, shape_mesh
-from .eval_shape import HELDOUT_SEED
+from .data.shapes import shape_rng
+from .eval_shape import HELDOUT_SEED, heldout_shape, invert_samples
 from .pipeline import SketchPipeline
 from .slots import assign_slots
-
-
-def heldout_samples(category: str, k: int):
-    """Held-out shape k of a category: (shape, mesh, occupancy and labelled surface samples)."""
-    shape = generate(category, HELDOUT_SEED + k)
-    mesh = shape_mesh(shape, 129, 16000)
-    return shape, mesh, sample_shape(shape.sdf, nearest_part(shape), mesh, np.random.default_rng(k), 8192, 16384, 4096)
 
 
 def slot_owners(shape, samples, slots: int) -> np.ndarray:
@@ -40,7 +32,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
     for category in categories:
         right = total = dropped_right = dropped = 0
         for k in range(shapes):
-            shape, mesh, samples = heldout_samples(category, k)
+            shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config.parts)
             rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), rng):
@@ -70,11 +62,8 @@ def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, tria
         errors = {"refined": [], "mean": [], "category_mean": []}
         rng = np.random.default_rng(0)
         for k in range(shapes):
-            shape, _, s = heldout_samples(category, k)
-            points = np.concatenate([s.uniform_points, s.near_points])
-            inside = np.concatenate([s.uniform_sdf, s.near_sdf]) < 0
-            z = space.invert(points, inside, s.surface_points, steps=invert_steps, part=s.surface_part,
-                             labels=shape.labels, instances=[p.instance for p in shape.parts])
+            shape, _, samples = heldout_shape(category, k)
+            z = invert_samples(space, shape, samples, invert_steps)
             for _ in range(trials):
                 mask = np.zeros(m, bool)
                 mask[rng.choice(m, max(1, round(share * m)), replace=False)] = True

@@ -36,6 +36,22 @@ def chamfer(a: np.ndarray, b: np.ndarray) -> float:
     return float((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean())
 
 
+def heldout_shape(category: str, k: int):
+    """Held-out shape k of a category (a seed no training run used): the shape, its mesh, and
+    its occupancy and labelled surface samples."""
+    shape = generate(category, HELDOUT_SEED + k)
+    mesh = shape_mesh(shape, 129, 16000)
+    return shape, mesh, sample_shape(shape.sdf, nearest_part(shape), mesh, np.random.default_rng(k), 8192, 16384, 4096)
+
+
+def invert_samples(space: ShapeSpace, shape, samples, steps: int) -> torch.Tensor:
+    """Part latents fitted to a shape's samples, decoder frozen."""
+    points = np.concatenate([samples.uniform_points, samples.near_points])
+    inside = np.concatenate([samples.uniform_sdf, samples.near_sdf]) < 0
+    return space.invert(points, inside, samples.surface_points, steps=steps, part=samples.surface_part,
+                        labels=shape.labels, instances=[p.instance for p in shape.parts])
+
+
 def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20, invert_steps: int = 150,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(seed)
@@ -52,14 +68,8 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
             train_iou.append(iou(space.occupancy(space.latents.z[i], grid) > 0, exact))
         held_iou = []
         for k in range(heldout):
-            shape = generate(category, HELDOUT_SEED + k)
-            mesh = shape_mesh(shape, 129, 16000)
-            srng = np.random.default_rng(k)
-            s = sample_shape(shape.sdf, nearest_part(shape), mesh, srng, 8192, 16384, 4096)
-            points = np.concatenate([s.uniform_points, s.near_points])
-            inside = np.concatenate([s.uniform_sdf, s.near_sdf]) < 0
-            z = space.invert(points, inside, s.surface_points, steps=invert_steps, part=s.surface_part,
-                             labels=shape.labels, instances=[p.instance for p in shape.parts])
+            shape, _, samples = heldout_shape(category, k)
+            z = invert_samples(space, shape, samples, invert_steps)
             held_iou.append(iou(space.occupancy(z, grid) > 0, shape.sdf(grid) < 0))
         local = []
         pool = space.latents.z[rows]

@@ -119,11 +119,22 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     return {key: {m: float(np.nanmean([r[m] for r in rs])) for m in rs[0]} for key, rs in results.items()}
 
 
-def novelty(space, z, category, cache, rng, top: int = 4, pool: int | None = None) -> tuple[float, list[int]]:
+def novelty(space, z, category, cache, rng, top: int = 4) -> tuple[float, list[int]]:
     """CD from the output to its nearest training shape (decoded training latents, 1k points),
-    and the rows of the `top` nearest training shapes; `pool`: only the category's first
-    `pool` training shapes."""
-    out = surface_samples(space.mesh(z, res=65, max_faces=None), 1000, rng)[0]
+    and the rows of the `top` nearest training shapes."""
+    return nearest_training(space, output_points(space, z, rng), category, cache, rng, top)
+
+
+def output_points(space, z, rng) -> np.ndarray:
+    """1k surface points of the shape that latents z decode to."""
+    return surface_samples(space.mesh(z, res=65, max_faces=None), 1000, rng)[0]
+
+
+def nearest_training(space, out: np.ndarray, category, cache, rng, top: int = 4,
+                     pool: int | None = None) -> tuple[float, list[int]]:
+    """CD from surface points `out` to the nearest training shape of `category` and the rows
+    of the `top` nearest; `pool`: only the category's first `pool` training shapes. `cache`
+    keeps the decoded training shapes' points across calls."""
     best = []
     for row in [i for i, c in enumerate(space.latents.categories) if c == category][:pool]:
         if row not in cache:
@@ -148,7 +159,8 @@ def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = No
         drawn = path.stem.split("_")[0]
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         z = pipe.infer(image).z
-        nearest = {c: novelty(space, z, c, caches[c], np.random.default_rng(0), pool=pool) for c in categories}
+        out = output_points(space, z, np.random.default_rng(0))
+        nearest = {c: nearest_training(space, out, c, caches[c], np.random.default_rng(0), pool=pool) for c in categories}
         best = min(categories, key=lambda c: nearest[c][0])
         rows.append({"sketch": path.name, "drawn": drawn, "nearest": best, **{f"cd_{c}": nearest[c][0] for c in categories}})
         gallery_rows.append((image, z, nearest[best][1]))

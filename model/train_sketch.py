@@ -107,8 +107,9 @@ class OccupancyScore:
         from .shape_set import ShapeSet
         from .shape_space import ShapeSpace
 
-        self.decoder = ShapeSpace.load(weights, latents).decoder.to(device).requires_grad_(False)
-        ids = load_weights(latents)[1]["ids"]
+        space = ShapeSpace.load(weights, latents)
+        self.decoder = space.decoder.to(device).requires_grad_(False)
+        ids = space.latents.ids
         self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids))
         where = {sid: i for i, sid in enumerate(self.shapes.ids)}
         self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
