@@ -47,6 +47,10 @@ class ShapeTrainConfig:
     # and only the decoder learns, so networks that predict latents (the sketch networks)
     # stay valid for the new decoder; the encoder is not trained then
     latents: str | None = None
+    # with `latents`: refit that table to a frozen decoder (`init`) instead; each shape's latent
+    # learns a residual on its shipped one, kept small by `latent_weight`, so that networks
+    # trained on the table stay valid while the table follows the decoder it is decoded by
+    refit: bool = False
     # shipped shape weights (e.g. "weights/shape_decoder") whose tensors of the same name and
     # size start this run (the Gaussian head, the encoder)
     init: str | None = None
@@ -62,31 +66,38 @@ class ShapeTrainConfig:
 
 class ShapeModel(nn.Module):
     """Decoder, encoder and the per-shape latent residuals of one training run; with `fixed`
-    (N, m, d), the shapes' latents are those and neither encoder nor residuals train."""
+    (N, m, d), the shapes' latents are those and neither encoder nor residuals train; with
+    `refit` as well, the latents are `fixed` plus the residuals, which train, and the decoder
+    is frozen."""
 
-    def __init__(self, config: ShapeDecoderConfig, shapes: int, sparse: bool = True, fixed: torch.Tensor | None = None):
+    def __init__(self, config: ShapeDecoderConfig, shapes: int, sparse: bool = True, fixed: torch.Tensor | None = None,
+                 refit: bool = False):
         super().__init__()
         self.decoder = ShapeDecoder(config)
         self.encoder = PartEncoder(config)
         self.residual = nn.Embedding(shapes, config.parts * config.latent, sparse=sparse)
         nn.init.zeros_(self.residual.weight)
-        self.fixed = fixed
+        self.fixed, self.refit = fixed, refit
+        if refit and fixed is None:
+            raise ValueError("refitting needs the latent table to start from")
         if fixed is not None:
             self.encoder.requires_grad_(False)
-            self.residual.requires_grad_(False)
+            (self.decoder if refit else self.residual).requires_grad_(False)
 
     def latents(self, batch: dict) -> torch.Tensor:
         """Part latents (B, m, d) of the batch's shapes."""
         if self.fixed is not None:
-            return self.fixed[batch["index"].cpu()].to(batch["x"].device)
+            z = self.fixed[batch["index"].cpu()].to(batch["x"].device)
+            return z + self.residual(batch["index"]).view_as(z) if self.refit else z
         z = self.encoder(batch["surface"], batch["surface_slot"], batch["slot_mean"], batch["slot_cov"], batch["slot_share"])
         return z + self.residual(batch["index"]).view_as(z)
 
     def forward(self, batch: dict):
-        """-> occupancy logits (B, N) at batch["x"], the Gaussians, the latents (B, m, d)."""
+        """-> occupancy logits (B, N) at batch["x"], the Gaussians, and what the latent
+        penalty applies to (B, m, d): the latents, or in a refit their change."""
         z = self.latents(batch)
         logits, g = self.decoder(z, batch["x"])
-        return logits, g, z
+        return logits, g, self.residual(batch["index"]).view_as(z) if self.refit else z
 
 
 def gaussian_kl(g, mean: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
@@ -122,13 +133,17 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
                                      progress=progress and rank == 0)
     torch.manual_seed(config.seed)
     model = ShapeModel(config.decoder, len(shapes), sparse=world == 1,
-                       fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None).to(device)
+                       fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None,
+                       refit=config.refit).to(device)
     if config.init:
         start_from(model, Path(config.init))
     nets = [p for n, p in model.named_parameters() if not n.startswith("residual") and p.requires_grad]
-    optimizers = {"opt": torch.optim.AdamW(nets, lr=config.lr, weight_decay=0.0),
-                  "residual_opt": (torch.optim.SparseAdam if world == 1 else torch.optim.Adam)(
-                      model.residual.parameters(), lr=config.residual_lr)}
+    optimizers = {"residual_opt": (torch.optim.SparseAdam if world == 1 else torch.optim.Adam)(
+        model.residual.parameters(), lr=config.residual_lr)}
+    if nets:
+        optimizers["opt"] = torch.optim.AdamW(nets, lr=config.lr, weight_decay=0.0)
+    # a refit has only the latents to learn: they follow the schedule the networks follow otherwise
+    schedule = {"residual_opt": config.residual_lr} if config.refit else {"opt": config.lr}
     run = TrainingRun(Path(config.out), model, optimizers, config.steps, config.minutes, config.warmup,
                       shapes.ids, asdict(config), rank)
     ddp = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) \
@@ -138,7 +153,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
                disable=not progress or rank != 0, desc="shape decoder")
     for step in bar:
-        if not run.set_lr(step, {"opt": config.lr}):
+        if not run.set_lr(step, schedule):
             break
         index = torch.randint(0, len(shapes), (config.batch,), generator=generator)
         batch = {k: v.to(device) for k, v in shapes.batch(index, config.points, config.surface, generator).items()}

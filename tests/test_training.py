@@ -2,8 +2,10 @@
 export, a new decoder over a fixed latent table, a sketch network scored by a decoder."""
 import json
 
+import numpy as np
 import pytest
 import torch
+import torch.nn.functional as Fn
 
 from model.data.build import CorpusConfig, build_corpus
 from model.decoder import ShapeDecoderConfig
@@ -25,8 +27,8 @@ def corpus(tmp_path_factory):
 
 
 def shape_config(corpus, out, **extra) -> ShapeTrainConfig:
-    return ShapeTrainConfig(corpora=[str(corpus)], out=str(out), steps=4, batch=2, points=64, surface=64, warmup=1,
-                            checkpoint_every=2, threads=1, decoder=DECODER, **extra)
+    return ShapeTrainConfig(**{"corpora": [str(corpus)], "out": str(out), "steps": 4, "batch": 2, "points": 64,
+                               "surface": 64, "warmup": 1, "checkpoint_every": 2, "threads": 1, "decoder": DECODER, **extra})
 
 
 def test_shape_training_resumes_and_exports(corpus, tmp_path):
@@ -50,6 +52,32 @@ def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
     a, b = load_weights(first / "shape_decoder")[0], load_weights(tmp_path / "second" / "shape_decoder")[0]
     assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("encoder."))   # not trained
     assert not torch.equal(a["decoder.fields.out.weight"], b["decoder.fields.out.weight"])   # trained
+
+
+def test_a_refit_moves_the_table_towards_a_frozen_decoder(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
+    first = tmp_path / "first"
+    config = shape_config(corpus, tmp_path / "refit", latents=str(first / "latents"), init=str(first / "shape_decoder"),
+                          refit=True, steps=30)
+    train_shape(config, progress=False)
+    a, b = load_weights(first / "shape_decoder")[0], load_weights(tmp_path / "refit" / "shape_decoder")[0]
+    assert all(torch.equal(a[k], b[k]) for k in a)                       # the decoder is frozen
+    old, new = ShapeSpace.load(first / "shape_decoder"), ShapeSpace.load(tmp_path / "refit" / "shape_decoder")
+    change = (new.latents.z - old.latents.z).abs().mean()
+    assert 0 < change < 0.5 * old.latents.z.abs().mean()    # moved from the table it started from, not re-drawn
+
+    def error(space):  # occupancy cross-entropy at every sample of the two shapes
+        total = 0.0
+        for i, shape in enumerate(space.latents.ids):
+            data = np.load(corpus / "shapes" / f"{shape}.npz")
+            x = np.concatenate([data["uniform_points"], data["near_points"]]).astype(np.float32)
+            inside = np.concatenate([data["uniform_sdf"], data["near_sdf"]]) < 0
+            logits = torch.from_numpy(space.occupancy(space.latents.z[i], x))
+            total += float(Fn.binary_cross_entropy_with_logits(logits, torch.from_numpy(inside).float()))
+        return total
+    assert error(new) < error(old)
+    with pytest.raises(ValueError, match="latent table"):
+        train_shape(shape_config(corpus, tmp_path / "no_table", refit=True), progress=False)
 
 
 def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
