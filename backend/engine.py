@@ -19,7 +19,7 @@ import torch
 from model.data import sketch as S
 from model.data.render import Camera, Render, render
 from model.data.surface import Mesh
-from model.meshing import LatentMesher, export_mesh
+from model.meshing import LatentMesher, bfloat16_is_fast, export_mesh
 from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
@@ -86,15 +86,6 @@ class View:
         y0, x0 = (side - height) // 2, (side - width) // 2
         crop = np.s_[y0:y0 + height, x0:x0 + width]
         return Render(r.depth[crop], r.normal[crop], r.part[crop], r.camera)
-
-
-def bfloat16_is_fast() -> bool:
-    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:

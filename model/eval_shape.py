@@ -4,8 +4,12 @@
   shapes (their shipped latents) and on held-out shapes after inversion;
 - part locality: swap one part latent for the same part of another shape; the share of the
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
-- meshing: p50 time of a 128^3-effective coarse-to-fine mesh, against dense evaluation;
-- decimation: Chamfer distance between the decimated (8k faces) and the full mesh.
+- meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, one ring of cells
+  refined around the surface, parts asked at the face centroids), against dense evaluation,
+  and of the same mesh the way the app meshes live (bfloat16 where the CPU has it, no extra
+  ring, parts from the grid);
+- decimation: Chamfer distance between the decimated (8k faces) and the full mesh; and
+  between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses).
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
+from .meshing import LatentMesher, bfloat16_is_fast
 from .shape_space import ShapeSpace
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range
@@ -34,6 +39,13 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
     """Mean squared nearest-neighbour distance, both ways, summed (the paper's CD)."""
     return float((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean())
+
+
+def mesh_chamfer(a, b, points: int = 100_000) -> float:
+    """Chamfer distance between two meshes on `points` surface points each (with 20k, two
+    samplings of one mesh already differ by about 1e-4 on a chair)."""
+    rng = np.random.default_rng(0)
+    return chamfer(surface_samples(a, points, rng)[0], surface_samples(b, points, rng)[0])
 
 
 def heldout_shape(category: str, k: int):
@@ -56,6 +68,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(seed)
     grid = voxel_centres(64)
+    live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), dilate=0, grid_parts=True)  # the app's
     results = {}
     categories = sorted(set(space.latents.categories))
     for category in categories:
@@ -86,32 +99,40 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 g = space.gaussians(z)
                 near |= (g.mahalanobis(x)[0, :, part] < 4.0).numpy()
             local.append(float(near.mean()))
-        fast, dense, decim = [], [], []
+        fast, live, dense, decim, coarse = [], [], [], [], []
         for _ in range(timings):
             z = pool[rng.integers(len(pool))]
             t = time.perf_counter()
             small = space.mesher.mesh(z, 129, max_faces=8000)
             fast.append(time.perf_counter() - t)
             t = time.perf_counter()
-            full = space.mesher.mesh(z, 129, max_faces=None, dense=True)
+            live_mesher.mesh(z, 129, max_faces=8000)
+            live.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            full_dense = space.mesher.mesh(z, 129, max_faces=None, dense=True)
             dense.append(time.perf_counter() - t)
+            full = space.mesher.mesh(z, 129, max_faces=None)
             if len(small.faces) and len(full.faces):
-                crng = np.random.default_rng(0)
-                decim.append(chamfer(surface_samples(small, 20000, crng)[0], surface_samples(full, 20000, crng)[0]))
+                decim.append(mesh_chamfer(small, full))
+                coarse.append(mesh_chamfer(full, full_dense))
         results[category] = {
             "train_iou": float(np.mean(train_iou)), "heldout_iou": float(np.mean(held_iou)) if held_iou else float("nan"),
             "locality": float(np.mean(local)) if local else float("nan"),
-            "mesh_p50_ms": 1000 * float(np.median(fast)), "dense_p50_ms": 1000 * float(np.median(dense)),
-            "speedup": float(np.median(dense) / np.median(fast)), "decimation_cd": float(np.mean(decim)) if decim else float("nan"),
+            "mesh_p50_ms": 1000 * float(np.median(fast)), "live_p50_ms": 1000 * float(np.median(live)),
+            "dense_p50_ms": 1000 * float(np.median(dense)), "speedup": float(np.median(dense) / np.median(fast)),
+            "decimation_cd": float(np.mean(decim)) if decim else float("nan"),
+            "coarse_to_fine_cd": float(np.mean(coarse)) if coarse else float("nan"),
         }
         log(f"{category}: {results[category]}")
     return results
 
 
 def markdown(results: dict[str, dict[str, float]]) -> str:
-    head = "| category | train IoU | held-out IoU (inverted) | part locality | mesh p50 (ms) | dense p50 (ms) | speed-up | decimation CD |"
-    lines = [head, "|" + "---|" * 8]
+    head = ("| category | train IoU | held-out IoU (inverted) | part locality | mesh p50 (ms) | fast mesh p50 (ms) "
+            "| dense p50 (ms) | speed-up | decimation CD | coarse-to-fine CD |")
+    lines = [head, "|" + "---|" * 10]
     for c, r in results.items():
         lines.append(f"| {c} | {r['train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
-                     f"{r['mesh_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | {r['decimation_cd']:.2e} |")
+                     f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
+                     f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} |")
     return "\n".join(lines)

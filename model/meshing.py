@@ -27,6 +27,15 @@ def pad_rows(a: np.ndarray, multiple: int) -> np.ndarray:
     return a if extra == 0 else np.concatenate([a, np.zeros((extra, *a.shape[1:]), a.dtype)])
 
 
+def bfloat16_is_fast() -> bool:
+    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
 class Cancelled(Exception):
     """A meshing job stopped part way because nobody wants its result any more."""
 
@@ -37,10 +46,12 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
     `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
     `near` (by default `evaluate`) the finer ones, whose points all lie by the surface. Thin
     parts that fall between the nodes of the coarsest grid can be missed, so `coarsest`
-    should resolve them; `dilate` also refines that many rings of cells around the surface."""
+    should resolve them; `dilate` also refines that many rings of cells around the surface.
+    No node is asked twice: a fine node on a coarse node keeps that node's logit."""
     near = near or evaluate
     levels = grid_levels(res, coarsest)
     field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
+    known = np.ones(field.shape, bool)   # nodes whose logit was asked (the others hold +-FAR)
     for coarse, fine in zip(levels[:-1], levels[1:]):
         inside = field > 0
         # a cell is active if its 8 corners disagree; activate its neighbours too
@@ -57,11 +68,14 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
                     active[i:fine - 2 + i:2, j:fine - 2 + j:2, k:fine - 2 + k:2] |= cell
         nearest = np.arange(fine) // 2
         out = np.where(field[np.ix_(nearest, nearest, nearest)] > 0, FAR, -FAR).astype(F)
-        idx = np.nonzero(active)
+        out[::2, ::2, ::2] = field                      # the coarse nodes, exact where they were asked
+        was_known = np.zeros_like(active)
+        was_known[::2, ::2, ::2] = known
+        idx = np.nonzero(active & ~was_known)
         axis = np.linspace(-BOX, BOX, fine, dtype=F)
         if len(idx[0]):
             out[idx] = near(np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1))
-        field = out
+        field, known = out, active | was_known
     return field
 
 

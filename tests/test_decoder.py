@@ -88,12 +88,20 @@ def test_a_few_steps_lower_the_loss():
 
 
 def test_coarse_to_fine_meshing_of_a_sphere_is_watertight_and_exact():
+    asked = []
+
     def ball(p):
+        asked.append(p)
         return (0.6 - np.linalg.norm(p, axis=1)) * 10  # positive inside, like occupancy logits
 
     fast = refine_occupancy(ball, 129)
+    points = np.concatenate(asked)
+    assert len(np.unique(points, axis=0)) == len(points)          # no node asked twice
+    assert len(points) < 0.1 * 129 ** 3
     dense = ball(grid_points(129)).reshape(fast.shape)
     assert np.array_equal(fast > 0, dense > 0)
+    near = np.abs(dense) < 10 * 2 / 128                            # within a fine cell of the surface
+    assert np.allclose(fast[near], dense[near], atol=1e-5)         # exact there
     from model.data.surface import field_mesh
 
     v, f = field_mesh(-fast)
