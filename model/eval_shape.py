@@ -4,10 +4,9 @@
   shapes (their shipped latents) and on held-out shapes after inversion;
 - part locality: swap one part latent for the same part of another shape; the share of the
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
-- meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, one ring of cells
-  refined around the surface, parts asked at the face centroids), against dense evaluation,
-  and of the same mesh the way the app meshes live (bfloat16 where the CPU has it, no extra
-  ring, parts from the grid);
+- meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, parts asked at the
+  face centroids), against dense evaluation, and of the same mesh the way the app meshes
+  live (bfloat16 where the CPU has it, a narrower band, parts from the grid);
 - decimation: Chamfer distance between the decimated (8k faces) and the full mesh; and
   between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses).
 """
@@ -21,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
-from .meshing import LatentMesher, bfloat16_is_fast
+from .meshing import LIVE_BAND, LatentMesher, bfloat16_is_fast
 from .shape_space import ShapeSpace
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range
@@ -68,7 +67,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(seed)
     grid = voxel_centres(64)
-    live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), dilate=0, grid_parts=True)  # the app's
+    live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), grid_parts=True, band=LIVE_BAND)  # the app's
     results = {}
     categories = sorted(set(space.latents.categories))
     for category in categories:

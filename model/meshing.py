@@ -40,24 +40,25 @@ class Cancelled(Exception):
     """A meshing job stopped part way because nobody wants its result any more."""
 
 
-def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 1) -> np.ndarray:
+def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 1, band: float = 0.0) -> np.ndarray:
     """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
 
     `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
     `near` (by default `evaluate`) the finer ones, whose points all lie by the surface. Thin
     parts that fall between the nodes of the coarsest grid can be missed, so `coarsest`
-    should resolve them; `dilate` also refines that many rings of cells around the surface.
+    should resolve them; `dilate` also refines that many rings of cells around the surface;
+    `band` also refines the cells where some corner's logit exceeds -band: a thin part that
+    passes between the nodes still raises the field around it.
     No node is asked twice: a fine node on a coarse node keeps that node's logit."""
     near = near or evaluate
     levels = grid_levels(res, coarsest)
     field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
     known = np.ones(field.shape, bool)   # nodes whose logit was asked (the others hold +-FAR)
     for coarse, fine in zip(levels[:-1], levels[1:]):
-        inside = field > 0
-        # a cell is active if its 8 corners disagree; activate its neighbours too
-        corners = [inside[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
-        any_in, all_in = np.logical_or.reduce(corners), np.logical_and.reduce(corners)
-        cell = any_in & ~all_in
+        # a cell is active if its 8 corners disagree (or one is within the band); activate its neighbours too
+        corners = [field[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        highest, lowest = np.maximum.reduce(corners), np.minimum.reduce(corners)
+        cell = (highest > -band) & (lowest <= 0)
         if dilate:
             cell = binary_dilation(cell, iterations=dilate)
         # fine nodes of active cells: fine index 2c .. 2c+2 for coarse cell c
@@ -79,13 +80,19 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
     return field
 
 
+LIVE_BAND = 4.0  # the band of the app's live meshes
+
+
 class LatentMesher:
     """Meshes latents with a decoder; one instance per decoder, reused across calls.
 
     `bfloat16`: the occupancy network runs in bfloat16 (about twice as fast on CPUs with
     AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews.
-    `dilate`: rings of cells refined around those the surface crosses on the coarser grid
-    (0 is a quarter faster and may miss details thinner than a coarse cell).
+    `band`: cells are refined where the surface crosses them or some corner's logit exceeds
+    -band. Without it, parts thinner than a coarse cell that pass between its nodes are lost
+    (a chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 costs some
+    25 % more points than none, 4 is the live compromise (see docs/shape_decoder.md).
+    `dilate`: rings of cells refined around those, which the band makes unneeded.
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
     (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders).
@@ -93,7 +100,9 @@ class LatentMesher:
     the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
     than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
 
-    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, dilate: int = 1, grid_parts: bool = False):
+    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, dilate: int = 0, grid_parts: bool = False,
+                 band: float = 6.0):
+        self.band = band
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
         self.chunk = chunk
@@ -160,7 +169,8 @@ class LatentMesher:
         if dense:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
-            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, dilate=self.dilate)
+            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, dilate=self.dilate,
+                                     band=self.band)
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))

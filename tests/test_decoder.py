@@ -181,3 +181,13 @@ def test_meshing_batches_have_one_size_and_a_cancelled_job_stops():
     with pytest.raises(Cancelled):
         LatentMesher(ball, chunk=512).mesh(z, 33, cancelled=lambda: asked.append(1) or len(asked) > 3)
     assert len(asked) == 4 and len(ball.batches) == 3     # it stopped at once: no batch after the "yes"
+
+
+def test_the_band_finds_a_part_thinner_than_a_coarse_cell():
+    def slab(p):  # 0.02 thick, between the nodes of the 33^3 and 65^3 grids; logits fall off with distance
+        return (0.01 - np.abs(p[:, 0] - 0.02)) * 300
+
+    dense = slab(grid_points(129)).reshape((129,) * 3) > 0
+    assert dense.any()
+    assert not (refine_occupancy(slab, 129, band=0) > 0).any()       # the sign test alone misses it
+    assert np.array_equal(refine_occupancy(slab, 129, band=6) > 0, dense)
