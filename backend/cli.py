@@ -297,6 +297,21 @@ def _bench_infer(args) -> int:
     return 0
 
 
+def _bench_mesh(args) -> int:
+    import torch
+
+    from model.eval_shape import bands_markdown, compare_bands
+    from model.shape_space import ShapeSpace
+
+    torch.set_num_threads(args.threads)
+    bands = [float(b) for b in args.bands.split(",")]
+    rows = compare_bands(ShapeSpace.load(Path(args.weights)), bands, args.shapes, args.res, args.bfloat16)
+    print(f"command: sens bench mesh --bands {args.bands} --shapes {args.shapes} --res {args.res} --threads {args.threads}"
+          + (" --bfloat16" if args.bfloat16 else ""))
+    print(bands_markdown(rows))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
@@ -454,6 +469,14 @@ def parser() -> argparse.ArgumentParser:
     bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
     bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
     bi.set_defaults(run=_bench_infer)
+    bm = bench.add_parser("mesh", help="coarse-to-fine meshing with several bands against dense evaluation")
+    bm.add_argument("--bands", default="0,4,6", help="comma-separated logit bands")
+    bm.add_argument("--shapes", type=int, default=3, help="training latents per category")
+    bm.add_argument("--res", type=int, default=129)
+    bm.add_argument("--bfloat16", action="store_true", help="as live meshes on CPUs with bfloat16 units")
+    bm.add_argument("--threads", type=int, default=2)
+    bm.add_argument("--weights", default=str(WEIGHTS / "shape_decoder"))
+    bm.set_defaults(run=_bench_mesh)
     return p
 
 

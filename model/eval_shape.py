@@ -65,12 +65,13 @@ def invert_samples(space: ShapeSpace, shape, samples, steps: int) -> torch.Tenso
 
 def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20, invert_steps: int = 150,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
-    rng = np.random.default_rng(seed)
     grid = voxel_centres(64)
     live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), grid_parts=True, band=LIVE_BAND)  # the app's
     results = {}
     categories = sorted(set(space.latents.categories))
-    for category in categories:
+    for k, category in enumerate(categories):
+        # one stream per category, so that a category's sample does not depend on the other options
+        rng = np.random.default_rng((seed, k))
         rows = [i for i, c in enumerate(space.latents.categories) if c == category]
         chosen = rng.choice(rows, size=min(per_category, len(rows)), replace=False)
         train_iou = []
@@ -134,4 +135,38 @@ def markdown(results: dict[str, dict[str, float]]) -> str:
         lines.append(f"| {c} | {r['train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
                      f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
                      f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} |")
+    return "\n".join(lines)
+
+
+def compare_bands(space: ShapeSpace, bands: list[float], shapes: int = 3, res: int = 129, bfloat16: bool = False,
+                  seed: int = 0, log=print) -> list[dict]:
+    """Coarse-to-fine meshing with each band against dense evaluation of the same grid, on
+    training latents: network points asked per mesh, p50 time, and the Chamfer distance
+    between the undecimated coarse-to-fine and dense meshes (what the band lets slip)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for category in sorted(set(space.latents.categories)):
+        pool = space.latents.of(category)
+        zs = [pool[rng.integers(len(pool))] for _ in range(shapes)]
+        dense = [space.mesher.mesh(z, res, max_faces=None, dense=True) for z in zs]
+        for band in bands:
+            mesher = LatentMesher(space.decoder, bfloat16=bfloat16, band=band)
+            times, cds = [], []
+            for z, reference in zip(zs, dense):
+                t = time.perf_counter()
+                full = mesher.mesh(z, res, max_faces=None)
+                times.append(time.perf_counter() - t)
+                cds.append(mesh_chamfer(full, reference, 50_000) if len(full.faces) else float("inf"))
+            rows.append({"category": category, "band": band, "points": mesher.points_asked / shapes,
+                         "p50_ms": 1000 * float(np.median(times)), "cd_median": float(np.median(cds)), "cd_max": max(cds)})
+            log(rows[-1])
+    return rows
+
+
+def bands_markdown(rows: list[dict]) -> str:
+    lines = ["| category | band | points asked per mesh | p50 (ms, undecimated) | CD to dense, median | CD to dense, max |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['category']} | {r['band']:g} | {r['points']:.0f} | {r['p50_ms']:.0f} | "
+                     f"{r['cd_median']:.1e} | {r['cd_max']:.1e} |")
     return "\n".join(lines)

@@ -80,7 +80,9 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
     return field
 
 
-LIVE_BAND = 4.0  # the band of the app's live meshes
+# the band of the app's live meshes: none. The sketch network's fields are fuzzier than the
+# table's, and a band of 4 doubled the points of a live mesh (p50 214 -> 353 ms, `sens bench infer`)
+LIVE_BAND = 0.0
 
 
 class LatentMesher:
@@ -91,7 +93,7 @@ class LatentMesher:
     `band`: cells are refined where the surface crosses them or some corner's logit exceeds
     -band. Without it, parts thinner than a coarse cell that pass between its nodes are lost
     (a chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 costs some
-    25 % more points than none, 4 is the live compromise (see docs/shape_decoder.md).
+    25-80 % more points than none (`sens bench mesh`). Live meshes go without (LIVE_BAND).
     `dilate`: rings of cells refined around those, which the band makes unneeded.
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
@@ -103,6 +105,7 @@ class LatentMesher:
     def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, dilate: int = 0, grid_parts: bool = False,
                  band: float = 6.0):
         self.band = band
+        self.points_asked = 0   # by every call so far (a measure of meshing work)
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
         self.chunk = chunk
@@ -123,6 +126,7 @@ class LatentMesher:
         """Logits (and with `with_parts` the part) of every point, a chunk at a time;
         `check()` runs before each chunk (it may raise to stop the job)."""
         film, g, present = state
+        self.points_asked += len(points)
         logits, parts = [], []
         # one autocast region for all chunks: the weights are cast to bfloat16 once, not per chunk
         with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and g.mean.device.type == "cpu"):
