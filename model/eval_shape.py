@@ -6,7 +6,7 @@
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
 - meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, parts asked at the
   face centroids), against dense evaluation, and of the same mesh the way the app meshes
-  live (bfloat16 where the CPU has it, a narrower band, parts from the grid);
+  live (bfloat16 where the CPU has it, no band, parts from the grid);
 - decimation: Chamfer distance between the decimated (8k faces) and the full mesh; and
   between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses).
 """
@@ -99,12 +99,12 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 g = space.gaussians(z)
                 near |= (g.mahalanobis(x)[0, :, part] < 4.0).numpy()
             local.append(float(near.mean()))
-        fast, live, dense, decim, coarse = [], [], [], [], []
+        exact, live, dense, decim, coarse = [], [], [], [], []
         for _ in range(timings):
             z = pool[rng.integers(len(pool))]
             t = time.perf_counter()
             small = space.mesher.mesh(z, 129, max_faces=8000)
-            fast.append(time.perf_counter() - t)
+            exact.append(time.perf_counter() - t)
             t = time.perf_counter()
             live_mesher.mesh(z, 129, max_faces=8000)
             live.append(time.perf_counter() - t)
@@ -118,8 +118,8 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
         results[category] = {
             "train_iou": float(np.mean(train_iou)), "heldout_iou": float(np.mean(held_iou)) if held_iou else float("nan"),
             "locality": float(np.mean(local)) if local else float("nan"),
-            "mesh_p50_ms": 1000 * float(np.median(fast)), "live_p50_ms": 1000 * float(np.median(live)),
-            "dense_p50_ms": 1000 * float(np.median(dense)), "speedup": float(np.median(dense) / np.median(fast)),
+            "mesh_p50_ms": 1000 * float(np.median(exact)), "live_p50_ms": 1000 * float(np.median(live)),
+            "dense_p50_ms": 1000 * float(np.median(dense)), "speedup": float(np.median(dense) / np.median(exact)),
             "decimation_cd": float(np.mean(decim)) if decim else float("nan"),
             "coarse_to_fine_cd": float(np.mean(coarse)) if coarse else float("nan"),
         }
