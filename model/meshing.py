@@ -40,7 +40,7 @@ class Cancelled(Exception):
     """A meshing job stopped part way because nobody wants its result any more."""
 
 
-def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 1, band: float = 0.0) -> np.ndarray:
+def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 0, band: float = 0.0) -> np.ndarray:
     """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
 
     `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
@@ -94,7 +94,6 @@ class LatentMesher:
     -band. Without it, parts thinner than a coarse cell that pass between its nodes are lost
     (a chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 costs some
     25-80 % more points than none (`sens bench mesh`). Live meshes go without (LIVE_BAND).
-    `dilate`: rings of cells refined around those, which the band makes unneeded.
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
     (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders).
@@ -102,15 +101,13 @@ class LatentMesher:
     the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
     than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
 
-    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, dilate: int = 0, grid_parts: bool = False,
-                 band: float = 6.0):
+    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, grid_parts: bool = False, band: float = 6.0):
         self.band = band
         self.points_asked = 0   # by every call so far (a measure of meshing work)
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
         self.chunk = chunk
         self.bfloat16 = bfloat16
-        self.dilate = dilate
 
     @torch.no_grad()
     def _prepare(self, z: torch.Tensor, present: torch.Tensor | None):
@@ -173,8 +170,7 @@ class LatentMesher:
         if dense:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
-            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, dilate=self.dilate,
-                                     band=self.band)
+            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, band=self.band)
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
