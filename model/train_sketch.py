@@ -37,6 +37,10 @@ class SketchTrainConfig:
     decoder: str | None = None
     occupancy_weight: float = 1.0
     points: int = 1024        # occupancy samples per shape and step (half near the surface)
+    # presence: a share of every batch drawn from the partial sketches (None: as they come, about
+    # 1 in 5), and the weight of a full sketch in the presence loss against a partial one's 1
+    partial_share: float | None = None
+    full_presence: float = 1.0
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -99,6 +103,18 @@ class SketchSet:
                 "partial": self.partial[index], "row": self.rows[index]}
 
 
+def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, generator: torch.Generator) -> torch.Tensor:
+    """Sketch indices for a batch, given which sketches are partial: uniform, or with
+    `partial_share` of them partial sketches."""
+    if partial_share is None:
+        return torch.randint(0, len(partial), (size,), generator=generator)
+    counts = (round(size * partial_share), size - round(size * partial_share))
+    pools = (torch.nonzero(partial)[:, 0], torch.nonzero(~partial)[:, 0])
+    if any(n and not len(pool) for pool, n in zip(pools, counts)):
+        raise ValueError("partial_share asks for sketches of a kind these styles do not have")
+    return torch.cat([pool[torch.randint(0, len(pool), (n,), generator=generator)] for pool, n in zip(pools, counts) if n])
+
+
 class OccupancyScore:
     """A frozen shape decoder and the training shapes' occupancy samples: binary cross-entropy
     of the occupancy that predicted latents decode to."""
@@ -149,10 +165,10 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     for step in bar:
         if not run.set_lr(step, {"opt": config.lr}):
             break
-        index = torch.randint(0, len(data), (config.batch,), generator=generator)
+        index = draw_batch(data.partial, config.batch, config.partial_share, generator)
         batch = {k: v.to(device) for k, v in data.batch(index, rng).items()}
         z, presence = model(batch["sketch"])
-        terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"])
+        terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"], config.full_presence)
         if score is not None:
             full = ~batch["partial"]
             terms["occupancy"] = score(z[full], batch["row"][full], generator) if full.any() else z.new_zeros(())

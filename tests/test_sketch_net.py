@@ -1,4 +1,6 @@
 """Sketch and refinement networks on tiny configs: shapes, the paper's losses, learning."""
+import math
+
 import pytest
 import torch
 
@@ -27,6 +29,20 @@ def test_partial_loss_ignores_absent_parts():
     # the presence loss is the BCE against c: confident right answers cost little
     logits = torch.where(present, 10.0, -10.0)
     assert sketch_losses(z_true, logits, z_true, present, partial)["cls"] < 1e-3
+
+
+def test_full_sketches_weigh_less_in_the_presence_loss_when_asked():
+    z = torch.zeros(2, 4, 8)
+    present = torch.tensor([[True, False, True, False], [True, True, True, True]])
+    partial = torch.tensor([True, False])
+    logits = torch.zeros(2, 4)
+    logits[1] = -2.0                                     # the full sketch's slots look absent
+    partial_bce, full_bce = math.log(2), math.log(1 + math.exp(2))   # BCE(0, c) and BCE(-2, 1)
+    assert sketch_losses(z, logits, z, present, partial)["cls"] == pytest.approx((partial_bce + full_bce) / 2)
+    assert sketch_losses(z, logits, z, present, partial, full_presence=0.25)["cls"] == pytest.approx(
+        (partial_bce + 0.25 * full_bce) / 1.25)
+    # the paper's L_cls: partial sketches only
+    assert sketch_losses(z, logits, z, present, partial, full_presence=0.0)["cls"] == pytest.approx(partial_bce)
 
 
 def test_a_few_steps_lower_the_sketch_loss():

@@ -12,7 +12,7 @@ from model.decoder import ShapeDecoderConfig
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeTrainConfig, train_shape
-from model.train_sketch import SketchTrainConfig, train_sketch
+from model.train_sketch import SketchTrainConfig, draw_batch, train_sketch
 from model.weights import load_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
@@ -89,3 +89,15 @@ def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
                                           warmup=1, threads=1), progress=False)
     assert last["occupancy"] > 0 and last["loss"] > last["latent"] + last["cls"]
     assert (tmp_path / "sketch" / "sketch_net.safetensors").exists()
+
+
+def test_batches_draw_the_asked_share_of_partial_sketches():
+    partial = torch.zeros(50, dtype=torch.bool)
+    partial[[3, 17, 40]] = True
+    generator = torch.Generator().manual_seed(0)
+    index = draw_batch(partial, 32, 0.5, generator)
+    assert len(index) == 32 and partial[index].sum() == 16
+    assert set(index[partial[index]].tolist()) <= {3, 17, 40}
+    assert len(draw_batch(partial, 32, None, generator)) == 32
+    with pytest.raises(ValueError, match="partial_share"):
+        draw_batch(torch.zeros(50, dtype=torch.bool), 32, 0.5, generator)
