@@ -147,12 +147,30 @@ def report(result: dict) -> str:
             f"generations waiting at the end: {result['pending_at_end']}\n{replicas}")
 
 
+def freehand_sketch(category: str, k: int) -> list:
+    """The k-th freehand sketch of a generated shape that the model benchmarks draw, as strokes
+    in canvas pixels."""
+    from model.data.build import drawn_strokes
+
+    from .engine import Stroke
+
+    return [Stroke(str(i), np.c_[s * 2 + 40, np.full(len(s), 0.6)].astype(np.float32))
+            for i, s in enumerate(drawn_strokes(category, 95_000 + k))]
+
+
+def sketch_latents(pipe, sketches: int) -> dict:
+    """The sketch network's part latents of `sketches` whole freehand sketches per category:
+    what the app meshes live (`sens bench mesh --latents sketch`)."""
+    from .engine import rasterize
+
+    return {category: [pipe.infer(rasterize(freehand_sketch(category, k))).z for k in range(sketches)]
+            for category in CATEGORIES}
+
+
 def bench_infer(model: str = "multi", sketches: int = 4, threads: int | None = None) -> dict:
     """p50 / p95 of sketch -> part latents and sketch -> decimated mesh, over `sketches`
     freehand sketches per category, each timed after every stroke (warm-up not counted)."""
-    from model.data.build import drawn_strokes
-
-    from .engine import Engine, EngineConfig, Stroke, rasterize
+    from .engine import Engine, EngineConfig, rasterize
 
     config = EngineConfig(model=model)
     if threads:
@@ -161,8 +179,7 @@ def bench_infer(model: str = "multi", sketches: int = 4, threads: int | None = N
     growing = []
     for k in range(sketches):
         for category in CATEGORIES:
-            strokes = [Stroke(str(i), np.c_[s * 2 + 40, np.full(len(s), 0.6)].astype(np.float32))
-                       for i, s in enumerate(drawn_strokes(category, 95_000 + k))]
+            strokes = freehand_sketch(category, k)
             growing += [strokes[:n] for n in range(1, len(strokes) + 1)]
     latents, meshes, faces = [], [], []
     for i, strokes in enumerate([growing[0]] * 3 + growing):   # three warm-up calls

@@ -300,15 +300,22 @@ def _bench_infer(args) -> int:
 def _bench_mesh(args) -> int:
     import torch
 
-    from model.eval_shape import bands_markdown, compare_bands
-    from model.shape_space import ShapeSpace
+    from backend.bench import sketch_latents
+    from model.eval_shape import compare_meshers, meshers_markdown, parse_setting, table_latents
+    from model.pipeline import SketchPipeline
 
     torch.set_num_threads(args.threads)
-    bands = [float(b) for b in args.bands.split(",")]
-    rows = compare_bands(ShapeSpace.load(Path(args.weights)), bands, args.shapes, args.res, args.bfloat16)
-    print(f"command: sens bench mesh --bands {args.bands} --shapes {args.shapes} --res {args.res} --threads {args.threads}"
-          + (" --bfloat16" if args.bfloat16 else ""))
-    print(bands_markdown(rows))
+    try:
+        settings = [parse_setting(s) for s in args.settings]
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    pipe = SketchPipeline.load("multi", Path(args.weights))
+    latents = (sketch_latents(pipe, args.shapes) if args.latents == "sketch"
+               else table_latents(pipe.space, args.shapes))
+    rows = compare_meshers(pipe.space, settings, latents, args.res, args.bfloat16)
+    print(f"command: sens bench mesh --settings {' '.join(args.settings)} --latents {args.latents} --shapes {args.shapes} "
+          f"--res {args.res} --threads {args.threads}" + (" --bfloat16" if args.bfloat16 else ""))
+    print(meshers_markdown(rows))
     return 0
 
 
@@ -469,13 +476,16 @@ def parser() -> argparse.ArgumentParser:
     bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
     bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
     bi.set_defaults(run=_bench_infer)
-    bm = bench.add_parser("mesh", help="coarse-to-fine meshing with several bands against dense evaluation")
-    bm.add_argument("--bands", default="0,4,6", help="comma-separated logit bands")
-    bm.add_argument("--shapes", type=int, default=3, help="training latents per category")
+    bm = bench.add_parser("mesh", help="coarse-to-fine meshing settings against dense evaluation")
+    bm.add_argument("--settings", nargs="+", default=["33:0", "33:4", "33:6"],
+                    help="COARSEST:BAND[,BAND...] each: coarse grid and logit band per level from it")
+    bm.add_argument("--latents", default="table", choices=["table", "sketch"],
+                    help="training latents, or the sketch network's of freehand sketches (as meshed live)")
+    bm.add_argument("--shapes", type=int, default=3, help="latents per category")
     bm.add_argument("--res", type=int, default=129)
     bm.add_argument("--bfloat16", action="store_true", help="as live meshes on CPUs with bfloat16 units")
     bm.add_argument("--threads", type=int, default=2)
-    bm.add_argument("--weights", default=str(WEIGHTS / "shape_decoder"))
+    bm.add_argument("--weights", default=str(WEIGHTS), help="folder of the shipped weights")
     bm.set_defaults(run=_bench_mesh)
     return p
 

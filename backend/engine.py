@@ -19,7 +19,7 @@ import torch
 from model.data import sketch as S
 from model.data.render import Camera, Render, render
 from model.data.surface import Mesh
-from model.meshing import LIVE_BAND, LatentMesher, bfloat16_is_fast, export_mesh
+from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, bfloat16_is_fast, export_mesh
 from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
@@ -113,7 +113,8 @@ class EngineConfig:
     model: str = "multi"              # which shipped sketch network: "multi" or "chair"
     weights: str = str(WEIGHTS)
     resolution: int = 65              # live meshing grid (2^k + 1)
-    band: float = LIVE_BAND           # live meshing refines the cells the surface crosses or nearly reaches
+    coarsest: int = LIVE_COARSEST     # live meshing's coarse grid; its cells are refined where the surface
+    band: tuple[float, ...] = LIVE_BAND   # crosses them or nearly reaches (a band per level)
     face_budget: int = 8000           # faces of a live mesh
     export_resolution: int = 129      # exports are meshed again at this grid, in float32
     export_faces: int = 40000
@@ -130,7 +131,7 @@ class Engine:
         self.pipeline = pipeline or SketchPipeline.load(config.model, Path(config.weights))
         fast = bfloat16_is_fast() if config.bfloat16 is None else config.bfloat16
         self.live_mesher = LatentMesher(self.pipeline.space.decoder, bfloat16=fast, band=config.band,
-                                        grid_parts=True)
+                                        coarsest=config.coarsest, grid_parts=True)
         self.parts = self.pipeline.space.config.parts
         torch.set_num_threads(config.threads)
         torch.set_flush_denormal(True)

@@ -124,15 +124,18 @@ class PartFields(nn.Module):
     def grouped(self, u: torch.Tensor, film: torch.Tensor, counts: list[int]) -> torch.Tensor:
         """The same logits for pairs sorted by part: u (P, 3) holds counts[g] points of part g
         in turn (then padding), film (G, 2 L h) one row per part. Modulating slices in place
-        instead of gathering a modulation row per pair moves far fewer bytes (inference only)."""
-        h = self.point_in(positional_encoding(u, self.frequencies))
-        mods = film.view(len(film), len(self.layers) + 1, 2, self.hidden)
+        instead of gathering a modulation row per pair moves far fewer bytes (inference only).
+        The MLP runs in the dtype of its weights (a bfloat16 copy, say); the positional
+        encoding, whose high octaves bfloat16 would blur, in u's."""
+        h = self.point_in(positional_encoding(u, self.frequencies).to(self.out.weight.dtype))
+        mods = film.view(len(film), len(self.layers) + 1, 2, self.hidden).to(h.dtype)
         for k, layer in enumerate([None, *self.layers]):
             h = h if layer is None else layer(h)
             start = 0
             for g, count in enumerate(counts):
                 if count:
-                    h[start:start + count].mul_(mods[g, k, 0]).add_(mods[g, k, 1])
+                    piece = h[start:start + count]
+                    torch.addcmul(mods[g, k, 1], piece, mods[g, k, 0], out=piece)   # one pass, not mul_ then add_
                     start += count
             h = Fn.gelu(h)
         return self.out(h).squeeze(-1)

@@ -6,7 +6,7 @@
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
 - meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, parts asked at the
   face centroids), against dense evaluation, and of the same mesh the way the app meshes
-  live (bfloat16 where the CPU has it, no band, parts from the grid);
+  live (bfloat16 where the CPU has it, LIVE_COARSEST and LIVE_BAND, parts from the grid);
 - decimation: Chamfer distance between the decimated (8k faces) and the full mesh; and
   between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses).
 """
@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
-from .meshing import LIVE_BAND, LatentMesher, bfloat16_is_fast
+from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, bfloat16_is_fast
 from .shape_space import ShapeSpace
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range
@@ -66,7 +66,8 @@ def invert_samples(space: ShapeSpace, shape, samples, steps: int) -> torch.Tenso
 def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20, invert_steps: int = 150,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
     grid = voxel_centres(64)
-    live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), grid_parts=True, band=LIVE_BAND)  # the app's
+    live_mesher = LatentMesher(space.decoder, bfloat16=bfloat16_is_fast(), grid_parts=True, band=LIVE_BAND,
+                               coarsest=LIVE_COARSEST)  # the app's
     results = {}
     categories = sorted(set(space.latents.categories))
     for k, category in enumerate(categories):
@@ -138,35 +139,54 @@ def markdown(results: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def compare_bands(space: ShapeSpace, bands: list[float], shapes: int = 3, res: int = 129, bfloat16: bool = False,
-                  seed: int = 0, log=print) -> list[dict]:
-    """Coarse-to-fine meshing with each band against dense evaluation of the same grid, on
-    training latents: network points asked per mesh, p50 time, and the Chamfer distance
-    between the undecimated coarse-to-fine and dense meshes (what the band lets slip)."""
+def table_latents(space: ShapeSpace, shapes: int, seed: int = 0) -> dict[str, list[torch.Tensor]]:
+    """`shapes` training latents of every category, drawn at random."""
     rng = np.random.default_rng(seed)
-    rows = []
+    out = {}
     for category in sorted(set(space.latents.categories)):
         pool = space.latents.of(category)
-        zs = [pool[rng.integers(len(pool))] for _ in range(shapes)]
+        out[category] = [pool[rng.integers(len(pool))] for _ in range(shapes)]
+    return out
+
+
+def parse_setting(text: str) -> tuple[int, tuple[float, ...]]:
+    """"COARSEST:BAND[,BAND...]" (e.g. "17:3,0") -> (coarsest grid, bands from the coarsest level)."""
+    try:
+        coarsest, bands = text.split(":")
+        return int(coarsest), tuple(float(b) for b in bands.split(","))
+    except ValueError:
+        raise ValueError(f"a meshing setting is COARSEST:BAND[,BAND...], e.g. 17:3,0; got {text!r}") from None
+
+
+def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ...]]], latents: dict[str, list],
+                    res: int = 129, bfloat16: bool = False, log=print) -> list[dict]:
+    """Coarse-to-fine meshing with each (coarsest grid, bands) setting against dense evaluation
+    of the same grid: network points asked per mesh, p50 time, and the Chamfer distance
+    between the undecimated coarse-to-fine and dense meshes (what the setting lets slip)."""
+    rows = []
+    for category, zs in latents.items():
         dense = [space.mesher.mesh(z, res, max_faces=None, dense=True) for z in zs]
-        for band in bands:
-            mesher = LatentMesher(space.decoder, bfloat16=bfloat16, band=band)
+        for coarsest, bands in settings:
+            mesher = LatentMesher(space.decoder, bfloat16=bfloat16, band=bands, coarsest=coarsest)
+            mesher.mesh(zs[0], res, max_faces=None)   # warm-up, not counted
+            mesher.points_asked = 0
             times, cds = [], []
             for z, reference in zip(zs, dense):
                 t = time.perf_counter()
                 full = mesher.mesh(z, res, max_faces=None)
                 times.append(time.perf_counter() - t)
                 cds.append(mesh_chamfer(full, reference, 50_000) if len(full.faces) else float("inf"))
-            rows.append({"category": category, "band": band, "points": mesher.points_asked / shapes,
-                         "p50_ms": 1000 * float(np.median(times)), "cd_median": float(np.median(cds)), "cd_max": max(cds)})
+            rows.append({"category": category, "coarsest": coarsest, "band": ",".join(f"{b:g}" for b in bands),
+                         "points": mesher.points_asked / len(zs), "p50_ms": 1000 * float(np.median(times)),
+                         "cd_median": float(np.median(cds)), "cd_max": max(cds)})
             log(rows[-1])
     return rows
 
 
-def bands_markdown(rows: list[dict]) -> str:
-    lines = ["| category | band | points asked per mesh | p50 (ms, undecimated) | CD to dense, median | CD to dense, max |",
-             "|---|---|---|---|---|---|"]
+def meshers_markdown(rows: list[dict]) -> str:
+    lines = ["| category | coarsest grid | band | points asked per mesh | p50 (ms, undecimated) | CD to dense, median | CD to dense, max |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['category']} | {r['band']:g} | {r['points']:.0f} | {r['p50_ms']:.0f} | "
+        lines.append(f"| {r['category']} | {r['coarsest']} | {r['band']} | {r['points']:.0f} | {r['p50_ms']:.0f} | "
                      f"{r['cd_median']:.1e} | {r['cd_max']:.1e} |")
     return "\n".join(lines)

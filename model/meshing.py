@@ -8,12 +8,12 @@ finest grid node nearest it, asked while the field was evaluated), after decimat
 """
 from __future__ import annotations
 
+import copy
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
-from scipy.ndimage import binary_dilation
 
 from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points
 
@@ -40,27 +40,27 @@ class Cancelled(Exception):
     """A meshing job stopped part way because nobody wants its result any more."""
 
 
-def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: int = 0, band: float = 0.0) -> np.ndarray:
+def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: float | Sequence[float] = 0.0) -> np.ndarray:
     """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
 
     `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
     `near` (by default `evaluate`) the finer ones, whose points all lie by the surface. Thin
     parts that fall between the nodes of the coarsest grid can be missed, so `coarsest`
-    should resolve them; `dilate` also refines that many rings of cells around the surface;
-    `band` also refines the cells where some corner's logit exceeds -band: a thin part that
-    passes between the nodes still raises the field around it.
+    should resolve them, or `band` catch them: the cells where some corner's logit exceeds
+    -band are refined too, as a thin part that passes between the nodes still raises the
+    field around it. One band for every level, or one per level from the coarsest (the
+    last one holds for the rest).
     No node is asked twice: a fine node on a coarse node keeps that node's logit."""
     near = near or evaluate
     levels = grid_levels(res, coarsest)
     field = evaluate(grid_points(levels[0])).reshape((levels[0],) * 3).astype(F)
     known = np.ones(field.shape, bool)   # nodes whose logit was asked (the others hold +-FAR)
-    for coarse, fine in zip(levels[:-1], levels[1:]):
-        # a cell is active if its 8 corners disagree (or one is within the band); activate its neighbours too
+    bands = list(band) if isinstance(band, Sequence) else [band]
+    for level, (coarse, fine) in enumerate(zip(levels[:-1], levels[1:])):
+        # a cell is active if its 8 corners disagree (or one is within the band)
         corners = [field[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
         highest, lowest = np.maximum.reduce(corners), np.minimum.reduce(corners)
-        cell = (highest > -band) & (lowest <= 0)
-        if dilate:
-            cell = binary_dilation(cell, iterations=dilate)
+        cell = (highest > -bands[min(level, len(bands) - 1)]) & (lowest <= 0)
         # fine nodes of active cells: fine index 2c .. 2c+2 for coarse cell c
         active = np.zeros((fine,) * 3, bool)
         for i in (0, 1, 2):
@@ -80,9 +80,13 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, dilate: 
     return field
 
 
-# the band of the app's live meshes: none. The sketch network's fields are fuzzier than the
-# table's, and a band of 4 doubled the points of a live mesh (p50 214 -> 353 ms, `sens bench infer`)
-LIVE_BAND = 0.0
+# the app's live meshes: a 17^3 coarse grid whose cells are refined where the surface crosses
+# them or nearly reaches (a band of 3: a leg that passes between its nodes still raises the
+# field), the finer cells only where the surface crosses. Against a 33^3 coarse grid without a
+# band: half the points asked and the same Chamfer to the dense mesh on the sketch network's
+# fields (`sens bench mesh --live`); a band of 4 at every level doubled the points instead.
+LIVE_COARSEST = 17
+LIVE_BAND = (3.0, 0.0)
 
 
 class LatentMesher:
@@ -90,10 +94,11 @@ class LatentMesher:
 
     `bfloat16`: the occupancy network runs in bfloat16 (about twice as fast on CPUs with
     AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews.
-    `band`: cells are refined where the surface crosses them or some corner's logit exceeds
-    -band. Without it, parts thinner than a coarse cell that pass between its nodes are lost
-    (a chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 costs some
-    25-80 % more points than none (`sens bench mesh`). Live meshes go without (LIVE_BAND).
+    `coarsest`, `band`: the coarse grid, and its cells are refined where the surface crosses
+    them or some corner's logit exceeds -band (one band, or one per level: refine_occupancy).
+    Without a band, parts thinner than a coarse cell that pass between its nodes are lost (a
+    chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 on a 33^3 grid
+    costs some 25-80 % more points than none (`sens bench mesh`). Live meshes: LIVE_BAND.
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
     (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders).
@@ -101,22 +106,23 @@ class LatentMesher:
     the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
     than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
 
-    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, grid_parts: bool = False, band: float = 6.0):
-        self.band = band
+    def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, grid_parts: bool = False,
+                 band: float | Sequence[float] = 6.0, coarsest: int = 33):
+        self.band, self.coarsest = band, coarsest
         self.points_asked = 0   # by every call so far (a measure of meshing work)
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
+        # the network that answers the points: the decoder, or a bfloat16 copy of it taken now
+        # (casting native weights once beats autocast, which casts inputs and outputs per layer)
+        self.network = copy.deepcopy(self.decoder).bfloat16() if bfloat16 else self.decoder
         self.chunk = chunk
-        self.bfloat16 = bfloat16
 
     @torch.no_grad()
     def _prepare(self, z: torch.Tensor, present: torch.Tensor | None):
         z = z[None] if z.dim() == 2 else z
         if present is not None:
             present = present[None] if present.dim() == 1 else present
-        film, g, present = self.decoder.mix(z.float(), present)
-        # in bfloat16 the per-pair gather of the part modulation moves half the bytes
-        return (film.bfloat16() if self.bfloat16 else film), g, present
+        return self.decoder.mix(z.float(), present)   # in float32: the Gaussians place every point
 
     @torch.no_grad()
     def _query(self, state, points: np.ndarray, with_parts: bool, check=None):
@@ -125,19 +131,17 @@ class LatentMesher:
         film, g, present = state
         self.points_asked += len(points)
         logits, parts = [], []
-        # one autocast region for all chunks: the weights are cast to bfloat16 once, not per chunk
-        with torch.autocast("cpu", torch.bfloat16, enabled=self.bfloat16 and g.mean.device.type == "cpu"):
-            for i in range(0, len(points), self.chunk):
-                if check is not None:
-                    check()
-                x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
-                n = min(self.chunk, len(points) - i)
-                out = self.decoder.occupancy(film, g, present, x, with_parts=with_parts)
-                if with_parts:
-                    logits.append(out[0][0, :n].float().numpy())
-                    parts.append(out[1][0, :n].argmax(-1).numpy())
-                else:
-                    logits.append(out[0, :n].float().numpy())
+        for i in range(0, len(points), self.chunk):
+            if check is not None:
+                check()
+            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
+            n = min(self.chunk, len(points) - i)
+            out = self.network.occupancy(film, g, present, x, with_parts=with_parts)
+            if with_parts:
+                logits.append(out[0][0, :n].float().numpy())
+                parts.append(out[1][0, :n].argmax(-1).numpy())
+            else:
+                logits.append(out[0, :n].float().numpy())
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 
@@ -170,7 +174,7 @@ class LatentMesher:
         if dense:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
-            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, near=near, band=self.band)
+            field = refine_occupancy(lambda p: self._query(state, p, False, check), res, self.coarsest, near, self.band)
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))

@@ -6,7 +6,7 @@ import trimesh
 
 from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, orthonormal
 from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
-from model.data.surface import grid_points
+from model.data.surface import BOX, grid_points
 from model.slots import assign_slots, slot_moments
 
 TINY = ShapeDecoderConfig(parts=4, latent=16, width=32, heads=2, frequencies=3, hidden=32, hidden_layers=2)
@@ -191,3 +191,18 @@ def test_the_band_finds_a_part_thinner_than_a_coarse_cell():
     assert dense.any()
     assert not (refine_occupancy(slab, 129, band=0) > 0).any()       # the sign test alone misses it
     assert np.array_equal(refine_occupancy(slab, 129, band=6) > 0, dense)
+
+
+def test_a_band_on_the_coarsest_level_only_finds_a_part_between_its_nodes():
+    step = 2 * BOX / 16                       # the 17^3 grid's spacing
+
+    def slab(p):  # 0.6 of a cell of that grid thick, around a node of the 33^3 grid, between those of the 17^3 one
+        return (0.3 * step - np.abs(p[:, 0] - step / 2)) * 100
+
+    dense = slab(grid_points(129)).reshape((129,) * 3) > 0
+    assert not (refine_occupancy(slab, 129, coarsest=17, band=0) > 0).any()
+    assert np.array_equal(refine_occupancy(slab, 129, coarsest=17, band=(4, 0)) > 0, dense)
+    with_band_everywhere, asked = [], []
+    refine_occupancy(lambda p: asked.append(len(p)) or slab(p), 129, coarsest=17, band=(4, 0))
+    refine_occupancy(lambda p: with_band_everywhere.append(len(p)) or slab(p), 129, coarsest=17, band=4)
+    assert sum(asked) < sum(with_band_everywhere)   # the finer levels ask only where the surface is

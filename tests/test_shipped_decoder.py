@@ -82,10 +82,17 @@ def test_cli_invert_and_sample(tmp_path, capsys):
         main(["invert", str(tmp_path / "bad.obj"), "-o", str(tmp_path / "x.safetensors")])
 
 
-def test_bench_mesh_compares_bands_against_dense_meshes(capsys):
-    assert main(["bench", "mesh", "--bands", "0,6", "--shapes", "1", "--res", "65", "--threads", "1"]) == 0
+def test_bench_mesh_compares_settings_against_dense_meshes(capsys):
+    assert main(["bench", "mesh", "--settings", "33:0", "33:6", "--shapes", "1", "--res", "65", "--threads", "1"]) == 0
     rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "band" not in line]
     assert sorted({r[0].strip() for r in rows}) == ["airplane", "chair", "lamp"] and len(rows) == 6
     for without, with_band in zip(rows[::2], rows[1::2]):
-        assert float(with_band[2]) > float(without[2]) > 0                 # the band asks more points
-        assert float(with_band[4]) < 1e-2                                  # and finds the dense surface
+        assert float(with_band[3]) > float(without[3]) > 0                 # the band asks more points
+        assert float(with_band[5]) < 1e-2                                  # and finds the dense surface
+    # the live setting on the sketch network's latents
+    assert main(["bench", "mesh", "--settings", "17:3,0", "--latents", "sketch", "--shapes", "1", "--res", "65",
+                 "--threads", "1"]) == 0
+    rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "band" not in line]
+    assert [(r[1].strip(), r[2].strip()) for r in rows] == [("17", "3,0")] * 3 and all(float(r[3]) > 0 for r in rows)
+    with pytest.raises(SystemExit, match="COARSEST:BAND"):
+        main(["bench", "mesh", "--settings", "17"])
