@@ -124,18 +124,21 @@ class PartFields(nn.Module):
     def grouped(self, u: torch.Tensor, film: torch.Tensor, counts: list[int]) -> torch.Tensor:
         """The same logits for pairs sorted by part: u (P, 3) holds counts[g] points of part g
         in turn (then padding), film (G, 2 L h) one row per part. Modulating slices in place
-        instead of gathering a modulation row per pair moves far fewer bytes (inference only).
-        The MLP runs in the dtype of its weights (a bfloat16 copy, say); the positional
-        encoding, whose high octaves bfloat16 would blur, in u's."""
-        h = self.point_in(positional_encoding(u, self.frequencies).to(self.out.weight.dtype))
+        instead of gathering a modulation row per pair moves far fewer bytes (inference only);
+        each layer's bias goes into its parts' shifts ((hW + b) s + t = hW s + (b s + t)), which
+        spares a pass over h. The MLP runs in the dtype of its weights (a bfloat16 copy, say);
+        the positional encoding, whose high octaves bfloat16 would blur, in u's."""
+        h = positional_encoding(u, self.frequencies).to(self.out.weight.dtype)
         mods = film.view(len(film), len(self.layers) + 1, 2, self.hidden).to(h.dtype)
-        for k, layer in enumerate([None, *self.layers]):
-            h = h if layer is None else layer(h)
+        for k, layer in enumerate([self.point_in, *self.layers]):
+            h = Fn.linear(h, layer.weight)
+            scales = mods[:, k, 0]
+            shifts = torch.addcmul(mods[:, k, 1], layer.bias, scales)
             start = 0
-            for g, count in enumerate(counts):
+            for count, scale, shift in zip(counts, scales.unbind(), shifts.unbind()):
                 if count:
                     piece = h[start:start + count]
-                    torch.addcmul(mods[g, k, 1], piece, mods[g, k, 0], out=piece)   # one pass, not mul_ then add_
+                    torch.addcmul(shift, piece, scale, out=piece)   # one pass, not mul_ then add_
                     start += count
             h = Fn.gelu(h)
         return self.out(h).squeeze(-1)
@@ -143,7 +146,7 @@ class PartFields(nn.Module):
 
 EMPTY = -12.0   # logit of a point that no part's window holds: outside, without asking any network
 UNREACHED = -1e4  # part score where the part's window does not reach (less the squared distance to it)
-PAIRS = 2048    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
+PAIRS = 512    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
 class ShapeDecoder(nn.Module):
@@ -199,9 +202,13 @@ class ShapeDecoder(nn.Module):
         u = g.local(x) / c.window                                      # (B, N, m, 3): 1 = the window's edge
         r2 = (u ** 2).sum(-1).masked_fill(~present[:, None], float("inf"))
         k = min(c.neighbours, r2.shape[-1])
-        near, part = r2.topk(k, dim=-1, largest=False)                 # the k parts nearest each point
-        b, n, j = torch.nonzero(near < 1.0, as_tuple=True)             # the pairs inside a window
-        i = part[b, n, j]
+        inside = r2 < 1.0
+        if inside.sum(-1).max() <= k:                                  # no point needs choosing among its windows
+            b, n, i = torch.nonzero(inside, as_tuple=True)
+        else:
+            near, part = r2.topk(k, dim=-1, largest=False)             # the k parts nearest each point
+            b, n, j = torch.nonzero(near < 1.0, as_tuple=True)         # the pairs inside a window
+            i = part[b, n, j]
         m = r2.shape[-1]
         pad = lambda t: Fn.pad(t, (0, -len(t) % PAIRS))               # padding pairs repeat pair 0
         if torch.is_grad_enabled():

@@ -21,10 +21,16 @@ F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
 
 
-def pad_rows(a: np.ndarray, multiple: int) -> np.ndarray:
-    """`a` with zero rows appended up to a multiple of `multiple` rows."""
+def pad_rows(a: np.ndarray, multiple: int, value: float = 0.0) -> np.ndarray:
+    """`a` with rows of `value` appended up to a multiple of `multiple` rows."""
     extra = -len(a) % multiple
-    return a if extra == 0 else np.concatenate([a, np.zeros((extra, *a.shape[1:]), a.dtype)])
+    return a if extra == 0 else np.concatenate([a, np.full((extra, *a.shape[1:]), value, a.dtype)])
+
+
+# where the padding of a batch of query points goes: outside every part's window, so the
+# decoder spends no network evaluation on it (the origin, inside several windows, cost a
+# full point's work for every padding row)
+NOWHERE = 1e3
 
 
 def bfloat16_is_fast() -> bool:
@@ -84,7 +90,7 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: fl
 # them or nearly reaches (a band of 3: a leg that passes between its nodes still raises the
 # field), the finer cells only where the surface crosses. Against a 33^3 coarse grid without a
 # band: half the points asked and the same Chamfer to the dense mesh on the sketch network's
-# fields (`sens bench mesh --live`); a band of 4 at every level doubled the points instead.
+# fields (`sens bench mesh --latents sketch`); a band of 4 at every level doubled the points.
 LIVE_COARSEST = 17
 LIVE_BAND = (3.0, 0.0)
 
@@ -134,7 +140,7 @@ class LatentMesher:
         for i in range(0, len(points), self.chunk):
             if check is not None:
                 check()
-            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk))[None]
+            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk, NOWHERE))[None]
             n = min(self.chunk, len(points) - i)
             out = self.network.occupancy(film, g, present, x, with_parts=with_parts)
             if with_parts:

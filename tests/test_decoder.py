@@ -64,6 +64,28 @@ def test_a_part_latent_changes_the_shape_only_inside_its_window():
     assert changed.any() and not changed[~window].any()
 
 
+def test_inference_path_gives_the_training_paths_logits():
+    """The no-grad path (pairs sorted by part, biases folded into the modulation, the nearest
+    windows chosen only where a point has more than `neighbours`) against the per-pair path."""
+    from dataclasses import replace
+
+    torch.manual_seed(3)
+    for neighbours in (4, 2):     # 2: some points lie in more windows than they may ask
+        net = build_decoder(replace(TINY, neighbours=neighbours))
+        z = torch.randn(2, 4, 16) * 0.3
+        x = torch.rand(2, 3000, 3) * 1.6 - 0.8
+        film, g, present = net.mix(z)
+        windows = (((g.local(x) / TINY.window) ** 2).sum(-1) < 1).sum(-1)
+        assert windows.max() > neighbours or neighbours == 4   # the choosing branch runs
+        with torch.no_grad():
+            fast, fast_parts = net.occupancy(film, g, present, x, with_parts=True)
+        slow, slow_parts = net.occupancy(film, g, present, x, with_parts=True)
+        held = fast > EMPTY
+        assert held.float().mean() > 0.2                      # points inside some window were compared
+        assert torch.allclose(fast, slow.detach(), atol=1e-5)
+        assert torch.allclose(fast_parts, slow_parts.detach(), atol=1e-5)
+
+
 def test_orthonormal_of_degenerate_input_is_finite():
     r = orthonormal(torch.tensor([[1.0, 0, 0, 2.0, 0, 0]]))  # parallel vectors
     assert torch.isfinite(r).all()

@@ -37,6 +37,21 @@ def test_training_latents_decode_to_labelled_meshes(space):
         assert len(np.unique(mesh.face_part)) >= 4, category   # several parts show
 
 
+def test_the_bfloat16_mesher_keeps_the_float32_field(space):
+    from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher
+
+    z = space.latents.of("chair")[0]
+    fast = LatentMesher(space.decoder, bfloat16=True, band=LIVE_BAND, coarsest=LIVE_COARSEST)
+    assert all(p.dtype == torch.float32 for p in space.decoder.parameters())   # a copy went to bfloat16
+    points = np.random.default_rng(0).uniform(-0.9, 0.9, (20000, 3)).astype(np.float32)
+    exact, rough = space.mesher.occupancy(z, points), fast.occupancy(z, points)
+    near = np.abs(exact) < 8
+    assert near.sum() > 1000 and np.abs(rough - exact)[near].max() < 0.5
+    assert ((rough > 0) != (exact > 0)).mean() < 2e-3
+    mesh = fast.mesh(z, 65)
+    assert 0 < len(mesh.faces) <= 8000 and mesh.face_part.min() >= 0
+
+
 def test_leaving_parts_out_removes_their_surface(space):
     z = space.latents.of("chair")[5]
     whole = space.mesh(z, res=65, max_faces=None)
