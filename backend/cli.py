@@ -118,15 +118,28 @@ def _eval_shape(args) -> int:
     return 0
 
 
-def _eval_sketch(args) -> int:
-    from model.eval_sketch import evaluate_sketch, markdown
+def _eval_pipeline(args):
+    """The networks an evaluation command scores, and the options that name them (for the
+    command line it prints)."""
     from model.pipeline import SketchPipeline
 
-    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    pipe = SketchPipeline.load(args.model, Path(args.weights), args.sketch_net and Path(args.sketch_net))
+    flags = [f"--model {args.model}"]
+    if Path(args.weights) != WEIGHTS:
+        flags.append(f"--weights {args.weights}")
+    if args.sketch_net:
+        flags.append(f"--sketch-net {args.sketch_net}")
+    return pipe, " ".join(flags)
+
+
+def _eval_sketch(args) -> int:
+    from model.eval_sketch import evaluate_sketch, markdown
+
+    pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
     results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
                               args.points, Path(args.gallery) if args.gallery else None)
-    print(f"command: sens eval sketch --model {args.model} --categories {args.categories} --shapes {args.shapes} "
+    print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}")
     print(markdown(results))
     return 0
@@ -134,26 +147,24 @@ def _eval_sketch(args) -> int:
 
 def _eval_drawn(args) -> int:
     from model.eval_sketch import drawn_markdown, evaluate_drawn
-    from model.pipeline import SketchPipeline
 
-    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    pipe, flags = _eval_pipeline(args)
     rows = evaluate_drawn(pipe, Path(args.folder), Path(args.gallery) if args.gallery else None)
     if not rows:
         raise SystemExit(f"sens eval drawn: no .png sketch in {args.folder}")
-    print(f"command: sens eval drawn --model {args.model} --folder {args.folder}")
+    print(f"command: sens eval drawn {flags} --folder {args.folder}")
     print(drawn_markdown(rows))
     return 0
 
 
 def _eval_parts(args) -> int:
     from model.eval_parts import evaluate_presence, evaluate_refinement, markdown
-    from model.pipeline import SketchPipeline
 
-    pipe = SketchPipeline.load(args.model, Path(args.weights))
+    pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
     presence = evaluate_presence(pipe, categories, args.shapes, args.views)
     refinement = evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
-    print(f"command: sens eval parts --model {args.model} --categories {args.categories} --shapes {args.shapes} "
+    print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}")
     print(markdown(presence, refinement))
     return 0
@@ -387,6 +398,7 @@ def parser() -> argparse.ArgumentParser:
     es = evaluate.add_parser("sketch", help="the sketch network on held-out shapes, with baselines")
     es.add_argument("--model", default="multi", choices=["multi", "chair"])
     es.add_argument("--weights", default=str(WEIGHTS))
+    es.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     es.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="training corpora (retrieval baseline)")
     es.add_argument("--categories", default="chair,lamp,airplane")
     es.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
@@ -398,6 +410,7 @@ def parser() -> argparse.ArgumentParser:
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")
     ed.add_argument("--model", default="multi", choices=["multi", "chair"])
     ed.add_argument("--weights", default=str(WEIGHTS))
+    ed.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     ed.add_argument("--folder", default="tests/sketches", help="<category>_*.png sketches")
     ed.add_argument("--gallery", help="PNG: sketch, output, the 4 nearest training shapes")
     ed.set_defaults(run=_eval_drawn)
@@ -405,6 +418,7 @@ def parser() -> argparse.ArgumentParser:
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
     ep.add_argument("--model", default="multi", choices=["multi", "chair"])
     ep.add_argument("--weights", default=str(WEIGHTS))
+    ep.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     ep.add_argument("--categories", default="chair,lamp,airplane")
     ep.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
     ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")

@@ -62,11 +62,12 @@ class SketchPipeline:
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
 
     @classmethod
-    def load(cls, model: str = "multi", weights: Path = WEIGHTS) -> "SketchPipeline":
-        """`model`: "multi" (chairs, lamps, airplanes, no class hint) or "chair"."""
+    def load(cls, model: str = "multi", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
+        """`model`: "multi" (chairs, lamps, airplanes, no class hint) or "chair"; `sketch_net`:
+        another sketch network's weights (a training run's export, say) to use instead of it."""
         weights = Path(weights)
         refine = weights / "refine_net"
-        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(weights / f"sketch_net_{model}"),
+        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(Path(sketch_net or weights / f"sketch_net_{model}")),
                    load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None)
 
     @torch.no_grad()

@@ -97,3 +97,12 @@ def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
                  "--weights", str(weights)]) == 0
     small = trimesh.load(tmp_path / "small.stl", force="mesh")
     assert 0 < len(small.faces) <= 1000 < len(full.faces)
+
+
+def test_another_sketch_network_can_stand_in_for_the_shipped_one(tmp_path, weights):
+    torch.manual_seed(0)
+    cfg = SketchNetConfig(width=32, heads=2, encoder_layers=1, decoder_layers=1)
+    save_weights(SketchNet(cfg).state_dict(), {"net": vars(cfg)}, tmp_path / "sketch_net")
+    pipe = SketchPipeline.load("multi", weights, sketch_net=tmp_path / "sketch_net")
+    assert pipe.sketch_net.config.width == 32 and pipe.refine_net is not None   # the rest still from `weights`
+    assert pipe.infer(chair_drawing()).z.shape == (16, 128)
