@@ -118,3 +118,22 @@ def test_meshes_face_outwards():
 
     mesh = shape_mesh(generate("chair", 3), 65)
     assert trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).volume > 0
+
+
+def test_marching_only_the_box_around_the_inside_gives_the_full_grids_mesh():
+    from scipy.spatial import cKDTree
+    from skimage.measure import marching_cubes
+
+    from model.data.surface import BOX, field_mesh
+
+    step = 2 * BOX / 64
+    for field in (sdf_grid(generate("lamp", 2), 65),                                  # a shape inside the grid
+                  np.linalg.norm(grid_points(65) - BOX, axis=1).reshape(65, 65, 65) - 0.5):  # one in a corner
+        verts, faces = field_mesh(field)
+        full_verts, full_faces, _, _ = marching_cubes(field, 0.0, spacing=(step,) * 3, allow_degenerate=False)
+        # the same triangles, each with the same winding (the order of the list may differ)
+        assert len(faces) == len(full_faces) > 100
+        distance, _ = cKDTree((full_verts - BOX)[full_faces].reshape(-1, 9)).query(verts[faces].reshape(-1, 9))
+        assert distance.max() < 1e-5
+    with pytest.raises(ValueError, match="no inside"):
+        field_mesh(np.ones((9, 9, 9), np.float32))

@@ -91,11 +91,20 @@ def sdf_grid(shape: Shape, res: int = 129) -> np.ndarray:
 def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Marching cubes on a field sampled on the [-BOX, BOX]^3 grid -> (vertices, faces).
 
-    For a field negative inside (an SDF), faces wind counter-clockwise seen from outside."""
+    For a field negative inside (an SDF), faces wind counter-clockwise seen from outside.
+    Only the box around the inside (one node wider) is marched: the same faces, and a
+    shape that fills half the grid's box costs half."""
     res = field.shape[0]
     step = 2 * BOX / (res - 1)
-    verts, faces, _, _ = marching_cubes(field, level, spacing=(step, step, step), allow_degenerate=False)
-    return (verts - BOX).astype(F), faces.astype(np.int32)
+    inside = field < level
+    if not inside.any():
+        raise ValueError("the field has no inside: no surface to extract")
+    box = []
+    for axis in range(3):
+        hit = np.flatnonzero(inside.any(axis=tuple(a for a in range(3) if a != axis)))
+        box.append(slice(max(hit[0] - 1, 0), min(hit[-1] + 2, res)))
+    verts, faces, _, _ = marching_cubes(field[tuple(box)], level, spacing=(step, step, step), allow_degenerate=False)
+    return (verts + step * np.array([b.start for b in box]) - BOX).astype(F), faces.astype(np.int32)
 
 
 def shape_mesh(shape: Shape, res: int = 129, max_faces: int | None = None) -> Mesh:
