@@ -106,3 +106,13 @@ def test_another_sketch_network_can_stand_in_for_the_shipped_one(tmp_path, weigh
     pipe = SketchPipeline.load("multi", weights, sketch_net=tmp_path / "sketch_net")
     assert pipe.sketch_net.config.width == 32 and pipe.refine_net is not None   # the rest still from `weights`
     assert pipe.infer(chair_drawing()).z.shape == (16, 128)
+
+
+def test_a_sketch_on_gray_paper_reads_like_one_on_white():
+    white = chair_drawing()
+    photo = (white.astype(F) * 0.6 + np.random.default_rng(0).normal(0, 2, white.shape)).clip(0, 255).astype(np.uint8)
+    assert (photo < 200).all()                     # without levelling, every pixel would be ink
+    assert (sketch_input(photo) - sketch_input(white)).abs().mean() < 0.01
+    assert torch.equal(sketch_input(white), sketch_input(np.stack([white] * 3, -1)))   # white paper is left alone
+    with pytest.raises(ValueError, match="dark"):
+        sketch_input(np.full((100, 100), 30, np.uint8))

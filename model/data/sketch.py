@@ -59,6 +59,20 @@ def normalize(image: np.ndarray, box: Box | None = None, size: int = SIZE) -> np
     return cv2.warpAffine(image, warp, (size, size), flags=flags, borderValue=255)
 
 
+def level_paper(image: np.ndarray) -> np.ndarray:
+    """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
+    paper reads like the corpus's white page, each stroke as dark against it as it was
+    against the paper. The paper is the page's 95th percentile of brightness (ink never
+    covers nearly all of it); its grain, within 10 % of it, turns white too. White paper
+    comes back as it is. A dark page is an error."""
+    paper = float(np.percentile(image, 95))
+    if paper < 64:
+        raise ValueError("the page is dark: draw dark strokes on light paper")
+    if paper >= 250:
+        return image
+    return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
+
+
 def to_gray(image: np.ndarray) -> np.ndarray:
     """uint8 grayscale (H, W) from gray, RGB or RGBA (transparent pixels become paper)."""
     image = np.asarray(image)
