@@ -74,3 +74,16 @@ def slot_moments(points: np.ndarray, slot: np.ndarray, slots: int) -> tuple[np.n
             cov[i] = np.cov(p.T).astype(np.float32) + np.eye(3, dtype=np.float32) * 1e-4
         share[i] = len(p) / len(points)
     return mean, cov, share
+
+
+def slot_agreement(owner_labels: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """How stable the meaning of each slot is across shapes: for owner labels (S, m) (the
+    label of the part behind slot i of shape s), each slot's most common label and the share
+    of shapes whose slot holds it. 1 everywhere would mean slot i is always the same kind of
+    part; splits that insert slots shift every later slot of a shape, which lowers it."""
+    common, share = [], np.zeros(owner_labels.shape[1])
+    for i, column in enumerate(owner_labels.T):
+        names, counts = np.unique(column, return_counts=True)
+        common.append(str(names[counts.argmax()]))
+        share[i] = counts.max() / len(column)
+    return common, share

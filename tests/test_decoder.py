@@ -189,6 +189,16 @@ def test_slot_assignment_fills_every_slot_in_label_order():
         assign_slots(points, part, labels, [0, 0, 1, 2, 3], 4)
 
 
+def test_slot_agreement_drops_where_a_split_shifts_the_later_slots():
+    from model.slots import slot_agreement
+
+    # two chairs: the second one's larger seat took two slots, so its back and leg moved up one
+    owners = np.array([["seat", "back", "leg", "leg"], ["seat", "seat", "back", "leg"], ["seat", "back", "leg", "leg"]])
+    common, share = slot_agreement(owners)
+    assert common == ["seat", "back", "leg", "leg"]
+    np.testing.assert_allclose(share, [1, 2 / 3, 2 / 3, 1])
+
+
 def test_meshing_batches_have_one_size_and_a_cancelled_job_stops():
     torch.manual_seed(3)
     z = torch.randn(4, 16)

@@ -42,6 +42,17 @@ def test_shape_training_resumes_and_exports(corpus, tmp_path):
     assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
 
 
+def test_eval_slots_reports_each_categorys_slot_meanings(corpus, tmp_path, capsys):
+    from backend.cli import main
+
+    train_shape(shape_config(corpus, tmp_path / "run"), progress=False)
+    assert main(["eval", "slots", "--latents", str(tmp_path / "run" / "latents"), "--corpora", str(corpus)]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| chair |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "2" and len(cells) == 3 + 16
+    assert cells[3].startswith("seat ") and 0.5 <= float(cells[2]) <= 1.0   # slot 0 is the seat of every chair
+
+
 def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
     first = tmp_path / "first"
