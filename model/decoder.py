@@ -189,14 +189,14 @@ class ShapeDecoder(nn.Module):
         its window, UNREACHED less the squared distance to the window outside, -inf if absent."""
         if self.config.symmetric:
             mirrored = x * torch.tensor([-1.0, 1.0, 1.0], dtype=x.dtype, device=x.device)
-            a, pa = self._occupancy(film, g, present, x)
-            b, pb = self._occupancy(film, g, present, mirrored)
-            logits, parts = torch.maximum(a, b), torch.maximum(pa, pb)
+            a, pa = self._occupancy(film, g, present, x, with_parts)
+            b, pb = self._occupancy(film, g, present, mirrored, with_parts)
+            logits, parts = torch.maximum(a, b), (torch.maximum(pa, pb) if with_parts else None)
         else:
-            logits, parts = self._occupancy(film, g, present, x)
+            logits, parts = self._occupancy(film, g, present, x, with_parts)
         return (logits, parts) if with_parts else logits
 
-    def _occupancy(self, film, g: Gaussians, present, x):
+    def _occupancy(self, film, g: Gaussians, present, x, with_parts: bool):
         B, N, _ = x.shape
         c = self.config
         u = g.local(x) / c.window                                      # (B, N, m, 3): 1 = the window's edge
@@ -223,6 +223,8 @@ class ShapeDecoder(nn.Module):
         fields = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
         logits = torch.logsumexp(fields, -1)
         logits = torch.where(torch.isfinite(logits), logits, torch.full_like(logits, EMPTY))
+        if not with_parts:
+            return logits, None
         # a point no window holds (a surface cut at a window's edge, say) belongs to the nearest window
         return logits, torch.where(torch.isfinite(fields), fields, UNREACHED - r2.to(f.dtype))
 
