@@ -92,7 +92,7 @@ def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.nd
     """Marching cubes on a field sampled on the [-BOX, BOX]^3 grid -> (vertices, faces).
 
     For a field negative inside (an SDF), faces wind counter-clockwise seen from outside.
-    Only the box around the inside (one node wider) is marched: the same faces, and a
+    Only the box around the inside (one node wider) is marched: the same triangles, and a
     shape that fills half the grid's box costs half."""
     res = field.shape[0]
     step = 2 * BOX / (res - 1)
