@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points
+from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points, upsample
 
 F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
@@ -84,14 +84,6 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: fl
         active[::2, ::2, ::2] |= known
         field, known = out, active
     return field
-
-
-def upsample(grid: np.ndarray, fine: int) -> np.ndarray:
-    """Nearest-node upsampling of a (c, c, c) grid to (fine, fine, fine), fine = 2c - 1: fine
-    node n takes coarse node n // 2 (a broadcast copy; fancy indexing was 4x slower)."""
-    c = len(grid)
-    blocks = np.broadcast_to(grid[:, None, :, None, :, None], (c, 2, c, 2, c, 2)).reshape(2 * c, 2 * c, 2 * c)
-    return np.ascontiguousarray(blocks[:fine, :fine, :fine])
 
 
 # the app's live meshes: a 17^3 coarse grid whose cells are refined where the surface crosses

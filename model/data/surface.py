@@ -63,6 +63,16 @@ def grid_levels(res: int, coarsest: int = 17) -> list[int]:
     return levels[::-1]
 
 
+def upsample(grid: np.ndarray, fine: int, ties_up: bool = False) -> np.ndarray:
+    """Nearest-node upsampling of a (c, c, c) grid to (fine, fine, fine), fine = 2c - 1: fine
+    node n takes coarse node n // 2, or (n + 1) // 2 with `ties_up` (a broadcast copy;
+    fancy indexing was 4x slower)."""
+    c = len(grid)
+    blocks = np.broadcast_to(grid[:, None, :, None, :, None], (c, 2, c, 2, c, 2)).reshape(2 * c, 2 * c, 2 * c)
+    start = int(ties_up)
+    return np.ascontiguousarray(blocks[start:start + fine, start:start + fine, start:start + fine])
+
+
 def refine_field(evaluate, res: int, lo=-BOX, hi=BOX, coarsest: int = 17) -> np.ndarray:
     """A field (res, res, res) on the grid over [lo, hi], exact near its zero level set, coarse beyond.
 
@@ -74,8 +84,7 @@ def refine_field(evaluate, res: int, lo=-BOX, hi=BOX, coarsest: int = 17) -> np.
     levels = grid_levels(res, coarsest)
     field = evaluate(grid_points(levels[0], lo, hi)).reshape((levels[0],) * 3).astype(F)
     for coarse, fine in zip(levels[:-1], levels[1:]):
-        nearest = (np.arange(fine) + 1) // 2  # fine node -> nearest coarse node (ties go up)
-        field = field[np.ix_(nearest, nearest, nearest)]
+        field = upsample(field, fine, ties_up=True)
         band = float(np.linalg.norm((hi - lo) / (coarse - 1)))
         idx = np.nonzero(np.abs(field) < band)
         axes = [np.linspace(lo[i], hi[i], fine, dtype=F) for i in range(3)]
