@@ -31,6 +31,10 @@ def pad_rows(a: np.ndarray, multiple: int, value: float = 0.0) -> np.ndarray:
 # decoder spends no network evaluation on it (the origin, inside several windows, cost a
 # full point's work for every padding row)
 NOWHERE = 1e3
+# a batch of query points is `chunk` points, or the last of a call a multiple of this: a few
+# batch shapes (the matrix kernels are generated for each new one), and the surface-following
+# levels' many small calls are not padded to a whole chunk each
+BATCH_STEP = 512
 
 
 def bfloat16_is_fast() -> bool:
@@ -50,11 +54,17 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: fl
     """Occupancy logits (res, res, res) on the [-BOX, BOX]^3 grid, exact where the surface is.
 
     `evaluate(points (N, 3)) -> logits (N,)` (positive inside) makes the coarsest level;
-    `near` (by default `evaluate`) the finer ones, whose points all lie by the surface. Thin
-    parts that fall between the nodes of the coarsest grid can be missed, so `coarsest`
-    should resolve them, or `band` catch them: the cells where some corner's logit exceeds
-    -band are refined too, as a thin part that passes between the nodes still raises the
-    field around it. One band for every level, or one per level from the coarsest (the
+    `near` (by default `evaluate`) the finer ones, whose points all lie by the surface.
+    Each finer level follows the surface: it starts from the fine cells of the coarse cells
+    whose corners disagree and asks the corners of every fine cell whose corners disagree
+    (asked, or guessed from the nearest coarse node), again and again, until no such cell has
+    a guessed corner. So every cell that the surface crosses is exact, even where it leaves
+    the coarse cells it was seen in, and few nodes beside it are asked. Thin parts that fall
+    between the nodes of the coarsest grid can be missed, so `coarsest` should resolve them,
+    or `band` catch them: in the coarse cells where some corner's logit exceeds -band (a thin
+    part that passes between the nodes still raises the field around it) the fine nodes at
+    the centres of the cell and of its faces are asked, and the surface is followed from
+    whatever they find. One band for every level, or one per level from the coarsest (the
     last one holds for the rest).
     No node is asked twice: a fine node on a coarse node keeps that node's logit."""
     near = near or evaluate
@@ -63,34 +73,93 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: fl
     known = np.ones(field.shape, bool)   # nodes whose logit was asked (the others hold +-FAR)
     bands = list(band) if isinstance(band, Sequence) else [band]
     for level, (coarse, fine) in enumerate(zip(levels[:-1], levels[1:])):
-        # a cell is active if its 8 corners disagree (or one is within the band)
         corners = [field[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
         highest, lowest = np.maximum.reduce(corners), np.minimum.reduce(corners)
-        cell = (highest > -bands[min(level, len(bands) - 1)]) & (lowest <= 0)
-        # fine nodes of active cells: fine index 2c .. 2c+2 for coarse cell c
-        active = np.zeros((fine,) * 3, bool)
-        for i in (0, 1, 2):
-            for j in (0, 1, 2):
-                for k in (0, 1, 2):
-                    active[i:fine - 2 + i:2, j:fine - 2 + j:2, k:fine - 2 + k:2] |= cell
+        crossed = (highest > 0) & (lowest <= 0)
+        banded = (highest > -bands[min(level, len(bands) - 1)]) & (lowest <= 0) & ~crossed
         out = upsample(np.where(field > 0, F(FAR), F(-FAR)), fine)
         out[::2, ::2, ::2] = field                      # the coarse nodes, exact where they were asked
-        fresh = active.copy()
-        fresh[::2, ::2, ::2] &= ~known                  # the active nodes not asked yet
-        idx = np.nonzero(fresh)
-        axis = np.linspace(-BOX, BOX, fine, dtype=F)
-        if len(idx[0]):
-            out[idx] = near(np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], -1))
-        active[::2, ::2, ::2] |= known
-        field, known = out, active
+        asked = np.zeros(out.shape, bool)
+        asked[::2, ::2, ::2] = known
+        _follow_surface(out, asked, crossed, banded, near)
+        field, known = out, asked
     return field
 
 
-# the app's live meshes: a 17^3 coarse grid whose cells are refined where the surface crosses
-# them or nearly reaches (a band of 3: a leg that passes between its nodes still raises the
-# field), the finer cells only where the surface crosses. Against a 33^3 coarse grid without a
-# band: half the points asked and the same Chamfer to the dense mesh on the sketch network's
-# fields (`sens bench mesh --latents sketch`); a band of 4 at every level doubled the points.
+WALK_POINTS, WALK_RINGS = 256, 3   # see _follow_surface
+_CUBE = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])   # a cell's corners
+# the fine nodes at the centre of a coarse cell and at the centres of its faces
+_PROBES = np.array([(1, 1, 1), (0, 1, 1), (2, 1, 1), (1, 0, 1), (1, 2, 1), (1, 1, 0), (1, 1, 2)])
+
+
+def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, banded: np.ndarray, near) -> None:
+    """One level of refine_occupancy, in place: `field` (n, n, n) holds the fine logits (asked
+    where `asked`, guessed elsewhere); `crossed` and `banded` mark the coarse cells whose
+    corners disagree and those in the band. Works on lists of node and cell ids (a cell by its
+    lowest corner), so its cost follows the surface, not the grid."""
+    n = len(field)
+    flat, done = field.reshape(-1), asked.reshape(-1)
+    inside = flat > 0
+    strides = np.array([n * n, n, 1])
+    corner = _CUBE @ strides
+    axis = np.linspace(-BOX, BOX, n, dtype=F)
+    scratch = np.zeros(n ** 3, bool)
+
+    def distinct(ids):
+        if len(ids) < 4096:
+            return np.unique(ids)
+        scratch[ids] = True   # a pass over the grid beats sorting a long list
+        ids = np.flatnonzero(scratch)
+        scratch[ids] = False
+        return ids
+
+    def ask(nodes):
+        nodes = distinct(nodes[~done[nodes]])
+        if len(nodes):
+            i, j, k = np.unravel_index(nodes, field.shape)
+            flat[nodes] = near(np.stack([axis[i], axis[j], axis[k]], -1))
+            done[nodes] = True
+            inside[nodes] = flat[nodes] > 0
+        return nodes
+
+    def touching(nodes):
+        """The cells with a corner among `nodes`."""
+        # a node is the corner (0 or 1 along an axis) of a cell if it is not on that axis's last
+        # (for corner 0) or first (for corner 1) plane of the grid
+        sides = [((c <= n - 2), (c >= 1)) for c in np.unravel_index(nodes, field.shape)]
+        return distinct(np.concatenate([nodes[sides[0][a] & sides[1][b] & sides[2][c]] - step
+                                        for (a, b, c), step in zip(_CUBE, corner)]))
+
+    lowest = lambda cells: (2 * np.stack(np.nonzero(cells), -1)) @ strides   # a coarse cell's lowest fine node
+    found = ask((lowest(banded)[:, None] + _PROBES @ strides).reshape(-1))
+    frontier = np.concatenate([(lowest(crossed)[:, None] + corner).reshape(-1), touching(found)])
+    corners_of = lambda cells: (cells[:, None] + corner).reshape(-1)
+    while len(frontier):
+        count = np.zeros(len(frontier), np.uint8)   # corners inside, asked or guessed
+        for step in corner:
+            count += inside[frontier + step]
+        nodes = distinct(corners_of(frontier[(count > 0) & (count < 8)]))
+        nodes = nodes[~done[nodes]]
+        # where the surface leaves what the coarse grid saw (a wing thinner than its cells),
+        # it is followed a cell a step; a batch of a few hundred points costs as much as a
+        # few, so a short list takes the nodes around it too and the walk goes rings + 1
+        # cells a step
+        for _ in range(WALK_RINGS):
+            if not 0 < len(nodes) < WALK_POINTS:
+                break
+            nodes = distinct(np.concatenate([nodes, corners_of(touching(nodes))]))
+            nodes = nodes[~done[nodes]]
+        frontier = touching(ask(nodes))
+
+
+# exports, `sens infer`, `sens eval`: a 17^3 coarse grid, a band of 6 on its two first levels
+# and 2 on the last (a thin part between the nodes is probed wherever the field rises near
+# it, then followed). On training latents at 129^3 it gives the dense mesh's faces with 2-5x
+# fewer points than session 7's 33^3 grid with a band of 6 at every level (docs/shape_decoder.md).
+EXACT_COARSEST = 17
+EXACT_BAND = (6.0, 6.0, 2.0)
+# the app's live meshes: a band of 3 on the coarsest level only; the finer levels follow the
+# surface from what that found (`sens bench mesh --latents sketch`, docs/shape_decoder.md)
 LIVE_COARSEST = 17
 LIVE_BAND = (3.0, 0.0)
 
@@ -102,18 +171,19 @@ class LatentMesher:
     AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews.
     `coarsest`, `band`: the coarse grid, and its cells are refined where the surface crosses
     them or some corner's logit exceeds -band (one band, or one per level: refine_occupancy).
-    Without a band, parts thinner than a coarse cell that pass between its nodes are lost (a
-    chair's legs, an airplane's wing tips: Chamfer 1e-2 to the dense mesh); 6 on a 33^3 grid
-    costs some 25-80 % more points than none (`sens bench mesh`). Live meshes: LIVE_BAND.
+    Without a band, parts thinner than a coarse cell that pass between its nodes and nowhere
+    near the rest of the surface are lost (a chair's legs, an airplane's wing tips: Chamfer
+    1e-2 to the dense mesh). Exports: EXACT_BAND, live meshes: LIVE_BAND.
     `grid_parts`: a face takes the part of the finest grid node nearest its centroid, asked
     while the field was evaluated, instead of asking the decoder at every centroid again
     (some 15 % faster; 90-98 % of the faces get the same part, the others lie on borders).
-    `chunk`: points go to the network in batches of exactly this many (the last one padded):
-    the CPU's matrix kernels are generated (JIT) for every new batch shape, which costs more
-    than the padding (a live mesh ran 1.5x slower with batches of varying size)."""
+    `chunk`: points go to the network in batches of this many, the last of a call padded to a
+    multiple of BATCH_STEP: the CPU's matrix kernels are generated (JIT) for every new batch
+    shape, which costs more than the padding (a live mesh ran 1.5x slower with batches of
+    varying size)."""
 
     def __init__(self, decoder, chunk: int = 4096, bfloat16: bool = False, grid_parts: bool = False,
-                 band: float | Sequence[float] = 6.0, coarsest: int = 33):
+                 band: float | Sequence[float] = EXACT_BAND, coarsest: int = EXACT_COARSEST):
         self.band, self.coarsest = band, coarsest
         self.points_asked = 0   # by every call so far (a measure of meshing work)
         self.grid_parts = grid_parts
@@ -140,7 +210,7 @@ class LatentMesher:
         for i in range(0, len(points), self.chunk):
             if check is not None:
                 check()
-            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], self.chunk, NOWHERE))[None]
+            x = torch.from_numpy(pad_rows(points[i:i + self.chunk], min(self.chunk, BATCH_STEP), NOWHERE))[None]
             n = min(self.chunk, len(points) - i)
             out = self.network.occupancy(film, g, present, x, with_parts=with_parts)
             if with_parts:
