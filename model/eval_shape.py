@@ -162,7 +162,9 @@ def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ..
                     res: int = 129, bfloat16: bool = False, log=print) -> list[dict]:
     """Coarse-to-fine meshing with each (coarsest grid, bands) setting against dense evaluation
     of the same grid: network points asked per mesh, p50 time, and the Chamfer distance
-    between the undecimated coarse-to-fine and dense meshes (what the setting lets slip)."""
+    between the undecimated coarse-to-fine and dense meshes (what the setting lets slip), and
+    how many meshes have exactly the dense mesh's face count (a sliver that Chamfer on 50k
+    points cannot tell from sampling noise still changes it)."""
     rows = []
     for category, zs in latents.items():
         dense = [space.mesher.mesh(z, res, max_faces=None, dense=True) for z in zs]
@@ -170,23 +172,24 @@ def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ..
             mesher = LatentMesher(space.decoder, bfloat16=bfloat16, band=bands, coarsest=coarsest)
             mesher.mesh(zs[0], res, max_faces=None)   # warm-up, not counted
             mesher.points_asked = 0
-            times, cds = [], []
+            times, cds, same = [], [], 0
             for z, reference in zip(zs, dense):
                 t = time.perf_counter()
                 full = mesher.mesh(z, res, max_faces=None)
                 times.append(time.perf_counter() - t)
                 cds.append(mesh_chamfer(full, reference, 50_000) if len(full.faces) else float("inf"))
+                same += len(full.faces) == len(reference.faces)
             rows.append({"category": category, "coarsest": coarsest, "band": ",".join(f"{b:g}" for b in bands),
                          "points": mesher.points_asked / len(zs), "p50_ms": 1000 * float(np.median(times)),
-                         "cd_median": float(np.median(cds)), "cd_max": max(cds)})
+                         "cd_median": float(np.median(cds)), "cd_max": max(cds), "dense_faces": f"{same}/{len(zs)}"})
             log(rows[-1])
     return rows
 
 
 def meshers_markdown(rows: list[dict]) -> str:
-    lines = ["| category | coarsest grid | band | points asked per mesh | p50 (ms, undecimated) | CD to dense, median | CD to dense, max |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| category | coarsest grid | band | points asked per mesh | p50 (ms, undecimated) | CD to dense, median | "
+             "CD to dense, max | as many faces as dense |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['category']} | {r['coarsest']} | {r['band']} | {r['points']:.0f} | {r['p50_ms']:.0f} | "
-                     f"{r['cd_median']:.1e} | {r['cd_max']:.1e} |")
+                     f"{r['cd_median']:.1e} | {r['cd_max']:.1e} | {r['dense_faces']} |")
     return "\n".join(lines)

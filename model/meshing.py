@@ -130,10 +130,11 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
         return distinct(np.concatenate([nodes[sides[0][a] & sides[1][b] & sides[2][c]] - step
                                         for (a, b, c), step in zip(_CUBE, corner)]))
 
+    corners_of = lambda cells: (cells[:, None] + corner).reshape(-1)
     lowest = lambda cells: (2 * np.stack(np.nonzero(cells), -1)) @ strides   # a coarse cell's lowest fine node
     found = ask((lowest(banded)[:, None] + _PROBES @ strides).reshape(-1))
-    frontier = np.concatenate([(lowest(crossed)[:, None] + corner).reshape(-1), touching(found)])
-    corners_of = lambda cells: (cells[:, None] + corner).reshape(-1)
+    # the 8 fine cells of a coarse cell have the corner offsets of its lowest fine node
+    frontier = np.concatenate([corners_of(lowest(crossed)), touching(found)])
     while len(frontier):
         count = np.zeros(len(frontier), np.uint8)   # corners inside, asked or guessed
         for step in corner:
@@ -153,11 +154,12 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
 
 
 # exports, `sens infer`, `sens eval`: a 17^3 coarse grid, a band of 6 on its two first levels
-# and 2 on the last (a thin part between the nodes is probed wherever the field rises near
-# it, then followed). On training latents at 129^3 it gives the dense mesh's faces with 2-5x
-# fewer points than session 7's 33^3 grid with a band of 6 at every level (docs/shape_decoder.md).
+# and 1 on the last (a thin part between the nodes is probed wherever the field rises near
+# it, then followed). On 24 training latents at 129^3 it gave the same faces as a band of 6
+# everywhere (and as the dense grid on 21 of them) with 1.7-2.9x fewer points; a band of 0 on
+# the last level lost slivers on 8 of them (docs/shape_decoder.md).
 EXACT_COARSEST = 17
-EXACT_BAND = (6.0, 6.0, 2.0)
+EXACT_BAND = (6.0, 6.0, 1.0)
 # the app's live meshes: a band of 3 on the coarsest level only; the finer levels follow the
 # surface from what that found (`sens bench mesh --latents sketch`, docs/shape_decoder.md)
 LIVE_COARSEST = 17
