@@ -523,7 +523,7 @@ def parser() -> argparse.ArgumentParser:
     bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
     bi.set_defaults(run=_bench_infer)
     bm = bench.add_parser("mesh", help="coarse-to-fine meshing settings against dense evaluation")
-    bm.add_argument("--settings", nargs="+", default=["33:6", "17:6,6,0", "17:6,6,1"],
+    bm.add_argument("--settings", nargs="+", default=["33:6", "17:6,6,1", "17:3,0"],
                     help="COARSEST:BAND[,BAND...] each: coarse grid and logit band per level from it")
     bm.add_argument("--latents", default="table", choices=["table", "sketch"],
                     help="training latents, or the sketch network's of freehand sketches (as meshed live)")

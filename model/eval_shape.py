@@ -181,7 +181,9 @@ def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ..
                 same += len(full.faces) == len(reference.faces)
             rows.append({"category": category, "coarsest": coarsest, "band": ",".join(f"{b:g}" for b in bands),
                          "points": mesher.points_asked / len(zs), "p50_ms": 1000 * float(np.median(times)),
-                         "cd_median": float(np.median(cds)), "cd_max": max(cds), "dense_faces": f"{same}/{len(zs)}"})
+                         "cd_median": float(np.median(cds)), "cd_max": max(cds),
+                         # a bfloat16 mesh never has exactly the float32 dense mesh's faces
+                         "dense_faces": "-" if bfloat16 else f"{same}/{len(zs)}"})
             log(rows[-1])
     return rows
 
