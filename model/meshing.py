@@ -153,15 +153,16 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
         frontier = touching(ask(nodes))
 
 
-# exports, `sens infer`, `sens eval`: a 33^3 coarse grid and a band of 6 at every level. On 24
-# training latents at 129^3 (`sens bench mesh --latents table --shapes 8`) it gives the dense
-# mesh's face count on 22 with 11-30 % fewer points and 9-30 % less time than session 7's mesher
-# with the same settings, which cut off an airplane's sliver (Chamfer 1.4e-3 to the dense mesh,
-# now 2.4e-5). A 17^3 grid with bands 6,6,1 asks another third fewer points but took as long
-# there on 2 cores (more, smaller batches) and missed one more sliver; on `sens eval shape`'s
-# five chairs it was 30 % faster (334 against 479 ms), so which is faster is not settled.
-EXACT_COARSEST = 33
-EXACT_BAND = 6.0
+# exports, `sens infer`, `sens eval`: a 17^3 coarse grid, a band of 6 on its first two levels
+# and 1 on the last (a thin part between the nodes is probed wherever the field rises near it,
+# then followed). On 24 training latents at 129^3 (`sens bench mesh --latents table --shapes
+# 8`) it gives the dense mesh's face count on 21, with 48-64 % fewer points than session 7's
+# mesher (33^3, band 6 at every level, which also cut off an airplane's sliver: Chamfer 1.4e-3
+# to the dense mesh, now 2.4e-5); the same 33^3 settings with this mesher give 22 for 1.5-2x
+# the points. `sens eval shape`: mesh p50 124 / 334 / 146 ms against 125 / 479 / 180 with them
+# (airplane / chair / lamp). A band of 0 on the last level lost slivers on 7 more.
+EXACT_COARSEST = 17
+EXACT_BAND = (6.0, 6.0, 1.0)
 # the app's live meshes: a band of 3 on the coarsest level only; the finer levels follow the
 # surface from what that found (`sens bench mesh --latents sketch`, docs/shape_decoder.md)
 LIVE_COARSEST = 17
