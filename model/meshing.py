@@ -1,8 +1,8 @@
 """From a decoded latent to a part-labelled triangle mesh, fast on a CPU, and mesh export.
 
 Coarse to fine: the occupancy logits are evaluated on a coarse grid, then, level by level,
-only in the cells whose corners disagree (the surface passes through them) and their
-neighbours; marching cubes runs on the finest level. Each face gets the part that the
+only at the corners of the cells whose corners disagree (the surface passes through them),
+following the surface from cell to cell; marching cubes runs on the finest level. Each face gets the part that the
 decoder's part fields rank highest at its centroid (or, for live meshes, at the
 finest grid node nearest it, asked while the field was evaluated), after decimation.
 """

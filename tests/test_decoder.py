@@ -227,9 +227,9 @@ def test_the_band_finds_a_part_thinner_than_a_coarse_cell():
 
 def test_the_finer_levels_follow_the_surface_where_the_coarse_grids_did_not_see_it():
     step = 2 * BOX / 128                      # the finest grid's spacing
-    axis = np.array([0.0, 2 * step, 2 * step])  # a rod between the nodes of every grid but the finest
+    axis = np.array([0.0, 2 * step, 2 * step])  # a rod on a line of 65^3 nodes, between those of the 17^3 and 33^3 grids
 
-    def ball_and_rod(p):   # a ball the coarse grid sees, and a rod out of it that only the finest grid's nodes reach
+    def ball_and_rod(p):   # a ball the coarse grid sees, and a rod out of it that only the 65^3 and 129^3 nodes reach
         ball = 0.3 - np.linalg.norm(p - [-0.5, 0, 0], axis=1)
         t = np.clip(p[:, 0], -0.5, 0.7)
         rod = 0.6 * step - np.linalg.norm(p - axis - t[:, None] * [1, 0, 0], axis=1)
@@ -238,7 +238,7 @@ def test_the_finer_levels_follow_the_surface_where_the_coarse_grids_did_not_see_
     dense = ball_and_rod(grid_points(129)).reshape((129,) * 3) > 0
     asked = []
     fast = refine_occupancy(lambda p: asked.append(len(p)) or ball_and_rod(p), 129, coarsest=17, band=0)
-    assert np.array_equal(fast > 0, dense)    # the whole rod, though no coarse cell's corners saw it
+    assert np.array_equal(fast > 0, dense)    # the whole rod, though no 33^3 cell's corners saw it
     assert sum(asked) < 0.05 * 129 ** 3
 
 
