@@ -2,9 +2,10 @@
 
 Coarse to fine: the occupancy logits are evaluated on a coarse grid, then, level by level,
 only at the corners of the cells whose corners disagree (the surface passes through them),
-following the surface from cell to cell; marching cubes runs on the finest level. Each face gets the part that the
-decoder's part fields rank highest at its centroid (or, for live meshes, at the
-finest grid node nearest it, asked while the field was evaluated), after decimation.
+following the surface from cell to cell; marching cubes runs on the finest level. Each face
+gets the part that the decoder's part fields rank highest at its centroid (or, for live
+meshes, at the finest grid node nearest it, asked while the field was evaluated), after
+decimation.
 """
 from __future__ import annotations
 
@@ -73,7 +74,7 @@ def refine_occupancy(evaluate, res: int, coarsest: int = 33, near=None, band: fl
     known = np.ones(field.shape, bool)   # nodes whose logit was asked (the others hold +-FAR)
     bands = list(band) if isinstance(band, Sequence) else [band]
     for level, (coarse, fine) in enumerate(zip(levels[:-1], levels[1:])):
-        corners = [field[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        corners = [field[i:coarse - 1 + i, j:coarse - 1 + j, k:coarse - 1 + k] for i, j, k in _CUBE]
         highest, lowest = np.maximum.reduce(corners), np.minimum.reduce(corners)
         crossed = (highest > 0) & (lowest <= 0)
         banded = (highest > -bands[min(level, len(bands) - 1)]) & (lowest <= 0) & ~crossed
@@ -113,8 +114,12 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
         scratch[ids] = False
         return ids
 
+    def fresh(nodes):
+        """The distinct nodes among `nodes` not asked yet."""
+        return distinct(nodes[~done[nodes]])
+
     def ask(nodes):
-        nodes = distinct(nodes[~done[nodes]])
+        """Ask `near` at fresh nodes; returns them."""
         if len(nodes):
             i, j, k = np.unravel_index(nodes, field.shape)
             flat[nodes] = near(np.stack([axis[i], axis[j], axis[k]], -1))
@@ -132,15 +137,14 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
 
     corners_of = lambda cells: (cells[:, None] + corner).reshape(-1)
     lowest = lambda cells: (2 * np.stack(np.nonzero(cells), -1)) @ strides   # a coarse cell's lowest fine node
-    found = ask((lowest(banded)[:, None] + _PROBES @ strides).reshape(-1))
+    found = ask(fresh((lowest(banded)[:, None] + _PROBES @ strides).reshape(-1)))
     # the 8 fine cells of a coarse cell have the corner offsets of its lowest fine node
     frontier = np.concatenate([corners_of(lowest(crossed)), touching(found)])
     while len(frontier):
         count = np.zeros(len(frontier), np.uint8)   # corners inside, asked or guessed
         for step in corner:
             count += inside[frontier + step]
-        nodes = distinct(corners_of(frontier[(count > 0) & (count < 8)]))
-        nodes = nodes[~done[nodes]]
+        nodes = fresh(corners_of(frontier[(count > 0) & (count < 8)]))
         # where the surface leaves what the coarse grid saw (a wing thinner than its cells),
         # it is followed a cell a step; a batch of a few hundred points costs as much as a
         # few, so a short list takes the nodes around it too and the walk goes rings + 1
@@ -148,8 +152,7 @@ def _follow_surface(field: np.ndarray, asked: np.ndarray, crossed: np.ndarray, b
         for _ in range(WALK_RINGS):
             if not 0 < len(nodes) < WALK_POINTS:
                 break
-            nodes = distinct(np.concatenate([nodes, corners_of(touching(nodes))]))
-            nodes = nodes[~done[nodes]]
+            nodes = fresh(np.concatenate([nodes, corners_of(touching(nodes))]))
         frontier = touching(ask(nodes))
 
 
@@ -174,8 +177,8 @@ class LatentMesher:
 
     `bfloat16`: the occupancy network runs in bfloat16 (about twice as fast on CPUs with
     AMX or AVX-512 BF16; the surface moves by a fraction of a grid cell), for live previews.
-    `coarsest`, `band`: the coarse grid, and its cells are refined where the surface crosses
-    them or some corner's logit exceeds -band (one band, or one per level: refine_occupancy).
+    `coarsest`, `band`: the coarse grid, and the logit band under which its cells are probed
+    for thin parts (one band, or one per level: refine_occupancy).
     Without a band, parts thinner than a coarse cell that pass between its nodes and nowhere
     near the rest of the surface are lost (a chair's legs, an airplane's wing tips: Chamfer
     1e-2 to the dense mesh). Exports: EXACT_BAND, live meshes: LIVE_BAND.
