@@ -104,7 +104,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
             vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), vrng):
-                for style, image, _ in sketch_view(mesh, camera, ["shaded", "outline", "abstract", "freehand"], len(shape.parts), vrng, 256):
+                for style, image, _ in sketch_view(mesh, camera, ["shaded", "outline", "abstract", "freehand", "stick"], len(shape.parts), vrng, 256):
                     z = pipe.infer(image).z
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):

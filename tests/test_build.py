@@ -6,11 +6,12 @@ import pytest
 import trimesh
 
 from backend.cli import main
+from model.data import sketch as S
 from model.data.build import CorpusConfig, build_corpus, build_shape, decode_sketches, read_manifest
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
 
-SMALL = dict(views=2, styles_per_view=5, uniform_samples=512, near_samples=1024, surface_samples=512)
+SMALL = dict(views=2, styles_per_view=len(S.STYLES), uniform_samples=512, near_samples=1024, surface_samples=512)
 
 
 def test_build_shape_is_deterministic_and_compact():
@@ -22,7 +23,7 @@ def test_build_shape_is_deterministic_and_compact():
         np.testing.assert_array_equal(a1[key], a2[key])
     assert a1["uniform_points"].dtype == np.float16 and a1["surface_part"].dtype == np.uint8
     styles = {s["style"] for s in e1["sketches"]}
-    assert styles == {"shaded", "outline", "partial", "abstract", "freehand"}
+    assert styles == set(S.STYLES)
     n_parts = len(e1["labels"])
     for s in e1["sketches"]:
         present = set(s["present"])

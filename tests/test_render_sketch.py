@@ -86,6 +86,7 @@ def test_every_style_draws_a_normalized_sketch(chair_view):
         "partial": S.normalize(S.partial(mesh, r.camera, keep)[0], box),
         "abstract": S.normalize(S.abstract(r, rng)[0], box),
         "freehand": S.normalize(S.freehand(r, rng)[0], box),
+        "stick": S.normalize(S.stick(r, rng)[0], box),
     }
     for name, image in images.items():
         assert image.shape == (256, 256) and image.dtype == np.uint8, name
@@ -105,6 +106,34 @@ def test_freehand_differs_from_the_outline_but_follows_it(chair_view):
     assert (hand != clean).mean() > 0.01
     near_clean = cv2.dilate(clean.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     assert near_clean[hand].mean() > 0.85
+    # an unsteady hand, not a trembling one: the wobble's wavelength is tens of pixels, so a
+    # stroke is barely longer than its 10-pixel chords (a wobble at 4x the frequency makes it 6-10 %)
+    for seed in range(3):
+        strokes = [p for p in S.freehand(r, np.random.default_rng(seed))[1] if S.length(p) > 40]
+        assert np.median([S.length(p) / S.length(S.resample(p, 10.0)) for p in strokes]) < 1.045
+
+
+def _runs(column: np.ndarray) -> int:
+    """How many separate stretches of ink a line of pixels crosses."""
+    return int(np.sum(np.diff(column.astype(np.int8)) == 1) + column[0])
+
+
+def test_stick_draws_a_rod_as_one_line_and_a_block_as_its_outline():
+    block = trimesh.creation.box((0.8, 0.8, 0.8))
+    rod = trimesh.creation.cylinder(radius=0.04, height=1.2, transform=trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0)))
+    rod.apply_translation((0, -0.7, 0))
+    parts = [Mesh(m.vertices.astype(F), m.faces.astype(np.int32), np.full(len(m.faces), k, np.int16)) for k, m in enumerate((block, rod))]
+    r = render(merge(*parts), Camera(0, 0, 3.0, 40))
+    rod_rows = np.nonzero((r.part == 1).any(1))[0]
+    column = 128 + 50                                     # right of the block, through the rod
+    band = slice(rod_rows.min() - 4, rod_rows.max() + 5)
+    outline = S.outline(r) < 128
+    stick = S.stick(r, np.random.default_rng(0), thin=(0.05, 0.05))[0] < 128
+    assert _runs(outline[band, column]) == 2              # the outline draws both edges of the rod
+    assert _runs(stick[band, column]) == 1                # the stick sketch one line along it
+    block_edge = (r.part == 0).any(0).nonzero()[0].max()  # the block's right side, drawn by both
+    assert outline[96:160, block_edge - 2:block_edge + 3].any(1).all()
+    assert stick[96:160, block_edge - 2:block_edge + 3].any(1).all()
 
 
 def test_normalization_is_invariant_to_position_and_scale():

@@ -28,7 +28,7 @@ from .shapes import generate, shape_rng
 from .surface import Mesh, nearest_part, sample_shape, shape_mesh
 
 PAPER_COUNTS = {"chair": 6755, "lamp": 833, "airplane": 1775}
-VERSION = 2  # bumped whenever the same config would build different files (2: framed renders)
+VERSION = 3  # bumped whenever the same config would build different files (2: framed renders, 3: stick style)
 
 
 @dataclass
@@ -36,7 +36,7 @@ class CorpusConfig:
     counts: dict[str, int] = field(default_factory=lambda: dict(PAPER_COUNTS))
     first_seed: int = 0              # seeds first_seed .. first_seed + count - 1; held-out sets use another range
     views: int = 4
-    styles_per_view: int = 2         # drawn at random per view without repetition; 5 = every style
+    styles_per_view: int = 3         # drawn at random per view without repetition; 6 = every style
     styles: tuple[str, ...] = S.STYLES
     mesh_resolution: int = 129       # 2^k + 1 grid nodes over [-1, 1]^3
     mesh_faces: int = 16000          # decimation target of the mesh that is rendered and sampled
@@ -44,8 +44,8 @@ class CorpusConfig:
     uniform_samples: int = 8192
     near_samples: int = 16384
     surface_samples: int = 8192
-    azimuth: tuple[float, float] = (-75.0, 75.0)   # degrees, 0 = front
-    elevation: tuple[float, float] = (0.0, 35.0)
+    azimuth: tuple[float, float] = (-90.0, 90.0)   # degrees, 0 = front, 90 = the right side
+    elevation: tuple[float, float] = (0.0, 45.0)
     distance: tuple[float, float] = (3.2, 3.8)
     fov: tuple[float, float] = (32.0, 45.0)
     version: int = VERSION
@@ -53,7 +53,7 @@ class CorpusConfig:
     @classmethod
     def quick(cls) -> "CorpusConfig":
         """A small corpus for tests and smoke runs: every style of every view."""
-        return cls(counts={"chair": 6, "lamp": 3, "airplane": 3}, views=2, styles_per_view=5,
+        return cls(counts={"chair": 6, "lamp": 3, "airplane": 3}, views=2, styles_per_view=len(S.STYLES),
                    uniform_samples=2048, near_samples=4096, surface_samples=2048)
 
     @classmethod
@@ -115,6 +115,8 @@ def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng
             image = S.abstract(r, rng)[0]
         elif style == "freehand":
             image = S.freehand(r, rng)[0]
+        elif style == "stick":
+            image = S.stick(r, rng)[0]
         else:
             raise ValueError(f"unknown sketch style {style!r}")
         if (image < 200).any():

@@ -1,4 +1,4 @@
-"""The five sketch styles of the corpus, the one sketch normalization, and augmentation.
+"""The six sketch styles of the corpus (the paper's five and "stick"), the one sketch normalization, and augmentation.
 
 Images are uint8 (H, W): 255 is paper, 0 is ink. Strokes are polylines (K, 2) in pixel
 coordinates (x right, y down). Every style takes a `Render` (depth, normals, part ids of
@@ -14,7 +14,7 @@ import numpy as np
 from .render import Render
 
 F = np.float32
-STYLES = ("shaded", "outline", "partial", "abstract", "freehand")
+STYLES = ("shaded", "outline", "partial", "abstract", "freehand", "stick")
 SIZE = 256
 MARGIN = 0.06  # fraction of the normalized image left empty on each side
 
@@ -265,6 +265,11 @@ def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.
     return draw_strokes(chosen, r.depth.shape, [width] * len(chosen)), chosen
 
 
+def _simplify(chain: np.ndarray, tolerance: float) -> np.ndarray:
+    """A traced pixel chain without its staircase: Douglas-Peucker within `tolerance` pixels."""
+    return cv2.approxPolyDP(chain.reshape(-1, 1, 2), tolerance, False).reshape(-1, 2).astype(F)
+
+
 def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
     """Cut a polyline where it turns by more than `max_turn_deg`; the pieces share the corner."""
     if len(pts) < 3:
@@ -286,7 +291,9 @@ def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.n
     base_width = rng.uniform(1.0, 2.5)
     drift = _smooth_field(rng, (H, W), amplitude=rng.uniform(0.5, 3.0), scale=W / 3)
     for chain in trace(outline_edges(r, crease_deg=rng.choice([None, 50.0])), min_length=8):
-        pts = resample(smooth_polyline(cv2.approxPolyDP(chain.reshape(-1, 1, 2), 1.0, False).reshape(-1, 2).astype(F), 2), 3.0)
+        # resampled before smoothing (corner cutting on long segments would round every corner)
+        # and after it: the wobble and the breaks count points 3 pixels apart
+        pts = resample(smooth_polyline(resample(_simplify(chain, 1.0), 3.0), 2), 3.0)
         if len(pts) < 2:
             continue
         for piece in _break(pts, rng):
@@ -303,6 +310,29 @@ def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.n
             widths.append(base_width * pressure * rng.uniform(0.8, 1.2))
             darkness.append(rng.uniform(0.6, 1.0))
     return draw_strokes(strokes, (H, W), widths, darkness), strokes
+
+
+def stick(r: Render, rng: np.random.Generator, thin: tuple[float, float] = (0.025, 0.05)) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(vi) Stick sketch, the way people draw legs, rods and boards seen edge-on: every part
+    whose visible region is thinner than a random share of the page (`thin`) becomes one
+    line along its middle; the other parts keep their outline, cut where a thin part
+    passes in front. Not one of the paper's styles: its outlines always draw a rod's two
+    edges, which hand drawings rarely do. Returns the image and the strokes."""
+    H, W = r.part.shape
+    limit = rng.uniform(*thin) * W / 2   # largest half-width of a thin part, in pixels
+    sticks = np.zeros((H, W), bool)
+    for p in np.unique(r.part[r.part >= 0]):
+        region = (r.part == p).astype(np.uint8)
+        if cv2.distanceTransform(np.pad(region, 1), cv2.DIST_L2, 3).max() <= limit:
+            sticks |= region > 0
+    edges = outline_edges(r, crease_deg=rng.choice([None, 50.0]))
+    if sticks.any():
+        cover = cv2.dilate(sticks.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        skeleton = cv2.ximgproc.thinning(sticks.astype(np.uint8) * 255, thinningType=cv2.ximgproc.THINNING_GUOHALL) > 0
+        edges = (edges & ~cover) | skeleton
+    strokes = [smooth_polyline(resample(_simplify(c, 1.0), 3.0), 2) for c in trace(edges, min_length=5)]
+    width = rng.uniform(1.0, 2.5)
+    return draw_strokes(strokes, (H, W), [width] * len(strokes)), strokes
 
 
 def _smooth_field(rng, shape, amplitude: float, scale: float) -> np.ndarray:
