@@ -19,12 +19,14 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, read_manifest, sketch_view, view_cameras
 from .data.shapes import generate, shape_rng
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
 from .pipeline import SketchPipeline
 
+FULL_STYLES = [s for s in S.STYLES if s != "partial"]   # the styles of a whole shape (eval parts scores partial)
 TAU = 0.02  # F-score distance threshold (canonical units; the shape's longest side is 1.8)
 
 
@@ -104,7 +106,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
             vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), vrng):
-                for style, image, _ in sketch_view(mesh, camera, ["shaded", "outline", "abstract", "freehand", "stick"], len(shape.parts), vrng, 256):
+                for style, image, _ in sketch_view(mesh, camera, FULL_STYLES, len(shape.parts), vrng, 256):
                     z = pipe.infer(image).z
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):
@@ -172,8 +174,6 @@ def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = No
 
 def write_gallery(space, rows, path: Path) -> None:
     """One row per example: sketch, output, the top-4 nearest training shapes."""
-    from .data import sketch as S
-
     def shaded(mesh: Mesh) -> np.ndarray:
         if len(mesh.faces) == 0:
             return np.full((160, 160), 255, np.uint8)

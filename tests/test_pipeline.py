@@ -81,7 +81,7 @@ def test_cli_infer_rejects_bad_input(tmp_path, weights):
     assert not (tmp_path / "x.obj").exists()
 
 
-@pytest.mark.parametrize("name", ["chair_three_quarter", "chair_side", "lamp", "airplane"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent / "sketches").glob("*.png")))
 def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     """tests/sketches/: line drawings whose strokes a developer wrote by hand (not the
     corpus generator's renders) give a closed, non-empty mesh and a preview."""

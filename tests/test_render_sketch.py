@@ -159,6 +159,17 @@ def test_normalize_accepts_colour_and_rejects_a_blank_page():
         S.normalize(np.full((64, 64), 255, np.uint8))
 
 
+def test_sixteen_bit_and_float_pages_read_like_eight_bit_ones():
+    page = np.full((100, 120), 255, np.uint8)
+    cv2.line(page, (10, 10), (90, 80), 0, 3, cv2.LINE_AA)         # anti-aliased: grey edge pixels
+    expected = S.normalize(page)
+    for other in (page.astype(np.uint16) * 257, page / 255.0, page.astype(np.float32)):
+        assert np.abs(S.normalize(other).astype(int) - expected).max() <= 1, other.dtype
+    holes = page / 255.0
+    holes[0, :5] = np.nan                                          # NaN pixels are paper, not ink
+    assert np.abs(S.normalize(holes).astype(int) - expected).max() <= 1
+
+
 def test_augmentation_keeps_the_sketch():
     image = S.normalize(S.draw_strokes([np.array([[20, 20], [200, 220]], F)], (256, 256), [3.0]))
     rng = np.random.default_rng(5)

@@ -1,4 +1,5 @@
-"""The six sketch styles of the corpus (the paper's five and "stick"), the one sketch normalization, and augmentation.
+"""The six sketch styles of the corpus (the paper's five and our "stick"), the one sketch
+normalization, and augmentation.
 
 Images are uint8 (H, W): 255 is paper, 0 is ink. Strokes are polylines (K, 2) in pixel
 coordinates (x right, y down). Every style takes a `Render` (depth, normals, part ids of
@@ -74,8 +75,14 @@ def level_paper(image: np.ndarray) -> np.ndarray:
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
-    """uint8 grayscale (H, W) from gray, RGB or RGBA (transparent pixels become paper)."""
+    """uint8 grayscale (H, W) from gray, RGB or RGBA (transparent pixels become paper), of 8 or
+    16 bits per channel, or float (0 to 1, as image tools write it, or 0 to 255)."""
     image = np.asarray(image)
+    if image.dtype == np.uint16:
+        image = np.round(image / 257.0)
+    elif image.dtype.kind == "f":
+        image = np.nan_to_num(image, nan=1.0, posinf=1.0, neginf=0.0)   # a hole in the page is paper
+        image = image * 255.0 if image.max(initial=0) <= 1.0 else image
     if image.dtype != np.uint8:
         image = np.clip(image, 0, 255).astype(np.uint8)
     if image.ndim == 2:
