@@ -272,9 +272,12 @@ def abstract(r: Render, rng: np.random.Generator, strokes: int = 8) -> tuple[np.
     return draw_strokes(chosen, r.depth.shape, [width] * len(chosen)), chosen
 
 
-def _simplify(chain: np.ndarray, tolerance: float) -> np.ndarray:
-    """A traced pixel chain without its staircase: Douglas-Peucker within `tolerance` pixels."""
-    return cv2.approxPolyDP(chain.reshape(-1, 1, 2), tolerance, False).reshape(-1, 2).astype(F)
+def _pen_line(chain: np.ndarray) -> np.ndarray:
+    """A traced pixel chain as a pen would draw it: its staircase removed (Douglas-Peucker
+    within a pixel), resampled every 3 pixels and then smoothed, so that corner cutting on
+    long segments cannot round every corner."""
+    simple = cv2.approxPolyDP(chain.reshape(-1, 1, 2), 1.0, False).reshape(-1, 2).astype(F)
+    return smooth_polyline(resample(simple, 3.0), 2)
 
 
 def _split_at_corners(pts: np.ndarray, max_turn_deg: float) -> list[np.ndarray]:
@@ -298,9 +301,7 @@ def freehand(r: Render, rng: np.random.Generator) -> tuple[np.ndarray, list[np.n
     base_width = rng.uniform(1.0, 2.5)
     drift = _smooth_field(rng, (H, W), amplitude=rng.uniform(0.5, 3.0), scale=W / 3)
     for chain in trace(outline_edges(r, crease_deg=rng.choice([None, 50.0])), min_length=8):
-        # resampled before smoothing (corner cutting on long segments would round every corner)
-        # and after it: the wobble and the breaks count points 3 pixels apart
-        pts = resample(smooth_polyline(resample(_simplify(chain, 1.0), 3.0), 2), 3.0)
+        pts = resample(_pen_line(chain), 3.0)   # the wobble and the breaks count points 3 pixels apart
         if len(pts) < 2:
             continue
         for piece in _break(pts, rng):
@@ -334,10 +335,11 @@ def stick(r: Render, rng: np.random.Generator, thin: tuple[float, float] = (0.02
             sticks |= region > 0
     edges = outline_edges(r, crease_deg=rng.choice([None, 50.0]))
     if sticks.any():
-        cover = cv2.dilate(sticks.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        skeleton = cv2.ximgproc.thinning(sticks.astype(np.uint8) * 255, thinningType=cv2.ximgproc.THINNING_GUOHALL) > 0
+        thin_ink = sticks.astype(np.uint8)
+        cover = cv2.dilate(thin_ink, np.ones((5, 5), np.uint8)) > 0
+        skeleton = cv2.ximgproc.thinning(thin_ink * 255, thinningType=cv2.ximgproc.THINNING_GUOHALL) > 0
         edges = (edges & ~cover) | skeleton
-    strokes = [smooth_polyline(resample(_simplify(c, 1.0), 3.0), 2) for c in trace(edges, min_length=5)]
+    strokes = [_pen_line(c) for c in trace(edges, min_length=5)]
     width = rng.uniform(1.0, 2.5)
     return draw_strokes(strokes, (H, W), [width] * len(strokes)), strokes
 
