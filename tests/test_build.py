@@ -7,7 +7,7 @@ import trimesh
 
 from backend.cli import main
 from model.data import sketch as S
-from model.data.build import CorpusConfig, build_corpus, build_shape, decode_sketches, read_manifest
+from model.data.build import CorpusConfig, build_corpus, build_shape, decode_sketches, read_manifest, view_cameras
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
 
@@ -47,6 +47,21 @@ def test_samples_agree_with_the_shape():
     assert 0.001 < inside < 0.5
     # every part owns some surface samples (part labels cover the surface)
     assert set(np.unique(arrays["surface_part"])) == set(range(len(entry["labels"])))
+
+
+def test_views_include_the_views_people_draw_from(tmp_path):
+    rng = np.random.default_rng(0)
+    cams = np.array([[c.azimuth, c.elevation] for _ in range(500) for c in view_cameras(CorpusConfig(), rng)])
+    low = cams[:, 1] < 8
+    for azimuth in (0, 90, -90):  # front and sides, near the horizon: several % each, not one in 200
+        assert np.mean(low & (np.abs(cams[:, 0] - azimuth) < 5)) > 0.02, azimuth
+    assert cams[:, 0].min() >= -90 and cams[:, 0].max() <= 90 and cams[:, 1].max() <= 45
+    sectors = view_cameras(CorpusConfig(canonical=0.0), rng)  # spread over the range, one per sector
+    assert [int((c.azimuth + 90) // 45) for c in sectors] == [0, 1, 2, 3]
+    old = CorpusConfig(counts={"chair": 1}).__dict__ | {"version": 3}
+    del old["canonical"]
+    (tmp_path / "corpus.json").write_text(json.dumps(old))
+    assert CorpusConfig.load(tmp_path / "corpus.json").canonical == 0.0  # a version 3 corpus had none
 
 
 def test_corpus_build_resumes_and_skips_done_shapes(tmp_path):

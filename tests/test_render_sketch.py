@@ -177,8 +177,24 @@ def test_augmentation_keeps_the_sketch():
         out = S.augment(image, rng)
         assert out.shape == image.shape and out.dtype == np.uint8
         assert (out < 128).sum() > 0.4 * (image < 128).sum()
-    flipped = S.augment(image, np.random.default_rng(0), perspective=0, flip=1.0, width=(0, 0))
+    flipped = S.augment(image, np.random.default_rng(0), perspective=0, flip=1.0, width=(0, 0), bold=0.0)
     np.testing.assert_array_equal(flipped, image[:, ::-1])
+
+
+def test_bold_augmentation_draws_with_a_thicker_pen():
+    image = S.normalize(S.draw_strokes([np.array([[20, 20], [200, 220]], F)], (256, 256), [2.0]))
+
+    def width(a):  # ink area over skeleton length
+        ink = ((a < 128) * 255).astype(np.uint8)
+        return (ink > 0).sum() / (cv2.ximgproc.thinning(ink) > 0).sum()
+
+    widths = [width(image)]
+    for radius in (1, 2, 3):
+        out = S.augment(image, np.random.default_rng(0), perspective=0, flip=0, bold=1.0, bold_radius=(radius, radius))
+        assert (out[image < 128] < 128).all()   # the line is still there, only wider
+        widths.append(width(out))
+    assert widths == sorted(widths) and 2 < widths[0] < 3
+    assert 3 < widths[3] - widths[0] < 8        # about 2 px wider per step of radius
 
 
 def test_a_framed_render_is_the_normalized_view():

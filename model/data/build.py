@@ -28,7 +28,9 @@ from .shapes import generate, shape_rng
 from .surface import Mesh, nearest_part, sample_shape, shape_mesh
 
 PAPER_COUNTS = {"chair": 6755, "lamp": 833, "airplane": 1775}
-VERSION = 3  # bumped whenever the same config would build different files (2: framed renders, 3: stick style)
+VERSION = 4  # bumped whenever the same config would build different files (2: framed renders, 3: stick style,
+             # 4: canonical views)
+CANONICAL_AZIMUTHS = (0.0, -45.0, 45.0, -90.0, 90.0)   # front, three-quarter, side: how people draw
 
 
 @dataclass
@@ -48,6 +50,7 @@ class CorpusConfig:
     elevation: tuple[float, float] = (0.0, 45.0)
     distance: tuple[float, float] = (3.2, 3.8)
     fov: tuple[float, float] = (32.0, 45.0)
+    canonical: float = 0.3           # chance that a view is a front, three-quarter or side view from low down
     version: int = VERSION
 
     @classmethod
@@ -60,6 +63,7 @@ class CorpusConfig:
     def load(cls, path: Path) -> "CorpusConfig":
         data = json.loads(Path(path).read_text())
         data.setdefault("version", 1)
+        data.setdefault("canonical", 0.0)  # before version 4
         for key in ("azimuth", "elevation", "distance", "fov", "styles"):
             data[key] = tuple(data[key])
         return cls(**data)
@@ -70,12 +74,23 @@ def shape_id(category: str, seed: int) -> str:
 
 
 def view_cameras(config: CorpusConfig, rng: np.random.Generator) -> list[Camera]:
-    """Views spread over the azimuth range (one per sector, jittered), random elevation and lens."""
+    """Views spread over the azimuth range (one per sector, jittered), random elevation and
+    lens. With chance `config.canonical` a view is instead one of the views people draw
+    from (front, three-quarter, side; within 5 degrees) at an elevation in the lowest
+    15 degrees of the range. Uniform sampling makes them rare: a view within 5 degrees of
+    the right side and 8 degrees of the horizon was one in 200."""
     lo, hi = config.azimuth
     edges = np.linspace(lo, hi, config.views + 1)
-    return [Camera(float(rng.uniform(edges[i], edges[i + 1])), float(rng.uniform(*config.elevation)),
-                   float(rng.uniform(*config.distance)), float(rng.uniform(*config.fov)))
-            for i in range(config.views)]
+    canonical = [a for a in CANONICAL_AZIMUTHS if lo <= a <= hi]
+    cameras = []
+    for i in range(config.views):
+        azimuth, elevation = rng.uniform(edges[i], edges[i + 1]), rng.uniform(*config.elevation)
+        if canonical and rng.random() < config.canonical:
+            azimuth = np.clip(rng.choice(canonical) + rng.uniform(-5, 5), lo, hi)
+            elevation = rng.uniform(config.elevation[0], min(config.elevation[0] + 15, config.elevation[1]))
+        cameras.append(Camera(float(azimuth), float(elevation), float(rng.uniform(*config.distance)),
+                              float(rng.uniform(*config.fov))))
+    return cameras
 
 
 def framed_render(mesh: Mesh, camera: Camera, size: int = 256, probe: int = 96, **kw):
@@ -117,6 +132,8 @@ def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng
             image = S.freehand(r, rng)[0]
         elif style == "stick":
             image = S.stick(r, rng)[0]
+        elif style == "bold":   # a test style: the outline drawn with a marker (training thickens lines in augment)
+            image = S.outline(r, width=rng.uniform(3.0, 4.5))
         else:
             raise ValueError(f"unknown sketch style {style!r}")
         if (image < 200).any():

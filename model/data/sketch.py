@@ -388,15 +388,20 @@ def _break(pts: np.ndarray, rng) -> list[np.ndarray]:
 # ---------------------------------------------------------------- augmentation
 
 def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.08, flip: float = 0.5,
-            width: tuple[int, int] = (-1, 1)) -> np.ndarray:
+            width: tuple[int, int] = (-1, 1), bold: float = 0.3, bold_radius: tuple[int, int] = (1, 3)) -> np.ndarray:
     """Training-time augmentation of a normalized sketch: random perspective warp,
-    horizontal flip, stroke width change (erode or dilate the ink by up to one pixel)."""
+    horizontal flip, stroke width change. The ink is eroded or dilated by up to one pixel,
+    or, with chance `bold`, thickened by a disc of radius `bold_radius` pixels: a marker or
+    a thick pen, whose lines are about 2 to 6 px wider than the corpus's 1-5 px."""
     h, w = image.shape
     src = np.array([[0, 0], [w, 0], [w, h], [0, h]], F)
     dst = (src + rng.uniform(-perspective, perspective, (4, 2)) * [w, h]).astype(F)
     out = cv2.warpPerspective(image, cv2.getPerspectiveTransform(src, dst), (w, h), borderValue=255)
     if rng.random() < flip:
         out = out[:, ::-1]
+    if rng.random() < bold:
+        r = int(rng.integers(bold_radius[0], bold_radius[1] + 1))
+        return np.ascontiguousarray(cv2.erode(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)))
     k = int(rng.integers(width[0], width[1] + 1))
     if k > 0:
         out = cv2.erode(out, np.ones((2, 2), np.uint8))  # erode the paper = dilate the ink
