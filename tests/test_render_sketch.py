@@ -98,6 +98,19 @@ def test_every_style_draws_a_normalized_sketch(chair_view):
     assert 4 <= len(strokes) <= 12
 
 
+def test_the_bold_test_style_is_the_outline_with_a_marker(chair_view):
+    from model.data.build import sketch_view
+
+    mesh, r = chair_view
+    drawn = {style: image for style, image, _ in
+             sketch_view(mesh, r.camera, ["outline", "bold"], mesh.face_part.max() + 1, np.random.default_rng(0), 256)}
+    thin, bold = drawn["outline"] < 128, drawn["bold"] < 128
+    assert bold.sum() > 2 * thin.sum()
+    assert cv2.dilate(bold.astype(np.uint8), np.ones((5, 5), np.uint8))[thin].mean() > 0.95  # the same lines
+    with pytest.raises(ValueError, match="unknown sketch style"):
+        list(sketch_view(mesh, r.camera, ["crayon"], 2, np.random.default_rng(0), 256))
+
+
 def test_freehand_differs_from_the_outline_but_follows_it(chair_view):
     _, r = chair_view
     box = S.ink_box(r.mask)
