@@ -399,14 +399,16 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
     out = cv2.warpPerspective(image, cv2.getPerspectiveTransform(src, dst), (w, h), borderValue=255)
     if rng.random() < flip:
         out = out[:, ::-1]
+    # eroding the paper dilates the ink
     if rng.random() < bold:
         r = int(rng.integers(bold_radius[0], bold_radius[1] + 1))
-        return np.ascontiguousarray(cv2.erode(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)))
-    k = int(rng.integers(width[0], width[1] + 1))
-    if k > 0:
-        out = cv2.erode(out, np.ones((2, 2), np.uint8))  # erode the paper = dilate the ink
-    elif k < 0:
-        out = cv2.dilate(out, np.ones((2, 2), np.uint8))
+        out = cv2.erode(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    else:
+        k = int(rng.integers(width[0], width[1] + 1))
+        if k > 0:
+            out = cv2.erode(out, np.ones((2, 2), np.uint8))
+        elif k < 0:
+            out = cv2.dilate(out, np.ones((2, 2), np.uint8))
     return np.ascontiguousarray(out)
 
 
