@@ -102,7 +102,9 @@ def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.nd
 
     For a field negative inside (an SDF), faces wind counter-clockwise seen from outside.
     Only the box around the inside (one node wider) is marched: the same triangles, and a
-    shape that fills half the grid's box costs half."""
+    shape that fills half the grid's box costs half. Where the inside reaches the grid's
+    edge, the surface is closed by a flat cap on the box's face, so the mesh is always
+    watertight."""
     res = field.shape[0]
     step = 2 * BOX / (res - 1)
     inside = field < level
@@ -112,8 +114,12 @@ def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.nd
     for axis in range(3):
         hit = np.flatnonzero(inside.any(axis=tuple(a for a in range(3) if a != axis)))
         box.append(slice(max(hit[0] - 1, 0), min(hit[-1] + 2, res)))
-    verts, faces, _, _ = marching_cubes(field[tuple(box)], level, spacing=(step, step, step), allow_degenerate=False)
-    return (verts + step * np.array([b.start for b in box]) - BOX).astype(F), faces.astype(np.int32)
+    # a layer of outside beyond the grid's edge, where the block reaches it
+    pad = [(int(b.start == 0), int(b.stop == res)) for b in box]
+    block = np.pad(field[tuple(box)], pad, constant_values=level + 1.0)
+    verts, faces, _, _ = marching_cubes(block, level, spacing=(step, step, step), allow_degenerate=False)
+    verts = verts + step * np.array([b.start - p[0] for b, p in zip(box, pad)]) - BOX
+    return np.clip(verts, -BOX, BOX).astype(F), faces.astype(np.int32)   # the caps onto the box's faces
 
 
 def shape_mesh(shape: Shape, res: int = 129, max_faces: int | None = None) -> Mesh:
