@@ -130,10 +130,13 @@ def test_marching_only_the_box_around_the_inside_gives_the_full_grids_mesh():
     for field in (sdf_grid(generate("lamp", 2), 65),                                  # a shape inside the grid
                   np.linalg.norm(grid_points(65) - BOX, axis=1).reshape(65, 65, 65) - 0.5):  # one in a corner
         verts, faces = field_mesh(field)
-        full_verts, full_faces, _, _ = marching_cubes(field, 0.0, spacing=(step,) * 3, allow_degenerate=False)
+        # the whole grid with a layer of outside around it (the corner shape's caps)
+        padded = np.pad(field, 1, constant_values=1.0)
+        full_verts, full_faces, _, _ = marching_cubes(padded, 0.0, spacing=(step,) * 3, allow_degenerate=False)
+        full_verts = np.clip(full_verts - step - BOX, -BOX, BOX)
         # the same triangles, each with the same winding (the order of the list may differ)
         assert len(faces) == len(full_faces) > 100
-        distance, _ = cKDTree((full_verts - BOX)[full_faces].reshape(-1, 9)).query(verts[faces].reshape(-1, 9))
+        distance, _ = cKDTree(full_verts[full_faces].reshape(-1, 9)).query(verts[faces].reshape(-1, 9))
         assert distance.max() < 1e-5
     with pytest.raises(ValueError, match="no inside"):
         field_mesh(np.ones((9, 9, 9), np.float32))
