@@ -132,18 +132,6 @@ def test_coarse_to_fine_meshing_of_a_sphere_is_watertight_and_exact():
     assert np.abs(np.linalg.norm(v, axis=1) - 0.6).max() < 0.01
 
 
-def test_a_shape_that_reaches_the_grid_edge_is_closed_by_a_cap_on_the_box():
-    from model.data.surface import field_mesh
-
-    p = grid_points(33)
-    post = (np.linalg.norm(p[:, [0, 2]], axis=1) - 0.3).reshape(33, 33, 33)   # a post through the box, along y
-    v, f = field_mesh(post)
-    tm = trimesh.Trimesh(v, f)
-    assert tm.is_watertight and tm.volume > 0
-    assert np.abs(v).max() <= BOX and np.isclose(v[:, 1].min(), -BOX) and np.isclose(v[:, 1].max(), BOX)
-    assert abs(tm.volume - np.pi * 0.3 ** 2 * 2 * BOX) < 0.05 * tm.volume   # the post, capped at the box
-
-
 class Ball(torch.nn.Module):
     """A decoder whose field is a sphere whatever the latents say (the parts come from a real
     decoder), so that a test is about the mesher. It notes the size of every batch."""

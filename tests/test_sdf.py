@@ -140,3 +140,17 @@ def test_marching_only_the_box_around_the_inside_gives_the_full_grids_mesh():
         assert distance.max() < 1e-5
     with pytest.raises(ValueError, match="no inside"):
         field_mesh(np.ones((9, 9, 9), np.float32))
+
+
+def test_a_shape_that_reaches_the_grid_edge_is_closed_by_a_cap_on_the_box():
+    import trimesh
+
+    from model.data.surface import BOX, field_mesh
+
+    p = grid_points(33)
+    post = (np.linalg.norm(p[:, [0, 2]], axis=1) - 0.3).reshape(33, 33, 33)   # a post through the box, along y
+    v, f = field_mesh(post)
+    tm = trimesh.Trimesh(v, f)
+    assert tm.is_watertight and tm.volume > 0
+    assert np.abs(v).max() <= BOX and np.isclose(v[:, 1].min(), -BOX) and np.isclose(v[:, 1].max(), BOX)
+    assert abs(tm.volume - np.pi * 0.3 ** 2 * 2 * BOX) < 0.05 * tm.volume   # the post, capped at the box
