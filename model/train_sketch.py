@@ -70,7 +70,7 @@ class SketchSet:
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
-        self.rows, self.pngs, self.present, self.partial = [], [], [], []
+        self.rows, self.pngs, self.present, self.partial, self.shaded = [], [], [], [], []
         for corpus in corpora:
             for entry in read_manifest(Path(corpus)):
                 row = row_of.get(entry["id"])
@@ -85,11 +85,12 @@ class SketchSet:
                     self.pngs.append(blob[off[k]:off[k + 1]].copy())
                     self.present.append(np.isin(slot_part[row], s["present"]))
                     self.partial.append(s["style"] == "partial")
+                    self.shaded.append(s["style"] == "shaded")
         if not self.rows:
             raise ValueError("no sketches match the latents, categories and styles asked for")
         self.rows = torch.tensor(self.rows)
         self.present = torch.from_numpy(np.stack(self.present))
-        self.partial = torch.tensor(self.partial)
+        self.partial, self.shaded = torch.tensor(self.partial), torch.tensor(self.shaded)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -98,7 +99,11 @@ class SketchSet:
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
-            images.append(ink(S.augment(image, rng) if augment else image))
+            if augment:
+                # a marker thickens lines, not shading: a min filter on grey tones grows dark
+                # blotches along the edges that no real input has
+                image = S.augment(image, rng, bold=0.0) if self.shaded[i] else S.augment(image, rng)
+            images.append(ink(image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
                 "partial": self.partial[index], "row": self.rows[index]}
 

@@ -12,8 +12,9 @@ from model.decoder import ShapeDecoderConfig
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeTrainConfig, train_shape
-from model.train_sketch import SketchTrainConfig, draw_batch, train_sketch
-from model.weights import load_weights
+from model.data import sketch as S
+from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, train_sketch
+from model.weights import load_weights, save_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
 
@@ -112,3 +113,22 @@ def test_batches_draw_the_asked_share_of_partial_sketches():
     assert len(draw_batch(partial, 32, None, generator)) == 32
     with pytest.raises(ValueError, match="partial_share"):
         draw_batch(torch.zeros(50, dtype=torch.bool), 32, 0.5, generator)
+
+
+def test_the_marker_thickens_line_drawings_but_not_shaded_renders(tmp_path, monkeypatch):
+    folder = tmp_path / "corpus"
+    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "shaded"), styles_per_view=2,
+                                      uniform_samples=64, near_samples=64, surface_samples=64), workers=1, progress=False)
+    save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
+                 {"ids": ["chair_000000"], "categories": ["chair"]}, tmp_path / "latents")
+    data = SketchSet(tmp_path / "latents", [folder])
+    assert data.shaded.sum() == 2 and len(data) == 4   # each view: an outline and a shaded render
+    markers = []
+    augment = S.augment
+    monkeypatch.setattr(S, "augment", lambda image, rng, **options: markers.append(options.get("bold")) or augment(image, rng, **options))
+    data.batch(torch.arange(4), np.random.default_rng(0))
+    # outlines: the default chance of a marker; shaded renders: none
+    assert markers == [0.0 if shaded else None for shaded in data.shaded.tolist()]
+    markers.clear()
+    data.batch(torch.arange(4), np.random.default_rng(0), augment=False)
+    assert markers == []
