@@ -95,14 +95,21 @@ class SketchSet:
     def __len__(self) -> int:
         return len(self.rows)
 
+    def augmentation(self, i: int) -> dict:
+        """What S.augment may do to sketch i, where its defaults would be wrong:
+        - a mirrored partial sketch shows the other side's part left out, while its presence
+          targets still name this side's (every corpus shape is mirror symmetric, so a mirrored
+          full sketch is the same shape from the mirrored view, a true pair): no flip;
+        - a marker thickens lines, not shading (a min filter on grey tones grows dark blotches
+          along the edges that no real input has): no marker on shaded renders."""
+        return {**({"flip": 0.0} if self.partial[i] else {}), **({"bold": 0.0} if self.shaded[i] else {})}
+
     def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True) -> dict:
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
             if augment:
-                # a marker thickens lines, not shading: a min filter on grey tones grows dark
-                # blotches along the edges that no real input has
-                image = S.augment(image, rng, bold=0.0) if self.shaded[i] else S.augment(image, rng)
+                image = S.augment(image, rng, **self.augmentation(i))
             images.append(ink(image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
                 "partial": self.partial[index], "row": self.rows[index]}

@@ -115,20 +115,22 @@ def test_batches_draw_the_asked_share_of_partial_sketches():
         draw_batch(torch.zeros(50, dtype=torch.bool), 32, 0.5, generator)
 
 
-def test_the_marker_thickens_line_drawings_but_not_shaded_renders(tmp_path, monkeypatch):
+def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(tmp_path, monkeypatch):
     folder = tmp_path / "corpus"
-    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "shaded"), styles_per_view=2,
-                                      uniform_samples=64, near_samples=64, surface_samples=64), workers=1, progress=False)
+    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "shaded", "partial"),
+                                      styles_per_view=3, uniform_samples=64, near_samples=64, surface_samples=64),
+                 workers=1, progress=False)
     save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
                  {"ids": ["chair_000000"], "categories": ["chair"]}, tmp_path / "latents")
     data = SketchSet(tmp_path / "latents", [folder])
-    assert data.shaded.sum() == 2 and len(data) == 4   # each view: an outline and a shaded render
-    markers = []
+    assert len(data) == 6 and data.shaded.sum() == 2 and data.partial.sum() == 2
+    asked = []
     augment = S.augment
-    monkeypatch.setattr(S, "augment", lambda image, rng, **options: markers.append(options.get("bold")) or augment(image, rng, **options))
-    data.batch(torch.arange(4), np.random.default_rng(0))
-    # outlines: the default chance of a marker; shaded renders: none
-    assert markers == [0.0 if shaded else None for shaded in data.shaded.tolist()]
-    markers.clear()
-    data.batch(torch.arange(4), np.random.default_rng(0), augment=False)
-    assert markers == []
+    monkeypatch.setattr(S, "augment", lambda image, rng, **options: asked.append(options) or augment(image, rng, **options))
+    data.batch(torch.arange(6), np.random.default_rng(0))
+    # outlines: the defaults (a chance of a flip and of a marker); partial: no flip; shaded: no marker
+    assert asked == [{"flip": 0.0} if partial else {"bold": 0.0} if shaded else {}
+                     for partial, shaded in zip(data.partial.tolist(), data.shaded.tolist())]
+    asked.clear()
+    data.batch(torch.arange(6), np.random.default_rng(0), augment=False)
+    assert asked == []
