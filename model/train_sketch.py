@@ -1,10 +1,10 @@
 """`sens train sketch` and `sens train refine`.
 
 The sketch network learns to map corpus sketches (all five styles, augmented on the fly:
-perspective, flip, stroke width) to the part latents the shape decoder's training gave
-their shapes; partial sketches add the presence loss; with `decoder`, the occupancy that
-the predicted latents decode to is scored too. The refinement network learns to
-regenerate masked part latents from the others, on the same latents.
+perspective, flip, stroke width, as SketchSet.augmentation allows) to the part latents the
+shape decoder's training gave their shapes; partial sketches add the presence loss; with
+`decoder`, the occupancy that the predicted latents decode to is scored too. The refinement
+network learns to regenerate masked part latents from the others, on the same latents.
 """
 from __future__ import annotations
 
