@@ -102,7 +102,12 @@ class SketchSet:
           full sketch is the same shape from the mirrored view, a true pair): no flip;
         - a marker thickens lines, not shading (a min filter on grey tones grows dark blotches
           along the edges that no real input has): no marker on shaded renders."""
-        return {**({"flip": 0.0} if self.partial[i] else {}), **({"bold": 0.0} if self.shaded[i] else {})}
+        options = {}
+        if self.partial[i]:
+            options["flip"] = 0.0
+        if self.shaded[i]:
+            options["bold"] = 0.0
+        return options
 
     def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True) -> dict:
         images = []

@@ -1,5 +1,6 @@
 """The training commands end to end on a two-shape corpus and tiny networks: resuming,
-export, a new decoder over a fixed latent table, a sketch network scored by a decoder."""
+export, a new decoder over a fixed latent table, a sketch network scored by a decoder; and
+what the sketch training's batches are made of (partial share, augmentation per style)."""
 import json
 
 import numpy as np
@@ -7,12 +8,12 @@ import pytest
 import torch
 import torch.nn.functional as Fn
 
+from model.data import sketch as S
 from model.data.build import CorpusConfig, build_corpus
 from model.decoder import ShapeDecoderConfig
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeTrainConfig, train_shape
-from model.data import sketch as S
 from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, train_sketch
 from model.weights import load_weights, save_weights
 
