@@ -70,7 +70,7 @@ class SketchSet:
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
-        self.rows, self.pngs, self.present, self.partial, self.shaded = [], [], [], [], []
+        self.rows, self.pngs, self.present, self.styles = [], [], [], []
         for corpus in corpora:
             for entry in read_manifest(Path(corpus)):
                 row = row_of.get(entry["id"])
@@ -84,13 +84,12 @@ class SketchSet:
                     self.rows.append(row)
                     self.pngs.append(blob[off[k]:off[k + 1]].copy())
                     self.present.append(np.isin(slot_part[row], s["present"]))
-                    self.partial.append(s["style"] == "partial")
-                    self.shaded.append(s["style"] == "shaded")
+                    self.styles.append(s["style"])
         if not self.rows:
             raise ValueError("no sketches match the latents, categories and styles asked for")
         self.rows = torch.tensor(self.rows)
         self.present = torch.from_numpy(np.stack(self.present))
-        self.partial, self.shaded = torch.tensor(self.partial), torch.tensor(self.shaded)
+        self.partial = torch.tensor([style == "partial" for style in self.styles])
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -102,12 +101,7 @@ class SketchSet:
           full sketch is the same shape from the mirrored view, a true pair): no flip;
         - a marker thickens lines, not shading (a min filter on grey tones grows dark blotches
           along the edges that no real input has): no marker on shaded renders."""
-        options = {}
-        if self.partial[i]:
-            options["flip"] = 0.0
-        if self.shaded[i]:
-            options["bold"] = 0.0
-        return options
+        return {"partial": {"flip": 0.0}, "shaded": {"bold": 0.0}}.get(self.styles[i], {})
 
     def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True) -> dict:
         images = []

@@ -124,14 +124,14 @@ def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(t
     save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
                  {"ids": ["chair_000000"], "categories": ["chair"]}, tmp_path / "latents")
     data = SketchSet(tmp_path / "latents", [folder])
-    assert len(data) == 6 and data.shaded.sum() == 2 and data.partial.sum() == 2
+    assert len(data) == 6 and data.styles.count("shaded") == 2 and data.partial.sum() == 2
     asked = []
     augment = S.augment
     monkeypatch.setattr(S, "augment", lambda image, rng, **options: asked.append(options) or augment(image, rng, **options))
     data.batch(torch.arange(6), np.random.default_rng(0))
     # outlines: the defaults (a chance of a flip and of a marker); partial: no flip; shaded: no marker
-    assert asked == [{"flip": 0.0} if partial else {"bold": 0.0} if shaded else {}
-                     for partial, shaded in zip(data.partial.tolist(), data.shaded.tolist())]
+    assert asked == [{"flip": 0.0} if style == "partial" else {"bold": 0.0} if style == "shaded" else {}
+                     for style in data.styles]
     asked.clear()
     data.batch(torch.arange(6), np.random.default_rng(0), augment=False)
     assert asked == []
