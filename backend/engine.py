@@ -19,7 +19,8 @@ import torch
 from model.data import sketch as S
 from model.data.render import Camera, Render, render
 from model.data.surface import Mesh
-from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, bfloat16_is_fast, export_mesh
+from model.hardware import bfloat16_is_fast
+from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, export_mesh
 from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 

@@ -53,14 +53,16 @@ class Gaussians:
     weight: torch.Tensor   # (B, m) mixture weights, softmax over the present parts
 
     def local(self, x: torch.Tensor) -> torch.Tensor:
-        """Points x (B, N, 3) in every part's frame, in standard deviations: (B, N, m, 3)."""
+        """Points x (B, N, 3) in every part's frame, in standard deviations: (B, N, m, 3);
+        in float32 under autocast too (the Gaussians place every point)."""
         B, N, _ = x.shape
         m = self.mean.shape[1]
-        # one (N, 3) x (3, 3m) product for every part's axes, the means projected apart: the
-        # same numbers as projecting (x - mean_i) per part, several times faster on a CPU
-        axes = self.axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
-        local = (x @ axes).view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, self.axes)[:, None]
-        return local / self.eigen.sqrt()[:, None]
+        with torch.autocast(x.device.type, enabled=False):
+            # one (N, 3) x (3, 3m) product for every part's axes, the means projected apart: the
+            # same numbers as projecting (x - mean_i) per part, several times faster on a CPU
+            axes = self.axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
+            local = (x.float() @ axes).view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, self.axes)[:, None]
+            return local / self.eigen.sqrt()[:, None]
 
     def mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
         """Squared Mahalanobis distance of points x (B, N, 3) to every part: (B, N, m)."""
@@ -165,7 +167,8 @@ class ShapeDecoder(nn.Module):
 
     def gaussians(self, z: torch.Tensor, present: torch.Tensor | None = None) -> Gaussians:
         """z (B, m, d) -> the part Gaussians."""
-        raw = self.to_gaussian(z)
+        with torch.autocast(z.device.type, enabled=False):   # float32 under autocast too, as Gaussians.local
+            raw = self.to_gaussian(z.float())
         mean = raw[..., :3]
         axes = orthonormal(raw[..., 3:9] + torch.tensor([1, 0, 0, 0, 1, 0], dtype=z.dtype, device=z.device))
         eigen = Fn.softplus(raw[..., 9:12] - 3.0) + self.config.min_eigenvalue

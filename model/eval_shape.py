@@ -20,7 +20,8 @@ from scipy.spatial import cKDTree
 
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
-from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, bfloat16_is_fast
+from .hardware import bfloat16_is_fast
+from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher
 from .shape_space import ShapeSpace
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range

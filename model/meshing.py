@@ -38,15 +38,6 @@ NOWHERE = 1e3
 BATCH_STEP = 512
 
 
-def bfloat16_is_fast() -> bool:
-    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
 class Cancelled(Exception):
     """A meshing job stopped part way because nobody wants its result any more."""
 

@@ -13,7 +13,7 @@ latents with the selected ones zeroed; it regenerates them from the others.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -78,6 +78,29 @@ class SketchNet(nn.Module):
         self.norm = nn.LayerNorm(c.width)
         self.to_latent = _mlp(c.width, c.latent)
         self.to_presence = _mlp(c.width, 1)
+
+    def load_grown(self, tensors: dict[str, torch.Tensor], trained: SketchNetConfig) -> None:
+        """Start from the weights of a trained network that has fewer encoder or decoder layers
+        and is otherwise this one. The extra layers come after the trained ones and start as the
+        identity (the outputs of their attention and feed-forward blocks zeroed: a pre-norm layer
+        adds them to its input), so the grown network computes what the trained one does, and
+        training goes on from there with more capacity."""
+        c = self.config
+        same = replace(trained, encoder_layers=c.encoder_layers, decoder_layers=c.decoder_layers) == c
+        if not same or trained.encoder_layers > c.encoder_layers or trained.decoder_layers > c.decoder_layers:
+            raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers can be added")
+        new = tuple(f"{stack}.layers.{i}." for stack, first, last in (("encoder", trained.encoder_layers, c.encoder_layers),
+                                                                       ("decoder", trained.decoder_layers, c.decoder_layers))
+                    for i in range(first, last))
+        missing, unexpected = self.load_state_dict(tensors, strict=False)
+        if unexpected or any(not key.startswith(new) for key in missing):
+            raise ValueError(f"the weights do not match the network: {(unexpected + missing)[:3]}")
+        for stack, trained_layers in ((self.encoder, trained.encoder_layers), (self.decoder, trained.decoder_layers)):
+            for layer in stack.layers[trained_layers:]:
+                attention = [layer.self_attn] + ([layer.multihead_attn] if hasattr(layer, "multihead_attn") else [])
+                for out in [a.out_proj for a in attention] + [layer.linear2]:
+                    nn.init.zeros_(out.weight)
+                    nn.init.zeros_(out.bias)
 
     def forward(self, sketch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sketch (B, 1, H, W) float, ink 1 on paper 0 -> part latents (B, m, d), presence logits (B, m)."""

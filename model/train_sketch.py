@@ -18,6 +18,7 @@ import torch.nn as nn
 
 from .data import sketch as S
 from .data.build import read_manifest
+from .hardware import bfloat16_step
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
 from .training import TrainingRun, distributed
 from .weights import load_weights, save_weights
@@ -30,7 +31,7 @@ class SketchTrainConfig:
     categories: list[str] | None = None   # None: every category (the multi-class network)
     styles: list[str] = field(default_factory=lambda: list(S.STYLES))  # an ablation drops "abstract" or "partial"
     out: str = "runs/sketch"
-    init: str | None = None   # weights to start from (e.g. the multi-class network, to fine-tune on chairs)
+    init: str | None = None   # weights to start from (the multi-class network, to fine-tune on chairs; or one with fewer layers, to grow)
     # shape weights (e.g. "weights/shape_decoder") whose frozen decoder scores the predicted latents
     # of full sketches by the occupancy they decode to, beside the paper's latent L1: the L1 weighs
     # every latent number alike, the decoder knows which ones move the surface
@@ -50,6 +51,7 @@ class SketchTrainConfig:
     checkpoint_every: int = 250
     threads: int = 2
     seed: int = 0
+    bfloat16: bool = True     # the forward pass in bfloat16 autocast where the device is fast at it (hardware.bfloat16_step)
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -130,7 +132,7 @@ class OccupancyScore:
     """A frozen shape decoder and the training shapes' occupancy samples: binary cross-entropy
     of the occupancy that predicted latents decode to."""
 
-    def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device):
+    def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False):
         from .shape_set import ShapeSet
         from .shape_space import ShapeSpace
 
@@ -140,12 +142,13 @@ class OccupancyScore:
         self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids))
         where = {sid: i for i, sid in enumerate(self.shapes.ids)}
         self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
-        self.points, self.device = points, device
+        self.points, self.device, self.bfloat16 = points, device, bfloat16
 
     def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         index = self.shape_of_row[rows.cpu()]
         samples = self.shapes.batch(index, self.points, 1, generator)
-        logits, _ = self.decoder(z, samples["x"].to(self.device))
+        with bfloat16_step(self.device, self.bfloat16):
+            logits, _ = self.decoder(z, samples["x"].to(self.device))
         return nn.functional.binary_cross_entropy_with_logits(logits, samples["inside"].to(self.device))
 
 
@@ -159,15 +162,13 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     net = SketchNet(config.net).to(device)
     if config.init:
         tensors, meta = load_weights(Path(config.init))
-        if meta["net"] != asdict(config.net):
-            raise ValueError(f"{config.init} is a network of another shape: {meta['net']}")
-        net.load_state_dict(tensors)
+        net.load_grown(tensors, SketchNetConfig(**meta["net"]))   # the same network, or one with fewer layers
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=0.01)
     run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
-                           device) if config.decoder else None
+                           device, config.bfloat16) if config.decoder else None
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
@@ -178,7 +179,9 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
             break
         index = draw_batch(data.partial, config.batch, config.partial_share, generator)
         batch = {k: v.to(device) for k, v in data.batch(index, rng).items()}
-        z, presence = model(batch["sketch"])
+        with bfloat16_step(device, config.bfloat16):
+            z, presence = model(batch["sketch"])
+        z, presence = z.float(), presence.float()
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"], config.full_presence)
         if score is not None:
             full = ~batch["partial"]

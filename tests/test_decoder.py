@@ -86,6 +86,25 @@ def test_inference_path_gives_the_training_paths_logits():
         assert torch.allclose(fast_parts, slow_parts.detach(), atol=1e-5)
 
 
+def test_under_bfloat16_autocast_the_gaussians_stay_float32_and_the_field_close():
+    """Training steps run the networks in bfloat16 autocast; the Gaussians, which place every
+    point in its parts' frames, must not (bfloat16 keeps 3 significant digits of a mean)."""
+    torch.manual_seed(5)
+    net = build_decoder(TINY)
+    z = torch.randn(2, 4, 16) * 0.3
+    x = torch.rand(2, 2000, 3) * 1.6 - 0.8
+    exact, g = net(z, x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        fast, g16 = net(z, x)
+        u = g16.local(x)
+    assert g16.mean.dtype == u.dtype == fast.dtype == torch.float32
+    torch.testing.assert_close(g16.mean, g.mean)
+    torch.testing.assert_close(u, g.local(x))
+    held = exact > EMPTY
+    assert torch.equal(fast > EMPTY, held) and held.float().mean() > 0.2
+    assert (fast - exact).abs().max() < 0.1 and not torch.equal(fast, exact)   # the MLP did run in bfloat16
+
+
 def test_orthonormal_of_degenerate_input_is_finite():
     r = orthonormal(torch.tensor([[1.0, 0, 0, 2.0, 0, 0]]))  # parallel vectors
     assert torch.isfinite(r).all()

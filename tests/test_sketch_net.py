@@ -1,5 +1,6 @@
 """Sketch and refinement networks on tiny configs: shapes, the paper's losses, learning."""
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -86,3 +87,23 @@ def test_refinement_keeps_unselected_parts_and_learns():
         loss.backward()
         opt.step()
     assert refine_loss(net, data, gen).item() < 0.8 * first
+
+
+def test_a_grown_network_starts_as_the_trained_one_and_its_new_layers_learn():
+    small = TINY   # one encoder and one decoder layer
+    torch.manual_seed(2)
+    trained = SketchNet(small)
+    deeper = SketchNet(replace(small, encoder_layers=3, decoder_layers=2))
+    deeper.load_grown(trained.state_dict(), small)
+    sketch = torch.rand(2, 1, TINY.image, TINY.image)
+    for a, b in zip(trained(sketch), deeper(sketch)):
+        torch.testing.assert_close(a, b)
+    z, presence = deeper(sketch)
+    (z.square().mean() + presence.mean()).backward()
+    new = [deeper.encoder.layers[2].linear2.weight, deeper.decoder.layers[1].multihead_attn.out_proj.weight]
+    assert all(p.grad.abs().sum() > 0 for p in new)
+    with pytest.raises(ValueError, match="cannot grow"):
+        SketchNet(replace(small, width=2 * small.width)).load_grown(trained.state_dict(), small)
+    with pytest.raises(ValueError, match="do not match"):
+        broken = {k: v for k, v in trained.state_dict().items() if not k.startswith("to_latent")}
+        SketchNet(small).load_grown(broken, small)
