@@ -170,7 +170,7 @@ class ShapeDecoder(nn.Module):
         with torch.autocast(z.device.type, enabled=False):   # float32 under autocast too, as Gaussians.local
             raw = self.to_gaussian(z.float())
         mean = raw[..., :3]
-        axes = orthonormal(raw[..., 3:9] + torch.tensor([1, 0, 0, 0, 1, 0], dtype=z.dtype, device=z.device))
+        axes = orthonormal(raw[..., 3:9] + torch.tensor([1, 0, 0, 0, 1, 0], dtype=raw.dtype, device=raw.device))
         eigen = Fn.softplus(raw[..., 9:12] - 3.0) + self.config.min_eigenvalue
         logit = raw[..., 12]
         if present is not None:
