@@ -34,6 +34,9 @@ def test_replaying_the_log_gives_back_the_session_bit_for_bit(server):
             await c.request("redo")
             await c.request("live", on=False)
             await c.draw(drawn_strokes("chair", 8)[0] * 2 + 40)
+            # a part of the shape as it is now: the refined part may have left the shape, and the
+            # selection with it
+            await c.request("select", parts=c.state["shape"]["parts"][:1])
             await c.request("replace")
             await c.request("erase", ids=[c.state["strokes"][0]["id"]] if c.state["strokes"] else ["nothing"])
             return c.state["session"]
