@@ -2,13 +2,16 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from pathlib import Path
 
 import torch
 
 
+@functools.cache
 def bfloat16_is_fast() -> bool:
-    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16)."""
+    """True on CPUs with native bfloat16 matrix units (AMX or AVX-512 BF16); read once (every
+    training step asks it twice)."""
     try:
         flags = Path("/proc/cpuinfo").read_text()
     except OSError:
