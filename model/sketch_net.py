@@ -89,14 +89,13 @@ class SketchNet(nn.Module):
         same = replace(trained, encoder_layers=c.encoder_layers, decoder_layers=c.decoder_layers) == c
         if not same or trained.encoder_layers > c.encoder_layers or trained.decoder_layers > c.decoder_layers:
             raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers can be added")
-        new = tuple(f"{stack}.layers.{i}." for stack, first, last in (("encoder", trained.encoder_layers, c.encoder_layers),
-                                                                       ("decoder", trained.decoder_layers, c.decoder_layers))
-                    for i in range(first, last))
+        stacks = [("encoder", self.encoder, trained.encoder_layers), ("decoder", self.decoder, trained.decoder_layers)]
+        new = tuple(f"{name}.layers.{i}." for name, stack, first in stacks for i in range(first, len(stack.layers)))
         missing, unexpected = self.load_state_dict(tensors, strict=False)
         if unexpected or any(not key.startswith(new) for key in missing):
             raise ValueError(f"the weights do not match the network: {(unexpected + missing)[:3]}")
-        for stack, trained_layers in ((self.encoder, trained.encoder_layers), (self.decoder, trained.decoder_layers)):
-            for layer in stack.layers[trained_layers:]:
+        for _, stack, first in stacks:
+            for layer in stack.layers[first:]:
                 attention = [layer.self_attn] + ([layer.multihead_attn] if hasattr(layer, "multihead_attn") else [])
                 for out in [a.out_proj for a in attention] + [layer.linear2]:
                     nn.init.zeros_(out.weight)
