@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -55,11 +56,24 @@ def load_refine_net(path: Path) -> RefineNet:
     return net.eval()
 
 
+def traced_for_one_sketch(net: SketchNet) -> torch.jit.ScriptModule:
+    """`net` traced for a batch of one sketch, frozen (weights folded in as constants) and
+    optimized for inference (MKL-DNN convolutions, fused operations). It computes what `net`
+    does, within float rounding, without Python between the 150 small operations of a forward
+    pass, which at batch 1 cost more than their arithmetic: 26 -> 15 ms a sketch on one thread."""
+    example = torch.zeros(1, 1, net.config.image, net.config.image)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)   # the batch of one is traced in
+        traced = torch.jit.trace(net.eval(), example, check_trace=False)
+        return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+
+
 class SketchPipeline:
     def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None):
         if (sketch_net.config.parts, sketch_net.config.latent) != (space.config.parts, space.config.latent):
             raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
+        self._one_sketch = traced_for_one_sketch(sketch_net)
 
     @classmethod
     def load(cls, model: str = "multi", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
@@ -72,7 +86,7 @@ class SketchPipeline:
 
     @torch.no_grad()
     def infer(self, image: np.ndarray) -> Result:
-        z, logits = self.sketch_net(sketch_input(image, self.sketch_net.config.image))
+        z, logits = self._one_sketch(sketch_input(image, self.sketch_net.config.image))
         return Result(z[0], torch.sigmoid(logits[0]).numpy())
 
     @torch.no_grad()

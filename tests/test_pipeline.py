@@ -71,6 +71,17 @@ def test_infer_refine_and_preview(weights):
     assert Result(result.z, np.full(16, COMPLETION / 2)).completed.all()
 
 
+def test_the_traced_network_infers_what_the_network_does(weights):
+    pipe = SketchPipeline.load("multi", weights)
+    for image in (chair_drawing(), chair_drawing((500, 260))):
+        with torch.no_grad():
+            z, logits = pipe.sketch_net(sketch_input(image))
+        result = pipe.infer(image)
+        torch.testing.assert_close(result.z, z[0], atol=1e-4, rtol=1e-4)
+        np.testing.assert_allclose(result.presence, torch.sigmoid(logits[0]).numpy(), atol=1e-5)
+    assert not torch.allclose(pipe.infer(chair_drawing()).z, z[0], atol=1e-3)   # it reads the sketch
+
+
 def test_cli_infer_rejects_bad_input(tmp_path, weights):
     (tmp_path / "notes.png").write_text("not an image")
     with pytest.raises(SystemExit, match="not a readable image"):

@@ -164,6 +164,24 @@ def test_normalization_is_invariant_to_position_and_scale():
     assert max(xs.max() - xs.min(), ys.max() - ys.min()) > 200                # and the sketch fills the square
 
 
+def test_strokes_of_changing_width_are_drawn_as_one_line_per_segment_would_draw_them():
+    rng = np.random.default_rng(7)
+    strokes = [np.cumsum(rng.normal(0, 5, (n, 2)), 0).astype(F) + 120 for n in (1, 2, 40, 200)]
+    widths = [rng.uniform(0.5, 3.5, len(s)).astype(F) for s in strokes]   # per point: many runs
+    darkness = [0.4, 1.0, 0.7, 0.9]
+    ink = np.zeros((4 * 240, 4 * 260), F)                                   # the reference, 4x as drawn
+    for s, w, d in zip(strokes, widths, darkness):
+        p = np.round(s * 4 + 2).astype(np.int32)
+        if len(p) == 1:
+            cv2.circle(ink, tuple(p[0].tolist()), max(int(w[0] * 2), 1), d, -1)
+        for k in range(len(p) - 1):
+            cv2.line(ink, tuple(p[k].tolist()), tuple(p[k + 1].tolist()), d, max(int(round(w[k] * 4)), 1), cv2.LINE_8)
+    expected = (255 * (1 - np.clip(cv2.resize(ink, (260, 240), interpolation=cv2.INTER_AREA), 0, 1))).astype(np.uint8)
+    image = S.draw_strokes(strokes, (240, 260), widths, darkness)
+    assert (image < 250).sum() > 500
+    np.testing.assert_array_equal(image, expected)
+
+
 def test_normalize_accepts_colour_and_rejects_a_blank_page():
     rgb = np.full((100, 120, 3), 255, np.uint8)
     cv2.line(rgb, (10, 10), (90, 80), (0, 0, 0), 3)
