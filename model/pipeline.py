@@ -60,7 +60,9 @@ def traced_for_one_sketch(net: SketchNet) -> torch.jit.ScriptModule:
     """`net` traced for a batch of one sketch, frozen (weights folded in as constants) and
     optimized for inference (MKL-DNN convolutions, fused operations). It computes what `net`
     does, within float rounding, without Python between the 150 small operations of a forward
-    pass, which at batch 1 cost more than their arithmetic: 26 -> 15 ms a sketch on one thread."""
+    pass, which at batch 1 cost about as much as their arithmetic. With the drawing of strokes
+    as polylines, `sens bench infer`'s sketch -> latents p50 went from 23.6-24.8 to 19.3-20.7 ms
+    (docs/eval_sketch.md, "Speed"). torch.compile took 51 s to build and ran slower."""
     example = torch.zeros(1, 1, net.config.image, net.config.image)
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)   # the batch of one is traced in
