@@ -75,7 +75,7 @@ class SketchPipeline:
         if (sketch_net.config.parts, sketch_net.config.latent) != (space.config.parts, space.config.latent):
             raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
-        self._one_sketch = traced_for_one_sketch(sketch_net)
+        self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
 
     @classmethod
     def load(cls, model: str = "multi", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
