@@ -1,8 +1,10 @@
 """`sens eval sketch`: the sketch network on held-out shapes, against baselines.
 
 Test set: shapes generated from seeds no training run uses, each sketched in every style
-from several views, exactly as the corpus is, and as an outline drawn with a marker ("bold",
-lines 7-11 px wide where the corpus outlines are 1-5). Metrics per (category, style), as the paper
+from several views, exactly as the corpus is, as an outline drawn with a marker ("bold",
+lines 7-11 px wide where the corpus outlines are 1-5), and as one drawn in 1-pixel lines on a
+1024-pixel page ("thin": a third of a pixel once normalized, as a vector tool's line drawing
+comes out). Metrics per (category, style), as the paper
 defines them: Chamfer distance on 100k surface points (mean squared nearest-neighbour
 distance, both ways, summed), EMD on 1k points (exact assignment, mean distance), IoU at
 64^3 against the exact occupancy, F-score at 0.02. Baselines in the same run: nearest
@@ -27,8 +29,10 @@ from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
 from .pipeline import SketchPipeline
 
-# the styles of a whole shape (eval parts scores partial), and the outline drawn with a marker
-FULL_STYLES = [s for s in S.STYLES if s != "partial"] + ["bold"]
+# the styles of a whole shape (eval parts scores partial), the outline drawn with a marker, and
+# in thin lines on a large page ("thin" last: it draws no random numbers, so the other styles'
+# sketches are what they were before it came)
+FULL_STYLES = [s for s in S.STYLES if s != "partial"] + ["bold", "thin"]
 TAU = 0.02  # F-score distance threshold (canonical units; the shape's longest side is 1.8)
 
 

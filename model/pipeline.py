@@ -37,8 +37,8 @@ class Result:
 
 def sketch_input(image: np.ndarray, size: int = S.SIZE) -> torch.Tensor:
     """Any sketch image -> the network's input (1, 1, size, size): normalized, ink 1 on paper 0."""
-    gray = S.level_paper(S.to_gray(image))
-    normalized = S.normalize(gray, size=size)  # raises on a blank page
+    gray = S.even_strokes(S.level_paper(S.to_gray(image)), size)   # raises on a blank page
+    normalized = S.normalize(gray, size=size)
     return torch.from_numpy(1.0 - normalized.astype(np.float32) / 255.0)[None, None]
 
 

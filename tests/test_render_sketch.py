@@ -149,6 +149,33 @@ def test_stick_draws_a_rod_as_one_line_and_a_block_as_its_outline():
     assert stick[96:160, block_edge - 2:block_edge + 3].any(1).all()
 
 
+def test_thin_lines_are_grown_to_the_corpus_width_and_other_sketches_kept(chair_view):
+    from model.data.build import sketch_view
+
+    mesh, r = chair_view
+    drawn = {style: image for style, image, _ in sketch_view(mesh, r.camera, ["outline", "thin", "shaded"],
+                                                              mesh.face_part.max() + 1, np.random.default_rng(0), 256)}
+    assert drawn["thin"].shape == (1024, 1024)
+    normalized_width = lambda image: S.stroke_width(S.normalize(image) < 200)
+    assert normalized_width(drawn["thin"]) <= 1.0                     # a faint trace once normalized
+    grown = S.even_strokes(drawn["thin"])
+    assert S.THIN_STROKE < normalized_width(grown) < 2 * S.STROKE
+    assert grown.min() == drawn["thin"].min()                           # as dark as it was drawn
+    lines = S.normalize(drawn["outline"]) < 200
+    assert cv2.dilate(lines.astype(np.uint8), np.ones((7, 7), np.uint8))[S.normalize(grown) < 128].mean() > 0.9
+    for style in ("outline", "shaded"):                                 # wide enough already: untouched
+        assert S.even_strokes(drawn[style]) is drawn[style]
+
+
+def test_the_stroke_width_of_lines_and_of_a_filled_shape():
+    page = np.full((200, 200), 255, np.uint8)
+    cv2.line(page, (20, 100), (180, 100), 0, 5)
+    assert 4.0 < S.stroke_width(page < 200) < 8.0   # its ends are not in the skeleton: a little wider
+    blob = np.full((200, 200), 255, np.uint8)
+    cv2.circle(blob, (100, 100), 60, 0, -1)
+    assert S.stroke_width(blob < 200) > 20
+
+
 def test_normalization_is_invariant_to_position_and_scale():
     rng = np.random.default_rng(4)
     strokes = [np.cumsum(rng.normal(0, 6, (30, 2)), 0).astype(F) for _ in range(6)]

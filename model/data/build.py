@@ -134,6 +134,8 @@ def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng
             image = S.stick(r, rng)[0]
         elif style == "bold":   # a test style: the outline drawn with a marker (training thickens lines in augment)
             image = S.outline(r, width=rng.uniform(3.0, 4.5))
+        elif style == "thin":   # a test style: the outline in 1-pixel lines at 4 times the size, as a vector tool draws it
+            image = S.outline(framed_render(mesh, camera, 4 * size)[0], width=1.0)
         else:
             raise ValueError(f"unknown sketch style {style!r}")
         if (image < 200).any():

@@ -60,6 +60,37 @@ def normalize(image: np.ndarray, box: Box | None = None, size: int = SIZE) -> np
     return cv2.warpAffine(image, warp, (size, size), flags=flags, borderValue=255)
 
 
+# strokes that would be thinner than THIN_STROKE pixels at SIZE (ink below 200, as
+# `stroke_width` measures them) are drawn STROKE wide before a sketch is normalized: the
+# corpus's line styles measure 2-4 pixels there, and a drawing in 1-pixel lines at 768 pixels
+# would otherwise reach the network as a faint third of a pixel (docs/eval_sketch.md, "Thin lines")
+THIN_STROKE, STROKE = 1.5, 3.0
+
+
+def stroke_width(ink: np.ndarray) -> float:
+    """Mean width in pixels of the strokes of a bool ink mask: its area over the length of
+    its skeleton (a filled region measures wide, as it should: it needs no thickening)."""
+    mask = ink.astype(np.uint8) * 255
+    length = int(np.count_nonzero(cv2.ximgproc.thinning(mask)))
+    return float(np.count_nonzero(mask)) / max(length, 1)
+
+
+def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
+    """A grayscale sketch whose strokes would be thinner than THIN_STROKE once normalized to
+    size x size, with every stroke grown to about STROKE there (each pixel takes the darkest
+    ink around it, so a stroke keeps its own darkness); any other sketch as it is."""
+    ink = image < 200
+    box = ink_box(ink)
+    x0, y0 = max(int(box.x0), 0), max(int(box.y0), 0)
+    crop = ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1]   # the part normalize keeps
+    scale = size / box.side
+    width = stroke_width(crop) * scale
+    grow = int(round((STROKE - width) / scale))
+    if width >= THIN_STROKE or grow < 1:
+        return image
+    return cv2.erode(image, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (grow + 1, grow + 1)))
+
+
 def level_paper(image: np.ndarray) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
     paper reads like the corpus's white page, each stroke as dark against it as it was
