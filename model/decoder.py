@@ -52,17 +52,18 @@ class Gaussians:
     eigen: torch.Tensor    # (B, m, 3) positive variances along the axes
     weight: torch.Tensor   # (B, m) mixture weights, softmax over the present parts
 
-    def local(self, x: torch.Tensor) -> torch.Tensor:
-        """Points x (B, N, 3) in every part's frame, in standard deviations: (B, N, m, 3);
-        in float32 under autocast too (the Gaussians place every point)."""
+    def local(self, x: torch.Tensor, unit: float = 1.0) -> torch.Tensor:
+        """Points x (B, N, 3) in every part's frame, in units of `unit` standard deviations:
+        (B, N, m, 3); in float32 under autocast too (the Gaussians place every point)."""
         B, N, _ = x.shape
         m = self.mean.shape[1]
         with torch.autocast(x.device.type, enabled=False):
-            # one (N, 3) x (3, 3m) product for every part's axes, the means projected apart: the
-            # same numbers as projecting (x - mean_i) per part, several times faster on a CPU
-            axes = self.axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
-            local = (x.float() @ axes).view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, self.axes)[:, None]
-            return local / self.eigen.sqrt()[:, None]
+            # one (N, 3) x (3, 3m) product for every part's axes, each scaled to its unit, the
+            # means projected apart: the same numbers as projecting (x - mean_i) per part and
+            # dividing, several times faster on a CPU
+            axes = self.axes / (self.eigen.sqrt() * unit)[:, :, None, :]
+            local = x.float() @ axes.permute(0, 2, 1, 3).reshape(B, 3, m * 3)
+            return local.view(B, N, m, 3) - torch.einsum("bmk,bmkj->bmj", self.mean, axes)[:, None]
 
     def mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
         """Squared Mahalanobis distance of points x (B, N, 3) to every part: (B, N, m)."""
@@ -151,6 +152,17 @@ UNREACHED = -1e4  # part score where the part's window does not reach (less the 
 PAIRS = 512    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
+def _pairs_logsumexp(f: torch.Tensor, point: torch.Tensor, points: int) -> torch.Tensor:
+    """Log-sum-exp (points,) of the pair values f (P,) of each point (`point` (P,) says whose),
+    EMPTY for a point without pairs: over the few pairs there are, not a (points, m) table
+    of mostly -inf (some 10 % of a mesh's time went to that table)."""
+    with torch.no_grad():   # the result does not depend on the shift, nor its gradient
+        top = f.new_full((points,), float("-inf")).scatter_reduce(0, point, f, "amax")
+    total = f.new_zeros(points).index_add(0, point, torch.exp(f - top[point]))
+    held = total > 0
+    return torch.where(held, top + torch.log(torch.where(held, total, 1.0)), EMPTY)
+
+
 class ShapeDecoder(nn.Module):
     """Part latents -> Gaussians and an occupancy field made of part fields.
 
@@ -202,7 +214,7 @@ class ShapeDecoder(nn.Module):
     def _occupancy(self, film, g: Gaussians, present, x, with_parts: bool):
         B, N, _ = x.shape
         c = self.config
-        u = g.local(x) / c.window                                      # (B, N, m, 3): 1 = the window's edge
+        u = g.local(x, c.window)                                       # (B, N, m, 3): 1 = the window's edge
         r2 = (u ** 2).sum(-1).masked_fill(~present[:, None], float("inf"))
         k = min(c.neighbours, r2.shape[-1])
         inside = r2 < 1.0
@@ -223,11 +235,10 @@ class ShapeDecoder(nn.Module):
             pu = u.reshape(-1, 3).index_select(0, pad((b * N + n) * m + i))
             f = self.fields.grouped(pu, film.reshape(B * m, -1), torch.bincount(b * m + i, minlength=B * m).tolist())
         f = f[:len(b)].float()
-        fields = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
-        logits = torch.logsumexp(fields, -1)
-        logits = torch.where(torch.isfinite(logits), logits, torch.full_like(logits, EMPTY))
+        logits = _pairs_logsumexp(f, b * N + n, B * N).view(B, N)
         if not with_parts:
             return logits, None
+        fields = torch.full((B, N, m), float("-inf"), dtype=f.dtype, device=x.device).index_put((b, n, i), f)
         # a point no window holds (a surface cut at a window's edge, say) belongs to the nearest window
         return logits, torch.where(torch.isfinite(fields), fields, UNREACHED - r2.to(f.dtype))
 

@@ -163,6 +163,12 @@ LIVE_COARSEST = 17
 LIVE_BAND = (3.0, 0.0)
 
 
+# decimation's aggressiveness for decoded meshes (fast-simplification's default, 7, stays for
+# the corpus's meshes, which the sketches are rendered from): decimation CD 5.1e-5 -> 5.3e-5 on
+# chairs, mesh p50 a few to 20 % lower (docs/shape_decoder.md, "Session 14")
+DECIMATION_AGG = 9.0
+
+
 class LatentMesher:
     """Meshes latents with a decoder; one instance per decoder, reused across calls.
 
@@ -255,7 +261,7 @@ class LatentMesher:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(-field)  # field_mesh expects negative inside
         if max_faces is not None and len(faces) > max_faces:
-            verts, faces = decimate(verts, faces, max_faces)
+            verts, faces = decimate(verts, faces, max_faces, DECIMATION_AGG)
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the
         # decoder was asked there already); the decoder is asked at the centroids otherwise
         centroids = verts[faces].mean(1).astype(F)

@@ -274,3 +274,24 @@ def test_a_band_on_the_coarsest_level_only_finds_a_part_between_its_nodes():
     refine_occupancy(lambda p: asked.append(len(p)) or slab(p), 129, coarsest=17, band=(4, 0))
     refine_occupancy(lambda p: with_band_everywhere.append(len(p)) or slab(p), 129, coarsest=17, band=4)
     assert sum(asked) < sum(with_band_everywhere)   # the finer levels ask only where the surface is
+
+
+def test_the_log_sum_exp_over_pairs_is_that_of_the_dense_table_in_value_and_gradient():
+    from model.decoder import _pairs_logsumexp
+
+    rng = torch.Generator().manual_seed(0)
+    table = torch.randn(40, 6, generator=rng) * 5
+    table[torch.rand(40, 6, generator=rng) < 0.6] = float("-inf")
+    table[3] = float("-inf")                                   # a point no window holds
+    point, part = torch.nonzero(torch.isfinite(table), as_tuple=True)
+    f = table[point, part].clone().requires_grad_()
+    got = _pairs_logsumexp(f, point, len(table))
+    dense = torch.full_like(table, float("-inf")).index_put((point, part), f)
+    want = torch.logsumexp(dense, -1)
+    held = torch.isfinite(want)
+    torch.testing.assert_close(got[held], want[held])
+    assert (got[~held] == EMPTY).all() and not held.all()
+    weights = torch.rand(len(table), generator=rng)
+    mine, = torch.autograd.grad((got[held] * weights[held]).sum(), f)
+    theirs, = torch.autograd.grad((want[held] * weights[held]).sum(), f)
+    torch.testing.assert_close(mine, theirs)

@@ -134,11 +134,12 @@ def shape_mesh(shape: Shape, res: int = 129, max_faces: int | None = None) -> Me
     return Mesh(verts, faces, face_part)
 
 
-def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric-error decimation to about `max_faces` faces (fast-simplification)."""
+def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: float = 7.0) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric-error decimation to about `max_faces` faces (fast-simplification; `agg`, its
+    aggressiveness: higher is faster and a little coarser)."""
     import fast_simplification
 
-    v, f = fast_simplification.simplify(verts, faces, 1.0 - max_faces / len(faces))
+    v, f = fast_simplification.simplify(verts, faces, 1.0 - max_faces / len(faces), agg=agg)
     return v.astype(F), f.astype(np.int32)
 
 
