@@ -82,7 +82,8 @@ def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     ink = image < 200
     box = ink_box(ink)
     x0, y0 = max(int(box.x0), 0), max(int(box.y0), 0)
-    crop = ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1]   # the part normalize keeps
+    # the window holds all the ink, so the width is the page's; a smaller image to thin is faster
+    crop = ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1]
     scale = size / box.side
     width = stroke_width(crop) * scale
     grow = int(round((STROKE - width) / scale))
