@@ -174,22 +174,19 @@ def _eval_slots(args) -> int:
     import numpy as np
 
     from model.data.build import read_manifest
-    from model.slots import slot_agreement
-    from model.weights import load_weights
+    from model.slots import assign_slots, slot_agreement
 
-    tensors, meta = load_weights(Path(args.latents))
-    row = {sid: i for i, sid in enumerate(meta["ids"])}
-    owner = tensors["slot_part"].long().numpy()
-    flags = "" if Path(args.latents) == WEIGHTS / "latents" else f" --latents {args.latents}"
-    print(f"command: sens eval slots{flags} --corpora {args.corpora}")
-    print("| category | shapes | mean | " + " | ".join(f"slot {i}" for i in range(owner.shape[1])) + " |")
-    print("|" + "---|" * (owner.shape[1] + 3))
+    print(f"command: sens eval slots --layout {args.layout} --corpora {args.corpora}")
+    print("| category | shapes | mean | " + " | ".join(f"slot {i}" for i in range(args.slots)) + " |")
+    print("|" + "---|" * (args.slots + 3))
     for corpus in args.corpora.split(","):
         by_category: dict[str, list] = {}
         for entry in read_manifest(Path(corpus)):
-            if entry["id"] in row:
-                labels = [entry["labels"][j] if j >= 0 else "-" for j in owner[row[entry["id"]]]]
-                by_category.setdefault(entry["category"], []).append(labels)
+            data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
+            _, owner = assign_slots(data["surface_points"].astype(np.float32), data["surface_part"].astype(np.int64),
+                                    entry["labels"], entry["instances"], args.slots, args.layout)
+            labels = [entry["labels"][j] if j >= 0 else "-" for j in owner]
+            by_category.setdefault(entry["category"], []).append(labels)
         for category, labels in sorted(by_category.items()):
             common, share = slot_agreement(np.array(labels))
             cells = " | ".join(f"{name} {s:.2f}" for name, s in zip(common, share))
@@ -453,9 +450,10 @@ def parser() -> argparse.ArgumentParser:
     ep.add_argument("--invert-steps", type=int, default=100)
     ep.set_defaults(run=_eval_parts)
 
-    esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a latent table's shapes")
-    esl.add_argument("--latents", default=str(WEIGHTS / "latents"))
-    esl.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="the corpora the table was fitted to")
+    esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")
+    esl.add_argument("--layout", default="split", help="split (the shipped decoder's) or grouped (model/slots.py)")
+    esl.add_argument("--slots", type=int, default=16)
+    esl.add_argument("--corpora", default="data/chair,data/lamp,data/airplane")
     esl.set_defaults(run=_eval_slots)
 
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")

@@ -35,6 +35,7 @@ class ShapeDecoderConfig:
     neighbours: int = 4         # the most parts one query point asks (the nearest by Mahalanobis distance)
     min_eigenvalue: float = 1e-4  # variance floor of a part Gaussian (canonical units^2)
     symmetric: bool = False     # reflect the field about x = 0
+    slot_layout: str = "split"  # which piece of a shape each slot stands for (model/slots.py)
 
     def save(self, path: Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))

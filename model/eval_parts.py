@@ -21,10 +21,10 @@ from .pipeline import SketchPipeline
 from .slots import assign_slots
 
 
-def slot_owners(shape, samples, slots: int) -> np.ndarray:
-    """(m,) the shape's part index behind each slot."""
+def slot_owners(shape, samples, config) -> np.ndarray:
+    """(m,) the shape's part index behind each slot, in the decoder `config`'s layout."""
     return assign_slots(samples.surface_points, samples.surface_part, shape.labels,
-                        [p.instance for p in shape.parts], slots)[1]
+                        [p.instance for p in shape.parts], config.parts, config.slot_layout)[1]
 
 
 def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, log=print) -> dict:
@@ -33,7 +33,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
         right = total = dropped_right = dropped = 0
         for k in range(shapes):
             shape, mesh, samples = heldout_shape(category, k)
-            owner = slot_owners(shape, samples, pipe.space.config.parts)
+            owner = slot_owners(shape, samples, pipe.space.config)
             rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), rng):
                 for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256):

@@ -35,7 +35,7 @@ class ShapeSet:
 
     @classmethod
     def load(cls, corpora: list[Path], slots: int, max_shapes: int | None = None, ids: set[str] | None = None,
-             progress: bool = False) -> "ShapeSet":
+             progress: bool = False, layout: str = "split") -> "ShapeSet":
         from tqdm import tqdm
 
         entries = [(Path(c), e) for c in corpora for e in read_manifest(Path(c))]
@@ -57,7 +57,7 @@ class ShapeSet:
                 columns[k].append(arrays[k][:sizes[k]])
             surface = arrays["surface_points"].astype(np.float32)
             slot, owner = assign_slots(surface, data["surface_part"][:sizes["surface_points"]].astype(np.int64),
-                                       e["labels"], e["instances"], slots)
+                                       e["labels"], e["instances"], slots, layout)
             mean, cov, share = slot_moments(surface, slot, slots)
             for k, v in zip(("surface_slot", "slot_part", "slot_mean", "slot_cov", "slot_share"), (slot, owner, mean, cov, share)):
                 columns[k].append(v)

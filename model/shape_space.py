@@ -115,7 +115,7 @@ class ShapeSpace:
         m = self.config.parts
         if part is None:
             part, labels, instances = np.zeros(len(surface), np.int64), ["unlabelled"], [0]
-        slot, _ = assign_slots(surface, part, labels, instances, m)
+        slot, _ = assign_slots(surface, part, labels, instances, m, self.config.slot_layout)
         mean, cov, share = slot_moments(surface, slot, m)
         t = lambda a: torch.from_numpy(np.asarray(a))[None]
         return self.encoder(t(surface.astype(np.float32)), t(slot), t(mean), t(cov), t(share))[0]

@@ -1,11 +1,20 @@
 """Which part latent stands for which piece of a shape: slot assignment.
 
-The decoder has m part slots; a corpus shape has P labelled parts (P <= m). Each part gets
-one slot, in a stable semantic order (by label, then instance); the remaining slots go to
-the largest pieces, each split in two across its principal axis, until there are m pieces.
-So slot i of a chair is always the same kind of thing (its seat comes first), every slot
-covers real surface, and a part's slots are known, which is how partial sketches name the
-parts they show. Shapes without labels (imported meshes) are one part, split the same way.
+The decoder has m part slots; a corpus shape has P labelled parts. Two layouts:
+
+- "split" (the shipped decoder's): each part gets one slot, in a stable semantic order (by
+  label, then instance); the remaining slots go to the largest pieces, each split in two
+  across its principal axis, until there are m pieces. Every slot covers real surface, but
+  a split inserts a slot and moves every later one, so which slot holds a chair's legs
+  depends on the area of its seat and back (`sens eval slots`).
+- "grouped": m = 16 slots in fixed ranges per kind of part and category (`GROUPS`): a
+  chair's seat is always in slots 0-2, its legs or base in 6-10. Inside its range a group
+  splits its largest pieces, or puts several parts in one slot when it has more parts than
+  slots. A group the shape lacks (a stool's back) lends its slots to its fallback group.
+
+Either way a part's slots are known, which is how partial sketches name the parts they show.
+Shapes without labels (imported meshes), or of no category in `GROUPS`, are one part (or
+their parts) split as in "split".
 """
 from __future__ import annotations
 
@@ -19,33 +28,116 @@ def part_order(labels: list[str], instances: list[int]) -> list[int]:
     return sorted(range(len(labels)), key=lambda j: (LABEL_ID.get(labels[j], len(LABEL_ID)), instances[j], j))
 
 
+LAYOUTS = ("split", "grouped")
+
+# The "grouped" layout: per category, (group, its labels, its slots, the group that takes its
+# slots when the shape has none of its labels); the slots of a category sum to 16, in order.
+GROUPS = {
+    "chair": (("seat", ("seat",), 3, None),
+              ("back", ("back",), 3, "seat"),
+              ("support", ("leg", "base", "column", "wheel", "runner"), 5, "seat"),
+              ("arm", ("arm",), 2, "back"),
+              ("stretcher", ("stretcher",), 3, "support")),
+    "lamp": (("base", ("lamp_base", "canopy"), 3, None),
+             ("stem", ("pole", "lamp_arm", "joint", "cord"), 4, "base"),
+             ("shade", ("shade",), 6, None),
+             ("bulb", ("bulb",), 3, "shade")),
+    "airplane": (("fuselage", ("fuselage", "cockpit"), 4, None),
+                 ("wing", ("wing",), 4, None),
+                 ("tail", ("horizontal_tail", "vertical_tail"), 3, "fuselage"),
+                 ("engine", ("engine", "propeller"), 3, "wing"),
+                 ("gear", ("landing_gear",), 2, "fuselage")),
+}
+GROUPED_SLOTS = 16
+
+
 def assign_slots(points: np.ndarray, part: np.ndarray, labels: list[str], instances: list[int],
-                 slots: int) -> tuple[np.ndarray, np.ndarray]:
+                 slots: int, layout: str = "split") -> tuple[np.ndarray, np.ndarray]:
     """Surface points (S, 3) with part indices (S,) -> (slot of every point (S,), part of every slot (m,)).
 
-    Parts with no surface point get no slot of their own; more parts than slots is an error."""
-    pieces = []  # (part index, point indices)
-    for j in part_order(labels, instances):
-        idx = np.nonzero(part == j)[0]
-        if len(idx):
-            pieces.append((j, idx))
+    Parts with no surface point get no slot of their own. In the "split" layout more parts
+    than slots is an error; in "grouped" a slot may hold several parts (its owner is the first)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown slot layout {layout!r}; have {LAYOUTS}")
+    pieces = [(j, idx) for j in part_order(labels, instances) if len(idx := np.nonzero(part == j)[0])]
     if not pieces:
         raise ValueError("no surface points to assign")
-    if len(pieces) > slots:
-        raise ValueError(f"{len(pieces)} parts do not fit in {slots} slots")
-    while len(pieces) < slots:
+    groups = _category_groups(labels) if layout == "grouped" else None
+    if groups is None:
+        if len(pieces) > slots:
+            raise ValueError(f"{len(pieces)} parts do not fit in {slots} slots")
+        ranges = [(list(range(slots)), [], pieces)]
+    else:
+        if slots != GROUPED_SLOTS:
+            raise ValueError(f"the grouped slot layout has {GROUPED_SLOTS} slots, not {slots}")
+        ranges = _group_ranges(groups, pieces, labels)
+    slot = np.zeros(len(points), np.int64)
+    owner = np.full(slots, -1, np.int64)
+    for own, lent, group in ranges:
+        placed = list(zip(own, _fit(points, group, len(own))))   # (slot, (part, point indices))
+        for extra in lent:   # the second half of the largest piece; its own slot keeps the first
+            k = max(range(len(placed)), key=lambda i: len(placed[i][1][1]))
+            i, (j, idx) = placed[k]
+            if len(idx) < 2:
+                break
+            a, b = _split(points[idx])
+            placed[k:k + 1] = [(i, (j, idx[a])), (extra, (j, idx[b]))]
+        for i, (j, idx) in placed:
+            slot[idx] = i
+            owner[i] = j
+    return slot, owner
+
+
+def _category_groups(labels: list[str]):
+    """The groups of the one category whose groups hold every label, or None."""
+    for groups in GROUPS.values():
+        known = {name for _, names, _, _ in groups for name in names}
+        if set(labels) <= known:
+            return groups
+    return None
+
+
+def _group_ranges(groups, pieces, labels) -> list[tuple[list[int], list[int], list]]:
+    """(own slots, lent slots, pieces) of every group the shape has: a group fills its own
+    range as it would alone, then splits its pieces further into the slots of the groups it
+    stands in for, so that its own slots mean the same with or without them."""
+    start, slots_of, lent, pieces_of, fallback = 0, {}, {}, {}, {}
+    for name, names, count, back in groups:
+        slots_of[name], lent[name] = list(range(start, start + count)), []
+        pieces_of[name] = [(j, idx) for j, idx in pieces if labels[j] in names]
+        fallback[name] = back
+        start += count
+    for name, _, _, _ in groups:
+        if pieces_of[name]:
+            continue
+        heir = fallback[name]
+        while heir is not None and not pieces_of[heir]:
+            heir = fallback[heir]
+        if heir is None:   # no fallback the shape has: the group with the most surface
+            heir = max(pieces_of, key=lambda g: sum(len(idx) for _, idx in pieces_of[g]))
+        lent[heir] += slots_of[name]
+    return [(slots_of[name], lent[name], pieces_of[name]) for name, _, _, _ in groups if pieces_of[name]]
+
+
+def _fit(points: np.ndarray, pieces: list, count: int) -> list:
+    """`pieces` (part, point indices) made `count`: the largest split in two until there are
+    enough (or nothing is left to split), consecutive ones merged when there are too many."""
+    pieces = list(pieces)
+    if len(pieces) > count:   # consecutive parts share a slot; its owner is the first of them
+        chunk = np.arange(len(pieces)) * count // len(pieces)
+        merged = []
+        for c in range(count):
+            members = [piece for piece, k in zip(pieces, chunk) if k == c]
+            merged.append((members[0][0], np.concatenate([idx for _, idx in members])))
+        return merged
+    while len(pieces) < count:
         k = max(range(len(pieces)), key=lambda i: len(pieces[i][1]))
         j, idx = pieces[k]
         if len(idx) < 2:
             break
         a, b = _split(points[idx])
         pieces[k:k + 1] = [(j, idx[a]), (j, idx[b])]
-    slot = np.zeros(len(points), np.int64)
-    owner = np.full(slots, -1, np.int64)
-    for i, (j, idx) in enumerate(pieces):
-        slot[idx] = i
-        owner[i] = j
-    return slot, owner
+    return pieces
 
 
 def _split(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

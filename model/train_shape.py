@@ -130,7 +130,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     torch.set_num_threads(config.threads)
     rank, world, device = distributed()
     shapes = shapes or ShapeSet.load([Path(c) for c in config.corpora], config.decoder.parts, config.max_shapes,
-                                     progress=progress and rank == 0)
+                                     progress=progress and rank == 0, layout=config.decoder.slot_layout)
     torch.manual_seed(config.seed)
     model = ShapeModel(config.decoder, len(shapes), sparse=world == 1,
                        fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None,

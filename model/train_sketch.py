@@ -139,7 +139,7 @@ class OccupancyScore:
         space = ShapeSpace.load(weights, latents)
         self.decoder = space.decoder.to(device).requires_grad_(False)
         ids = space.latents.ids
-        self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids))
+        self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids), layout=self.decoder.config.slot_layout)
         where = {sid: i for i, sid in enumerate(self.shapes.ids)}
         self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
         self.points, self.device, self.bfloat16 = points, device, bfloat16

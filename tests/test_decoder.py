@@ -218,6 +218,52 @@ def test_slot_agreement_drops_where_a_split_shifts_the_later_slots():
     np.testing.assert_allclose(share, [1, 2 / 3, 2 / 3, 1])
 
 
+def _blobs(rng, centres, counts, spread=0.02):
+    return np.concatenate([rng.normal(c, spread, (n, 3)) for c, n in zip(centres, counts)]).astype(np.float32)
+
+
+def test_grouped_slots_keep_each_kind_of_part_in_its_range_and_lend_missing_groups():
+    rng = np.random.default_rng(0)
+    legs = [[x, -0.5, z] for x in (-0.3, 0.3) for z in (-0.3, 0.3)]
+    points = _blobs(rng, [[0, 0, 0], [0, 0.5, -0.3], *legs], [600, 400, 100, 100, 100, 100])
+    part = np.repeat([0, 1, 2, 3, 4, 5], [600, 400, 100, 100, 100, 100])
+    labels = ["seat", "back", "leg", "leg", "leg", "leg"]
+    slot, owner = assign_slots(points, part, labels, [0, 0, 0, 1, 2, 3], 16, "grouped")
+    assert set(np.unique(slot)) == set(range(16))
+    assert list(owner[:3]) == [0, 0, 0] and list(owner[3:6]) == [1, 1, 1]       # seat, back
+    assert set(owner[6:11]) == {2, 3, 4, 5}                                      # the legs, one split
+    assert list(owner[11:13]) == [1, 1]                                          # no arms: the back's
+    assert set(owner[13:16]) <= {2, 3, 4, 5}                                      # no stretchers: the legs'
+    # a stool: the seat takes the back's slots, the legs keep theirs
+    stool = part != 1
+    _, stool_owner = assign_slots(points[stool], part[stool], labels, [0, 0, 0, 1, 2, 3], 16, "grouped")
+    assert list(stool_owner[:6]) == [0] * 6 and set(stool_owner[6:11]) == {2, 3, 4, 5}
+    # the "split" layout moves the legs up when the seat takes more slots
+    assert assign_slots(points, part, labels, [0, 0, 0, 1, 2, 3], 16)[1][6] != 2
+
+
+def test_grouped_slots_share_a_slot_when_a_group_has_more_parts_than_slots():
+    rng = np.random.default_rng(1)
+    shades = [[x, 0.3, 0] for x in np.linspace(-0.8, 0.8, 6)]
+    bulbs = [[x, 0.2, 0] for x in np.linspace(-0.8, 0.8, 6)]
+    points = _blobs(rng, [[0, 0.9, 0], *shades, *bulbs], [200] + [100] * 6 + [30] * 6)
+    part = np.repeat(np.arange(13), [200] + [100] * 6 + [30] * 6)
+    labels = ["canopy"] + ["shade"] * 6 + ["bulb"] * 6
+    instances = [0] + list(range(6)) * 2
+    slot, owner = assign_slots(points, part, labels, instances, 16, "grouped")
+    assert list(owner[7:13]) == [1, 2, 3, 4, 5, 6]          # one shade a slot
+    assert list(owner[13:16]) == [7, 9, 11]                  # bulbs two a slot, owned by the first
+    assert (slot[part == 8] == 13).all() and (slot[part == 12] == 15).all()
+    with pytest.raises(ValueError, match="16 slots, not 8"):
+        assign_slots(points, part, labels, instances, 8, "grouped")
+    with pytest.raises(ValueError, match="unknown slot layout"):
+        assign_slots(points, part, labels, instances, 16, "sorted")
+    # labels of no category in the table (an imported mesh) fall back to splitting
+    one = np.zeros(len(points), np.int64)
+    _, owner = assign_slots(points, one, ["unlabelled"], [0], 16, "grouped")
+    assert (owner == 0).all()
+
+
 def test_meshing_batches_have_one_size_and_a_cancelled_job_stops():
     torch.manual_seed(3)
     z = torch.randn(4, 16)

@@ -44,15 +44,31 @@ def test_shape_training_resumes_and_exports(corpus, tmp_path):
     assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
 
 
-def test_eval_slots_reports_each_categorys_slot_meanings(corpus, tmp_path, capsys):
+def test_eval_slots_reports_each_categorys_slot_meanings(corpus, capsys):
     from backend.cli import main
 
-    train_shape(shape_config(corpus, tmp_path / "run"), progress=False)
-    assert main(["eval", "slots", "--latents", str(tmp_path / "run" / "latents"), "--corpora", str(corpus)]) == 0
-    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| chair |"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[1] == "2" and len(cells) == 3 + 16
-    assert cells[3].startswith("seat ") and 0.5 <= float(cells[2]) <= 1.0   # slot 0 is the seat of every chair
+    rows = {}
+    for layout in ("split", "grouped"):
+        assert main(["eval", "slots", "--layout", layout, "--corpora", str(corpus)]) == 0
+        row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| chair |"))
+        rows[layout] = [c.strip() for c in row.strip("|").split("|")]
+    for cells in rows.values():
+        assert cells[1] == "2" and len(cells) == 3 + 16
+        assert cells[3].startswith("seat ") and 0.5 <= float(cells[2]) <= 1.0   # slot 0 is the seat of every chair
+    assert rows["grouped"][3:6] == ["seat 1.00"] * 3                               # so are slots 1 and 2
+    with pytest.raises(ValueError, match="unknown slot layout"):
+        main(["eval", "slots", "--layout", "sorted", "--corpora", str(corpus)])
+
+
+def test_a_decoder_of_the_grouped_layout_exports_its_slot_owners(corpus, tmp_path):
+    decoder = ShapeDecoderConfig(**{**DECODER.__dict__, "slot_layout": "grouped"})
+    train_shape(shape_config(corpus, tmp_path / "run", decoder=decoder), progress=False)
+    tensors, meta = load_weights(tmp_path / "run" / "latents")
+    manifest = {e["id"]: e for e in map(json.loads, (corpus / "manifest.jsonl").read_text().splitlines())}
+    for owner, sid in zip(tensors["slot_part"].long().tolist(), meta["ids"]):
+        labels = [manifest[sid]["labels"][j] for j in owner]
+        assert labels[:3] == ["seat"] * 3 and "seat" not in labels[6:11]
+    assert ShapeSpace.load(tmp_path / "run" / "shape_decoder").config.slot_layout == "grouped"
 
 
 def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
