@@ -355,6 +355,8 @@ def _bench_mesh(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
+    from model.slots import LAYOUTS
+
     p = argparse.ArgumentParser(prog="sens", description="SENS studio: sketch-based part-aware 3D modelling")
     top = p.add_subparsers(dest="command", required=True)
 
@@ -451,7 +453,7 @@ def parser() -> argparse.ArgumentParser:
     ep.set_defaults(run=_eval_parts)
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")
-    esl.add_argument("--layout", default="split", help="split (the shipped decoder's) or grouped (model/slots.py)")
+    esl.add_argument("--layout", default="split", choices=LAYOUTS, help="the shipped decoder's is split (model/slots.py)")
     esl.add_argument("--slots", type=int, default=16)
     esl.add_argument("--corpora", default="data/chair,data/lamp,data/airplane")
     esl.set_defaults(run=_eval_slots)

@@ -74,15 +74,14 @@ def assign_slots(points: np.ndarray, part: np.ndarray, labels: list[str], instan
     slot = np.zeros(len(points), np.int64)
     owner = np.full(slots, -1, np.int64)
     for own, lent, group in ranges:
-        placed = list(zip(own, _fit(points, group, len(own))))   # (slot, (part, point indices))
+        pieces = _fit(points, group, len(own))
+        where = own[:len(pieces)]
         for extra in lent:   # the second half of the largest piece; its own slot keeps the first
-            k = max(range(len(placed)), key=lambda i: len(placed[i][1][1]))
-            i, (j, idx) = placed[k]
-            if len(idx) < 2:
+            k = _split_largest(points, pieces)
+            if k is None:
                 break
-            a, b = _split(points[idx])
-            placed[k:k + 1] = [(i, (j, idx[a])), (extra, (j, idx[b]))]
-        for i, (j, idx) in placed:
+            where.insert(k + 1, extra)
+        for i, (j, idx) in zip(where, pieces):
             slot[idx] = i
             owner[i] = j
     return slot, owner
@@ -130,14 +129,21 @@ def _fit(points: np.ndarray, pieces: list, count: int) -> list:
             members = [piece for piece, k in zip(pieces, chunk) if k == c]
             merged.append((members[0][0], np.concatenate([idx for _, idx in members])))
         return merged
-    while len(pieces) < count:
-        k = max(range(len(pieces)), key=lambda i: len(pieces[i][1]))
-        j, idx = pieces[k]
-        if len(idx) < 2:
-            break
-        a, b = _split(points[idx])
-        pieces[k:k + 1] = [(j, idx[a]), (j, idx[b])]
+    while len(pieces) < count and _split_largest(points, pieces) is not None:
+        pass
     return pieces
+
+
+def _split_largest(points: np.ndarray, pieces: list) -> int | None:
+    """Halve the piece with the most points, in place (its second half right after it); its
+    index, or None when no piece has two points."""
+    k = max(range(len(pieces)), key=lambda i: len(pieces[i][1]))
+    j, idx = pieces[k]
+    if len(idx) < 2:
+        return None
+    a, b = _split(points[idx])
+    pieces[k:k + 1] = [(j, idx[a]), (j, idx[b])]
+    return k
 
 
 def _split(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -56,8 +56,9 @@ def test_eval_slots_reports_each_categorys_slot_meanings(corpus, capsys):
         assert cells[1] == "2" and len(cells) == 3 + 16
         assert cells[3].startswith("seat ") and 0.5 <= float(cells[2]) <= 1.0   # slot 0 is the seat of every chair
     assert rows["grouped"][3:6] == ["seat 1.00"] * 3                               # so are slots 1 and 2
-    with pytest.raises(ValueError, match="unknown slot layout"):
+    with pytest.raises(SystemExit):   # argparse: invalid choice
         main(["eval", "slots", "--layout", "sorted", "--corpora", str(corpus)])
+    assert "invalid choice: 'sorted'" in capsys.readouterr().err
 
 
 def test_a_decoder_of_the_grouped_layout_exports_its_slot_owners(corpus, tmp_path):
