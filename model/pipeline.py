@@ -37,9 +37,7 @@ class Result:
 
 def sketch_input(image: np.ndarray, size: int = S.SIZE) -> torch.Tensor:
     """Any sketch image -> the network's input (1, 1, size, size): normalized, ink 1 on paper 0."""
-    gray = S.even_strokes(S.level_paper(S.to_gray(image)), size)   # raises on a blank page
-    normalized = S.normalize(gray, size=size)
-    return torch.from_numpy(1.0 - normalized.astype(np.float32) / 255.0)[None, None]
+    return torch.from_numpy(1.0 - S.prepare(image, size).astype(np.float32) / 255.0)[None, None]
 
 
 def load_sketch_net(path: Path) -> SketchNet:

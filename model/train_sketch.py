@@ -42,6 +42,10 @@ class SketchTrainConfig:
     # 1 in 5), and the weight of a full sketch in the presence loss against a partial one's 1
     partial_share: float | None = None
     full_presence: float = 1.0
+    # frame every augmented sketch as inference frames its input (S.prepare), so a partial sketch
+    # fills the window as a half-drawn one does in the app; False: the corpus's framing, where a
+    # partial sketch keeps its full sketch's window (every network before session 16)
+    reframe: bool = False
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -105,12 +109,14 @@ class SketchSet:
           along the edges that no real input has): no marker on shaded renders."""
         return {"partial": {"flip": 0.0}, "shaded": {"bold": 0.0}}.get(self.styles[i], {})
 
-    def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True) -> dict:
+    def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True, reframe: bool = False) -> dict:
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
             if augment:
                 image = S.augment(image, rng, **self.augmentation(i))
+            if reframe:
+                image = S.prepare(image, len(image))
             images.append(ink(image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
                 "partial": self.partial[index], "row": self.rows[index]}
@@ -178,7 +184,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         if not run.set_lr(step, {"opt": config.lr}):
             break
         index = draw_batch(data.partial, config.batch, config.partial_share, generator)
-        batch = {k: v.to(device) for k, v in data.batch(index, rng).items()}
+        batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe).items()}
         with bfloat16_step(device, config.bfloat16):
             z, presence = model(batch["sketch"])
         z, presence = z.float(), presence.float()

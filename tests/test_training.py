@@ -3,6 +3,7 @@ export, a new decoder over a fixed latent table, a sketch network scored by a de
 what the sketch training's batches are made of (partial share, augmentation per style)."""
 import json
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -152,3 +153,25 @@ def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(t
     asked.clear()
     data.batch(torch.arange(6), np.random.default_rng(0), augment=False)
     assert asked == []
+
+
+def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp_path):
+    from model.pipeline import sketch_input
+
+    folder = tmp_path / "corpus"
+    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=1, styles=("outline", "partial"), styles_per_view=2,
+                                      uniform_samples=64, near_samples=64, surface_samples=64), workers=1, progress=False)
+    save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
+                 {"ids": ["chair_000000"], "categories": ["chair"]}, tmp_path / "latents")
+    data = SketchSet(tmp_path / "latents", [folder])
+    rng = np.random.default_rng(0)
+    kept = data.batch(torch.arange(len(data)), rng, augment=False)["sketch"]
+    reframed = data.batch(torch.arange(len(data)), rng, augment=False, reframe=True)["sketch"]
+    for i in range(len(data)):
+        image = cv2.imdecode(data.pngs[i], cv2.IMREAD_GRAYSCALE)
+        assert torch.equal(reframed[i], sketch_input(image, len(image))[0])
+    # the partial sketch keeps its full sketch's window unless reframed: then its ink fills it
+    spans = lambda t: (t[0] > 0.3).nonzero().amax(0) - (t[0] > 0.3).nonzero().amin(0)
+    p = data.styles.index("partial")
+    assert spans(reframed[p]).max() > spans(kept[p]).max()
+    assert spans(reframed[p]).max() >= 0.85 * 256

@@ -92,6 +92,15 @@ def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     return cv2.erode(image, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (grow + 1, grow + 1)))
 
 
+def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
+    """Any sketch image -> what the sketch network sees, uint8 grayscale (size, size): paper
+    brought to white, strokes that would be too thin grown, the ink centred and scaled into the
+    window. Inference does this to every input, so a half-drawn chair fills the window; training
+    with SketchTrainConfig.reframe does it to every augmented corpus sketch, whose partial
+    sketches otherwise keep their full sketch's window. Raises on a blank page."""
+    return normalize(even_strokes(level_paper(to_gray(image)), size), size=size)
+
+
 def level_paper(image: np.ndarray) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
     paper reads like the corpus's white page, each stroke as dark against it as it was
