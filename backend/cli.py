@@ -162,10 +162,11 @@ def _eval_parts(args) -> int:
 
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
-    presence = evaluate_presence(pipe, categories, args.shapes, args.views)
+    presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window)
     refinement = evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
     print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "
-          f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}")
+          f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}"
+          + (" --window" if args.window else ""))
     print(markdown(presence, refinement))
     return 0
 
@@ -450,6 +451,8 @@ def parser() -> argparse.ArgumentParser:
     ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")
     ep.add_argument("--trials", type=int, default=8, help="random 25 %% masks per shape")
     ep.add_argument("--invert-steps", type=int, default=100)
+    ep.add_argument("--window", action="store_true",
+                    help="partial sketches in their full sketch's window, as training sees them (default: framed as any input)")
     ep.set_defaults(run=_eval_parts)
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")

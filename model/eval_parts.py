@@ -2,7 +2,8 @@
 
 - Presence: partial outlines of held-out shapes (seeds no training run used, drawn like the
   corpus's "partial" style), one per view; a slot is drawn when the part behind it is, and
-  the network's presence score (> 0.5) should say so. Accuracy over all slots, and over the
+  the network's presence score (> 0.5) should say so. Each is framed as any input is (its
+  ink fills the window), or with --window as the corpus stores it (its full sketch's window). Accuracy over all slots, and over the
   slots that were left out of the drawing (the harder half).
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
@@ -27,7 +28,10 @@ def slot_owners(shape, samples, config) -> np.ndarray:
                         [p.instance for p in shape.parts], config.parts, config.slot_layout)[1]
 
 
-def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, log=print) -> dict:
+def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, reframe: bool = True,
+                      log=print) -> dict:
+    """`reframe` False: each partial sketch goes to the network in its full sketch's window, as
+    the corpus trains it (True: framed as any input is, `SketchPipeline.infer`)."""
     out = {}
     for category in categories:
         right = total = dropped_right = dropped = 0
@@ -38,7 +42,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
             for camera in view_cameras(CorpusConfig(views=views), rng):
                 for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256):
                     truth = np.isin(owner, np.nonzero(present)[0])
-                    guess = pipe.infer(image).presence > 0.5
+                    guess = pipe.infer(image, reframe).presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
                     dropped_right += int((guess == truth)[~truth].sum())

@@ -85,8 +85,17 @@ class SketchPipeline:
                    load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None)
 
     @torch.no_grad()
-    def infer(self, image: np.ndarray) -> Result:
-        z, logits = self._one_sketch(sketch_input(image, self.sketch_net.config.image))
+    def infer(self, image: np.ndarray, reframe: bool = True) -> Result:
+        """`reframe` False: `image` is already framed for the network (grayscale, its size, as
+        the corpus stores sketches: a partial sketch in its full sketch's window), taken as it is."""
+        size = self.sketch_net.config.image
+        if reframe:
+            x = sketch_input(image, size)
+        elif image.shape != (size, size):
+            raise ValueError(f"a sketch taken as it is must be {size} x {size} grayscale, got {image.shape}")
+        else:
+            x = torch.from_numpy(1.0 - image.astype(np.float32) / 255.0)[None, None]
+        z, logits = self._one_sketch(x)
         return Result(z[0], torch.sigmoid(logits[0]).numpy())
 
     @torch.no_grad()

@@ -82,6 +82,21 @@ def test_the_traced_network_infers_what_the_network_does(weights):
     assert not torch.allclose(pipe.infer(chair_drawing()).z, z[0], atol=1e-3)   # it reads the sketch
 
 
+def test_a_sketch_framed_for_the_network_can_be_taken_as_it_is(weights):
+    pipe = SketchPipeline.load("multi", weights)
+    # the seat and legs alone, low in a full chair's window, as the corpus stores a partial sketch
+    seat = np.array([[60, 200], [300, 200], [330, 250], [90, 250], [60, 200]], F) * 0.7
+    legs = [np.array([[x, 250], [x, 340]], F) * 0.7 for x in (90, 330)]
+    image = draw_strokes([seat, *legs], 256, [3.0] * 3)
+    as_is, reframed = pipe.infer(image, reframe=False), pipe.infer(image)
+    with torch.no_grad():
+        z, _ = pipe.sketch_net(torch.from_numpy(1 - image.astype(np.float32) / 255)[None, None])
+    torch.testing.assert_close(as_is.z, z[0], atol=1e-4, rtol=1e-4)
+    assert not torch.allclose(as_is.z, reframed.z, atol=1e-3)   # reframing blows the drawing up
+    with pytest.raises(ValueError, match="256 x 256"):
+        pipe.infer(chair_drawing((500, 260)), reframe=False)
+
+
 def test_cli_infer_rejects_bad_input(tmp_path, weights):
     (tmp_path / "notes.png").write_text("not an image")
     with pytest.raises(SystemExit, match="not a readable image"):
