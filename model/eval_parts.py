@@ -3,8 +3,9 @@
 - Presence: partial outlines of held-out shapes (seeds no training run used, drawn like the
   corpus's "partial" style), one per view; a slot is drawn when the part behind it is, and
   the network's presence score (> 0.5) should say so. Each is framed as any input is (its
-  ink fills the window), or with --window as the corpus stores it (its full sketch's window). Accuracy over all slots, and over the
-  slots that were left out of the drawing (the harder half).
+  ink fills the window), or with --window as the corpus stores it (its full sketch's window).
+  Accuracy over all slots, and over the slots that were left out of the drawing (the harder
+  half).
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,

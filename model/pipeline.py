@@ -37,7 +37,12 @@ class Result:
 
 def sketch_input(image: np.ndarray, size: int = S.SIZE) -> torch.Tensor:
     """Any sketch image -> the network's input (1, 1, size, size): normalized, ink 1 on paper 0."""
-    return torch.from_numpy(1.0 - S.prepare(image, size).astype(np.float32) / 255.0)[None, None]
+    return framed_input(S.prepare(image, size))
+
+
+def framed_input(gray: np.ndarray) -> torch.Tensor:
+    """A uint8 grayscale sketch already framed for the network -> its input (1, 1, H, W)."""
+    return torch.from_numpy(1.0 - gray.astype(np.float32) / 255.0)[None, None]
 
 
 def load_sketch_net(path: Path) -> SketchNet:
@@ -89,13 +94,9 @@ class SketchPipeline:
         """`reframe` False: `image` is already framed for the network (grayscale, its size, as
         the corpus stores sketches: a partial sketch in its full sketch's window), taken as it is."""
         size = self.sketch_net.config.image
-        if reframe:
-            x = sketch_input(image, size)
-        elif image.shape != (size, size):
+        if not reframe and image.shape != (size, size):
             raise ValueError(f"a sketch taken as it is must be {size} x {size} grayscale, got {image.shape}")
-        else:
-            x = torch.from_numpy(1.0 - image.astype(np.float32) / 255.0)[None, None]
-        z, logits = self._one_sketch(x)
+        z, logits = self._one_sketch(sketch_input(image, size) if reframe else framed_input(image))
         return Result(z[0], torch.sigmoid(logits[0]).numpy())
 
     @torch.no_grad()
