@@ -37,12 +37,13 @@ class Result:
 
 def sketch_input(image: np.ndarray, size: int = S.SIZE) -> torch.Tensor:
     """Any sketch image -> the network's input (1, 1, size, size): normalized, ink 1 on paper 0."""
-    return framed_input(S.prepare(image, size))
+    return ink(S.prepare(image, size))[None]
 
 
-def framed_input(gray: np.ndarray) -> torch.Tensor:
-    """A uint8 grayscale sketch already framed for the network -> its input (1, 1, H, W)."""
-    return torch.from_numpy(1.0 - gray.astype(np.float32) / 255.0)[None, None]
+def ink(image: np.ndarray) -> torch.Tensor:
+    """uint8 sketch (H, W) already framed for the network, dark ink on white -> float (1, H, W),
+    ink 1 on paper 0."""
+    return torch.from_numpy(1.0 - image.astype(np.float32) / 255.0)[None]
 
 
 def load_sketch_net(path: Path) -> SketchNet:
@@ -96,7 +97,7 @@ class SketchPipeline:
         size = self.sketch_net.config.image
         if not reframe and image.shape != (size, size):
             raise ValueError(f"a sketch taken as it is must be {size} x {size} grayscale, got {image.shape}")
-        z, logits = self._one_sketch(sketch_input(image, size) if reframe else framed_input(image))
+        z, logits = self._one_sketch(sketch_input(image, size) if reframe else ink(image)[None])
         return Result(z[0], torch.sigmoid(logits[0]).numpy())
 
     @torch.no_grad()

@@ -19,6 +19,7 @@ import torch.nn as nn
 from .data import sketch as S
 from .data.build import read_manifest
 from .hardware import bfloat16_step
+from .pipeline import ink
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
 from .training import TrainingRun, distributed
 from .weights import load_weights, save_weights
@@ -62,11 +63,6 @@ class SketchTrainConfig:
         data = dict(data)
         data["net"] = SketchNetConfig(**data.get("net", {}))
         return cls(**data)
-
-
-def ink(image: np.ndarray) -> torch.Tensor:
-    """uint8 sketch (H, W), dark ink on white -> float (1, H, W), ink 1 on paper 0."""
-    return torch.from_numpy(1.0 - image.astype(np.float32) / 255.0)[None]
 
 
 class SketchSet:
