@@ -110,13 +110,15 @@ class SketchNet(nn.Module):
         return self.to_latent(h), self.to_presence(h).squeeze(-1)
 
 
-def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0) -> dict[str, torch.Tensor]:
+def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0,
+                  presence_weight: float = 1.0) -> dict[str, torch.Tensor]:
     """The paper's losses. z (B, m, d); present (B, m) bool (which parts the sketch shows);
     partial (B,) bool. Full sketches: L_full = mean_i |z~_i - z_i|_1. Partial sketches:
     L_part = sum_i c_i |z~_i - z_i|_1 / |c|_0 and L_cls = mean_i BCE(c~_i, c_i). The presence
     of a full sketch (every part) is learnt with the same BCE, weighted by `full_presence`
     against a partial sketch's 1 (0: the paper's L_cls, on partial sketches only), so c~
-    means something there too without "present" drowning out the partial sketches."""
+    means something there too without "present" drowning out the partial sketches.
+    The loss is the latent term plus `presence_weight` times L_cls (the paper's sum: 1)."""
     per_part = (z_pred - z_true).abs().mean(-1)                                     # (B, m)
     c = present.float()
     full = per_part.mean(-1)
@@ -125,7 +127,7 @@ def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presenc
     weight = torch.where(partial, 1.0, full_presence)
     bce = nn.functional.binary_cross_entropy_with_logits(presence_logit, c, reduction="none").mean(-1)
     cls = (weight * bce).sum() / weight.sum().clamp_min(1e-9)
-    return {"loss": latent + cls, "latent": latent, "cls": cls,
+    return {"loss": latent + presence_weight * cls, "latent": latent, "cls": cls,
             "full": full[~partial].mean() if (~partial).any() else full.new_zeros(()),
             "part": part[partial].mean() if partial.any() else part.new_zeros(())}
 

@@ -43,6 +43,9 @@ class SketchTrainConfig:
     # 1 in 5), and the weight of a full sketch in the presence loss against a partial one's 1
     partial_share: float | None = None
     full_presence: float = 1.0
+    # L_cls's weight in the loss (the paper's 1); with the occupancy term at 10 the presence
+    # loss is about 1 % of the total, and the network calls most left-out parts present
+    presence_weight: float = 1.0
     # frame every augmented sketch as inference frames its input (S.prepare), so a partial sketch
     # fills the window as a half-drawn one does in the app; False: the corpus's framing, where a
     # partial sketch keeps its full sketch's window (every network before session 16)
@@ -184,7 +187,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         with bfloat16_step(device, config.bfloat16):
             z, presence = model(batch["sketch"])
         z, presence = z.float(), presence.float()
-        terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"], config.full_presence)
+        terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
+                              config.full_presence, config.presence_weight)
         if score is not None:
             full = ~batch["partial"]
             terms["occupancy"] = score(z[full], batch["row"][full], generator) if full.any() else z.new_zeros(())

@@ -46,6 +46,18 @@ def test_full_sketches_weigh_less_in_the_presence_loss_when_asked():
     assert sketch_losses(z, logits, z, present, partial, full_presence=0.0)["cls"] == pytest.approx(partial_bce)
 
 
+def test_the_presence_weight_scales_only_the_presence_term_of_the_loss():
+    z_true, z_pred = torch.zeros(2, 4, 8), torch.full((2, 4, 8), 0.5)
+    present = torch.tensor([[True, False, True, False], [True, True, True, True]])
+    partial = torch.tensor([True, False])
+    logits = torch.zeros(2, 4)
+    plain = sketch_losses(z_pred, logits, z_true, present, partial)
+    heavy = sketch_losses(z_pred, logits, z_true, present, partial, presence_weight=10.0)
+    assert heavy["cls"] == pytest.approx(plain["cls"]) and heavy["latent"] == pytest.approx(plain["latent"])
+    assert plain["loss"] == pytest.approx(plain["latent"] + plain["cls"])
+    assert heavy["loss"] == pytest.approx(plain["latent"] + 10.0 * plain["cls"])
+
+
 def test_a_few_steps_lower_the_sketch_loss():
     torch.manual_seed(0)
     net = SketchNet(TINY)
