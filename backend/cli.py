@@ -163,7 +163,8 @@ def _eval_parts(args) -> int:
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
     presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window)
-    refinement = evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
+    refinement = (evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
+                  if args.trials else {})
     print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}"
           + (" --window" if args.window else ""))
@@ -449,7 +450,7 @@ def parser() -> argparse.ArgumentParser:
     ep.add_argument("--categories", default="chair,lamp,airplane")
     ep.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
     ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")
-    ep.add_argument("--trials", type=int, default=8, help="random 25 %% masks per shape")
+    ep.add_argument("--trials", type=int, default=8, help="random 25 %% masks per shape (0: presence only)")
     ep.add_argument("--invert-steps", type=int, default=100)
     ep.add_argument("--window", action="store_true",
                     help="partial sketches in their full sketch's window, as training sees them (default: framed as any input)")
