@@ -46,10 +46,12 @@ class SketchTrainConfig:
     # L_cls's weight in the loss (the paper's 1); with the occupancy term at 10 the presence
     # loss is about 1 % of the total, and the network calls most left-out parts present
     presence_weight: float = 1.0
-    # frame every augmented sketch as inference frames its input (S.prepare), so a partial sketch
-    # fills the window as a half-drawn one does in the app; False: the corpus's framing, where a
-    # partial sketch keeps its full sketch's window (every network before session 16)
-    reframe: bool = False
+    # frame augmented sketches as inference frames its input (S.prepare), so a partial sketch
+    # fills the window as a half-drawn one does in the app: True every sketch, "partial" the
+    # partial sketches only (a full sketch's corpus window is about S.prepare's already);
+    # False the corpus's framing, where a partial sketch keeps its full sketch's window (every
+    # network before session 16)
+    reframe: bool | str = False
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -108,13 +110,17 @@ class SketchSet:
           along the edges that no real input has): no marker on shaded renders."""
         return {"partial": {"flip": 0.0}, "shaded": {"bold": 0.0}}.get(self.styles[i], {})
 
-    def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True, reframe: bool = False) -> dict:
+    def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True,
+              reframe: bool | str = False) -> dict:
+        """Sketches `index`, augmented, framed as SketchTrainConfig.reframe says, with their targets."""
+        if reframe not in (False, True, "partial"):
+            raise ValueError(f"reframe must be false, true or \"partial\", got {reframe!r}")
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
             if augment:
                 image = S.augment(image, rng, **self.augmentation(i))
-            if reframe:
+            if reframe is True or (reframe == "partial" and self.partial[i]):
                 image = S.prepare(image, len(image))
             images.append(ink(image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],

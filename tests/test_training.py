@@ -175,3 +175,8 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
     p = data.styles.index("partial")
     assert spans(reframed[p]).max() > spans(kept[p]).max()
     assert spans(reframed[p]).max() >= 0.85 * 256
+    # "partial": the partial sketch reframed, the full one in the corpus's framing
+    only = data.batch(torch.arange(len(data)), rng, augment=False, reframe="partial")["sketch"]
+    assert torch.equal(only[p], reframed[p]) and torch.equal(only[1 - p], kept[1 - p])
+    with pytest.raises(ValueError, match="reframe"):
+        data.batch(torch.arange(len(data)), rng, augment=False, reframe="full")
