@@ -44,13 +44,13 @@ class SketchTrainConfig:
     partial_share: float | None = None
     full_presence: float = 1.0
     # L_cls's weight in the loss (the paper's 1); with the occupancy term at 10 the presence
-    # loss is about 1 % of the total, and the network calls most left-out parts present
+    # loss is about 1 % of the total at 1, and the shipped network was trained at 10
     presence_weight: float = 1.0
     # frame augmented sketches as inference frames its input (S.prepare), so a partial sketch
-    # fills the window as a half-drawn one does in the app: True every sketch, "partial" the
-    # partial sketches only (a full sketch's corpus window is about S.prepare's already);
-    # False the corpus's framing, where a partial sketch keeps its full sketch's window (every
-    # network before session 16)
+    # fills the window as a half-drawn one does in the app: "partial" the partial sketches only
+    # (the shipped network; a full sketch's corpus window is about S.prepare's already), True
+    # every sketch (cost thin line drawings 0.02-0.05 IoU: docs/eval_sketch.md, "Session 17"),
+    # False the corpus's framing, where a partial sketch keeps its full sketch's window
     reframe: bool | str = False
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
