@@ -96,8 +96,9 @@ def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     """Any sketch image -> what the sketch network sees, uint8 grayscale (size, size): paper
     brought to white, strokes that would be too thin grown, the ink centred and scaled into the
     window. Inference does this to every input, so a half-drawn chair fills the window; training
-    with SketchTrainConfig.reframe does it to every augmented corpus sketch, whose partial
-    sketches otherwise keep their full sketch's window. Raises on a blank page."""
+    with SketchTrainConfig.reframe does it to the augmented corpus sketches it names (the partial
+    ones, or every one), whose partial sketches otherwise keep their full sketch's window.
+    Raises on a blank page."""
     return normalize(even_strokes(level_paper(to_gray(image)), size), size=size)
 
 
