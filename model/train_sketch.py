@@ -25,6 +25,11 @@ from .training import TrainingRun, distributed
 from .weights import load_weights, save_weights
 
 
+def check_reframe(reframe) -> None:
+    if reframe not in (False, True, "partial"):
+        raise ValueError(f"reframe must be false, true or \"partial\", got {reframe!r}")
+
+
 @dataclass
 class SketchTrainConfig:
     latents: str = "runs/shape/latents"
@@ -62,6 +67,9 @@ class SketchTrainConfig:
     threads: int = 2
     seed: int = 0
     bfloat16: bool = True     # the forward pass in bfloat16 autocast where the device is fast at it (hardware.bfloat16_step)
+
+    def __post_init__(self):
+        check_reframe(self.reframe)   # a bad config fails here, not after the corpus has loaded
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -113,8 +121,7 @@ class SketchSet:
     def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True,
               reframe: bool | str = False) -> dict:
         """Sketches `index`, augmented, framed as SketchTrainConfig.reframe says, with their targets."""
-        if reframe not in (False, True, "partial"):
-            raise ValueError(f"reframe must be false, true or \"partial\", got {reframe!r}")
+        check_reframe(reframe)
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)

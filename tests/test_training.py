@@ -180,3 +180,5 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
     assert torch.equal(only[p], reframed[p]) and torch.equal(only[1 - p], kept[1 - p])
     with pytest.raises(ValueError, match="reframe"):
         data.batch(torch.arange(len(data)), rng, augment=False, reframe="full")
+    with pytest.raises(ValueError, match="reframe"):
+        SketchTrainConfig.from_dict({"reframe": "full"})
