@@ -133,14 +133,17 @@ def _eval_pipeline(args):
 
 
 def _eval_sketch(args) -> int:
+    from model.eval_shape import HELDOUT_SEED
     from model.eval_sketch import evaluate_sketch, markdown
 
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
+    first_seed = HELDOUT_SEED if args.first_seed is None else args.first_seed
     results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
-                              args.points, Path(args.gallery) if args.gallery else None)
+                              args.points, Path(args.gallery) if args.gallery else None, first_seed)
+    seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
-          f"--views {args.views} --points {args.points}")
+          f"--views {args.views} --points {args.points}{seeds}")
     print(markdown(results))
     return 0
 
@@ -433,6 +436,9 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--views", type=int, default=2)
     es.add_argument("--points", type=int, default=100_000, help="surface points for CD")
     es.add_argument("--gallery", help="PNG: sketch, output, top-4 nearest training shapes")
+    es.add_argument("--first-seed", type=int,
+                    help="the test shapes' first seed (default: the held-out range; 0: training shapes, to tell "
+                         "underfitting from overfitting)")
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")

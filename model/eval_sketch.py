@@ -95,7 +95,11 @@ class PixelRetrieval:
 
 
 def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shapes: int = 10, views: int = 2,
-                    points: int = 100_000, gallery: Path | None = None, log=print) -> dict:
+                    points: int = 100_000, gallery: Path | None = None, first_seed: int = HELDOUT_SEED,
+                    log=print) -> dict:
+    """`first_seed` 0 scores training shapes (the corpus's seeds and views, other random sketch
+    draws) instead: against the held-out figures, it tells underfitting from overfitting. There
+    retrieval finds the shape's own sketches and novelty is near 0, by construction."""
     space = pipe.space
     grid = voxel_centres(64)
     rng = np.random.default_rng(0)
@@ -106,7 +110,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     rows_for_gallery = []
     for category in categories:
         for k in range(shapes):
-            seed = HELDOUT_SEED + k
+            seed = first_seed + k
             shape = generate(category, seed)
             mesh = shape_mesh(shape, 129, 16000)
             ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
