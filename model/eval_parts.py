@@ -5,13 +5,15 @@
   the network's presence score (> 0.5) should say so. Each is framed as any input is (its
   ink fills the window), or with --window as the corpus stores it (its full sketch's window).
   Accuracy over all slots, and over the slots that were left out of the drawing (the harder
-  half).
+  half), also per label of the part behind them (a chair's left-out leg is one of four).
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,
   stricter, the mean of the shape's own category, which the network is not told).
 """
 from __future__ import annotations
+
+from collections import Counter
 
 import numpy as np
 import torch
@@ -36,6 +38,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
     out = {}
     for category in categories:
         right = total = dropped_right = dropped = 0
+        by_label, right_by_label = Counter(), Counter()   # left-out slots per owner label
         for k in range(shapes):
             shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config)
@@ -48,9 +51,14 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     total += len(truth)
                     dropped_right += int((guess == truth)[~truth].sum())
                     dropped += int((~truth).sum())
+                    for slot in np.nonzero(~truth)[0]:
+                        label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
+                        by_label[label] += 1
+                        right_by_label[label] += int(not guess[slot])
             log(f"presence {category} {k + 1}/{shapes}")
         out[category] = {"accuracy": right / max(total, 1), "left_out_accuracy": dropped_right / max(dropped, 1),
-                         "slots": total}
+                         "slots": total, "left_out_by_label": {label: (right_by_label[label], n)
+                                                               for label, n in sorted(by_label.items())}}
     return out
 
 
@@ -93,4 +101,8 @@ def markdown(presence: dict, refinement: dict) -> str:
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
                  f"{r['ratio_category']:.2f}") if r else " | | | | "
         lines.append(f"| {c} | {left} | {right} |")
+    if presence:
+        lines += ["", "| category | left-out slots right, by the label of their part |", "|---|---|"]
+        lines += [f"| {c} | " + ", ".join(f"{label} {k}/{n}" for label, (k, n) in p["left_out_by_label"].items()) + " |"
+                  for c, p in sorted(presence.items())]
     return "\n".join(lines)

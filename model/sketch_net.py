@@ -31,6 +31,9 @@ class SketchNetConfig:
     parts: int = 16            # m, as the shape decoder
     latent: int = 128          # d, as the shape decoder
     stem: str = "patch"        # "patch": the paper's ViT patches; "conv": a small strided CNN
+    # decoder layers of a presence branch: the part tokens attend to the sketch again before
+    # the presence MLP, beside the latent MLP (0: the paper's network, both MLPs on one token)
+    presence_layers: int = 0
 
     def save(self, path: Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))
@@ -77,19 +80,23 @@ class SketchNet(nn.Module):
         self.decoder = nn.TransformerDecoder(dec, c.decoder_layers)
         self.norm = nn.LayerNorm(c.width)
         self.to_latent = _mlp(c.width, c.latent)
+        self.presence_branch = nn.TransformerDecoder(dec, c.presence_layers) if c.presence_layers else None
         self.to_presence = _mlp(c.width, 1)
 
     def load_grown(self, tensors: dict[str, torch.Tensor], trained: SketchNetConfig) -> None:
-        """Start from the weights of a trained network that has fewer encoder or decoder layers
-        and is otherwise this one. The extra layers come after the trained ones and start as the
-        identity (the outputs of their attention and feed-forward blocks zeroed: a pre-norm layer
-        adds them to its input), so the grown network computes what the trained one does, and
-        training goes on from there with more capacity."""
+        """Start from the weights of a trained network that has fewer encoder, decoder or presence
+        layers and is otherwise this one. The extra layers come after the trained ones and start as
+        the identity (the outputs of their attention and feed-forward blocks zeroed: a pre-norm
+        layer adds them to its input), so the grown network computes what the trained one does,
+        and training goes on from there with more capacity."""
         c = self.config
-        same = replace(trained, encoder_layers=c.encoder_layers, decoder_layers=c.decoder_layers) == c
-        if not same or trained.encoder_layers > c.encoder_layers or trained.decoder_layers > c.decoder_layers:
+        depths = ("encoder_layers", "decoder_layers", "presence_layers")
+        same = replace(trained, **{d: getattr(c, d) for d in depths}) == c
+        if not same or any(getattr(trained, d) > getattr(c, d) for d in depths):
             raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers can be added")
         stacks = [("encoder", self.encoder, trained.encoder_layers), ("decoder", self.decoder, trained.decoder_layers)]
+        if self.presence_branch is not None:
+            stacks.append(("presence_branch", self.presence_branch, trained.presence_layers))
         new = tuple(f"{name}.layers.{i}." for name, stack, first in stacks for i in range(first, len(stack.layers)))
         missing, unexpected = self.load_state_dict(tensors, strict=False)
         if unexpected or any(not key.startswith(new) for key in missing):
@@ -107,7 +114,8 @@ class SketchNet(nn.Module):
         memory = self.encoder(tokens)
         queries = self.part_queries.expand(len(sketch), -1, -1)
         h = self.norm(self.decoder(queries, memory))                                # (B, m, w)
-        return self.to_latent(h), self.to_presence(h).squeeze(-1)
+        seen = h if self.presence_branch is None else self.presence_branch(h, memory)
+        return self.to_latent(h), self.to_presence(seen).squeeze(-1)
 
 
 def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0,

@@ -30,6 +30,9 @@ def check_reframe(reframe) -> None:
         raise ValueError(f"reframe must be false, true or \"partial\", got {reframe!r}")
 
 
+TRAINED = ("all", "presence")
+
+
 @dataclass
 class SketchTrainConfig:
     latents: str = "runs/shape/latents"
@@ -57,6 +60,10 @@ class SketchTrainConfig:
     # every sketch (cost thin line drawings 0.02-0.05 IoU: docs/eval_sketch.md, "Session 17"),
     # False the corpus's framing, where a partial sketch keeps its full sketch's window
     reframe: bool | str = False
+    # "presence": train only the presence branch and MLP of `init` (net.presence_layers adds
+    # the branch) on L_cls; every other weight is frozen, so the part latents stay bit for bit
+    # what `init` predicts and no shape figure needs measuring again
+    trained: str = "all"
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -70,6 +77,10 @@ class SketchTrainConfig:
 
     def __post_init__(self):
         check_reframe(self.reframe)   # a bad config fails here, not after the corpus has loaded
+        if self.trained not in TRAINED:
+            raise ValueError(f"trained must be one of {TRAINED}, got {self.trained!r}")
+        if self.trained == "presence" and not self.init:
+            raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -181,12 +192,18 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     if config.init:
         tensors, meta = load_weights(Path(config.init))
         net.load_grown(tensors, SketchNetConfig(**meta["net"]))   # the same network, or one with fewer layers
-    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=0.01)
+    presence_only = config.trained == "presence"
+    if presence_only:
+        net.requires_grad_(False)
+        for head in (net.presence_branch, net.to_presence):
+            if head is not None:
+                head.requires_grad_(True)
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)
     run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
-                           device, config.bfloat16) if config.decoder else None
+                           device, config.bfloat16) if config.decoder and not presence_only else None
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
@@ -202,6 +219,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         z, presence = z.float(), presence.float()
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
                               config.full_presence, config.presence_weight)
+        if presence_only:
+            terms["loss"] = terms["cls"]
         if score is not None:
             full = ~batch["partial"]
             terms["occupancy"] = score(z[full], batch["row"][full], generator) if full.any() else z.new_zeros(())

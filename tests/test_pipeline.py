@@ -142,3 +142,16 @@ def test_a_sketch_on_gray_paper_reads_like_one_on_white():
     assert torch.equal(sketch_input(white), sketch_input(np.stack([white] * 3, -1)))   # white paper is left alone
     with pytest.raises(ValueError, match="dark"):
         sketch_input(np.full((100, 100), 30, np.uint8))
+
+
+def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
+    from model.eval_parts import evaluate_presence, markdown
+
+    result = evaluate_presence(SketchPipeline.load("multi", weights), ["chair"], shapes=1, views=1, log=lambda _: None)
+    chair = result["chair"]
+    by_label = chair["left_out_by_label"]
+    dropped = sum(n for _, n in by_label.values())
+    assert chair["slots"] == 16 and 0 < dropped < 16    # a partial sketch leaves some parts out, not all
+    assert all(0 <= k <= n for k, n in by_label.values())
+    assert sum(k for k, _ in by_label.values()) == round(chair["left_out_accuracy"] * dropped)
+    assert "left-out slots right, by the label" in markdown(result, {})

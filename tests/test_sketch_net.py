@@ -105,14 +105,15 @@ def test_a_grown_network_starts_as_the_trained_one_and_its_new_layers_learn():
     small = TINY   # one encoder and one decoder layer
     torch.manual_seed(2)
     trained = SketchNet(small)
-    deeper = SketchNet(replace(small, encoder_layers=3, decoder_layers=2))
+    deeper = SketchNet(replace(small, encoder_layers=3, decoder_layers=2, presence_layers=1))
     deeper.load_grown(trained.state_dict(), small)
     sketch = torch.rand(2, 1, TINY.image, TINY.image)
     for a, b in zip(trained(sketch), deeper(sketch)):
         torch.testing.assert_close(a, b)
     z, presence = deeper(sketch)
     (z.square().mean() + presence.mean()).backward()
-    new = [deeper.encoder.layers[2].linear2.weight, deeper.decoder.layers[1].multihead_attn.out_proj.weight]
+    new = [deeper.encoder.layers[2].linear2.weight, deeper.decoder.layers[1].multihead_attn.out_proj.weight,
+           deeper.presence_branch.layers[0].multihead_attn.out_proj.weight]
     assert all(p.grad.abs().sum() > 0 for p in new)
     with pytest.raises(ValueError, match="cannot grow"):
         SketchNet(replace(small, width=2 * small.width)).load_grown(trained.state_dict(), small)

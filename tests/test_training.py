@@ -122,6 +122,26 @@ def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
     assert (tmp_path / "sketch" / "sketch_net.safetensors").exists()
 
 
+def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
+    latents = str(tmp_path / "shape" / "latents")
+    net = SketchNetConfig(image=256, patch=32, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=16, latent=16)
+    common = dict(latents=latents, corpora=[str(corpus)], steps=3, batch=4, warmup=1, threads=1)
+    train_sketch(SketchTrainConfig(out=str(tmp_path / "base"), net=net, **common), progress=False)
+    with pytest.raises(ValueError, match="init"):
+        SketchTrainConfig(trained="presence", **common)
+    with pytest.raises(ValueError, match="trained"):
+        SketchTrainConfig(trained="latents", init=str(tmp_path / "base" / "sketch_net"), **common)
+    last = train_sketch(SketchTrainConfig(out=str(tmp_path / "presence"), init=str(tmp_path / "base" / "sketch_net"),
+                                          net=SketchNetConfig(**{**vars(net), "presence_layers": 1}), trained="presence",
+                                          partial_share=0.5, lr=1e-2, **common), progress=False)
+    assert last["loss"] == last["cls"]
+    before, _ = load_weights(tmp_path / "base" / "sketch_net")
+    after, _ = load_weights(tmp_path / "presence" / "sketch_net")
+    moved = {k for k in after if k not in before or not torch.equal(after[k], before[k])}
+    assert moved and all(k.startswith(("presence_branch.", "to_presence.")) for k in moved)
+
+
 def test_batches_draw_the_asked_share_of_partial_sketches():
     partial = torch.zeros(50, dtype=torch.bool)
     partial[[3, 17, 40]] = True
