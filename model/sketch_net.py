@@ -83,6 +83,11 @@ class SketchNet(nn.Module):
         self.presence_branch = nn.TransformerDecoder(dec, c.presence_layers) if c.presence_layers else None
         self.to_presence = _mlp(c.width, 1)
 
+    def presence_parameters(self) -> list[nn.Parameter]:
+        """The weights that only the presence scores depend on: the presence branch and MLP."""
+        heads = [self.to_presence] + ([self.presence_branch] if self.presence_branch is not None else [])
+        return [p for head in heads for p in head.parameters()]
+
     def load_grown(self, tensors: dict[str, torch.Tensor], trained: SketchNetConfig) -> None:
         """Start from the weights of a trained network that has fewer encoder, decoder or presence
         layers and is otherwise this one. The extra layers come after the trained ones and start as

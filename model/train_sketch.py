@@ -195,9 +195,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     presence_only = config.trained == "presence"
     if presence_only:
         net.requires_grad_(False)
-        for head in (net.presence_branch, net.to_presence):
-            if head is not None:
-                head.requires_grad_(True)
+        for p in net.presence_parameters():
+            p.requires_grad_(True)
     opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)
     run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
