@@ -32,6 +32,9 @@ class ShapeDecoderConfig:
     hidden: int = 128           # part field MLP width (its cost per (point, part) pair dominates meshing)
     hidden_layers: int = 3
     window: float = 3.0         # a part's field reaches this many standard deviations from its mean
+    # where a part's field holds, in standard deviations from its mean, if nearer than the window
+    # (whose size still scales the field's input): part locality is judged at 2 of them
+    support: float | None = None
     neighbours: int = 4         # the most parts one query point asks (the nearest by Mahalanobis distance)
     min_eigenvalue: float = 1e-4  # variance floor of a part Gaussian (canonical units^2)
     symmetric: bool = False     # reflect the field about x = 0
@@ -218,12 +221,13 @@ class ShapeDecoder(nn.Module):
         u = g.local(x, c.window)                                       # (B, N, m, 3): 1 = the window's edge
         r2 = (u ** 2).sum(-1).masked_fill(~present[:, None], float("inf"))
         k = min(c.neighbours, r2.shape[-1])
-        inside = r2 < 1.0
+        edge = 1.0 if c.support is None else (c.support / c.window) ** 2
+        inside = r2 < edge
         if inside.sum(-1).max() <= k:                                  # no point needs choosing among its windows
             b, n, i = torch.nonzero(inside, as_tuple=True)
         else:
             near, part = r2.topk(k, dim=-1, largest=False)             # the k parts nearest each point
-            b, n, j = torch.nonzero(near < 1.0, as_tuple=True)         # the pairs inside a window
+            b, n, j = torch.nonzero(near < edge, as_tuple=True)        # the pairs inside a window
             i = part[b, n, j]
         m = r2.shape[-1]
         pad = lambda t: Fn.pad(t, (0, -len(t) % PAIRS))               # padding pairs repeat pair 0

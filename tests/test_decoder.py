@@ -1,4 +1,6 @@
 """Shape decoder on a tiny config: shapes, valid Gaussians, learning, meshing, export."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -64,11 +66,23 @@ def test_a_part_latent_changes_the_shape_only_inside_its_window():
     assert changed.any() and not changed[~window].any()
 
 
+def test_a_support_nearer_than_the_window_cuts_every_part_field_there():
+    torch.manual_seed(4)
+    wide, near = build_decoder(TINY), build_decoder(replace(TINY, support=2.0))
+    near.load_state_dict(wide.state_dict())
+    z, x = torch.randn(1, 4, 16), torch.rand(1, 4000, 3) * 2 - 1
+    with torch.no_grad():
+        (a, g), (b, _) = wide(z, x), near(z, x)
+    r2 = g.mahalanobis(x)[0]                                      # (N, m) in standard deviations squared
+    within = (r2 < 4.0).any(-1)
+    alike = ((r2 < 4.0) | (r2 >= TINY.window ** 2)).all(-1)      # no part has the point between 2 and 3 sigma
+    assert alike.sum() > 100 and torch.equal(a[0, alike], b[0, alike])
+    assert (b[0, ~within] == EMPTY).all() and (a[0, ~within] != EMPTY).any()   # beyond 2 sigma of every part: empty
+
+
 def test_inference_path_gives_the_training_paths_logits():
     """The no-grad path (pairs sorted by part, biases folded into the modulation, the nearest
     windows chosen only where a point has more than `neighbours`) against the per-pair path."""
-    from dataclasses import replace
-
     torch.manual_seed(3)
     for neighbours in (4, 2):     # 2: some points lie in more windows than they may ask
         net = build_decoder(replace(TINY, neighbours=neighbours))
