@@ -3,12 +3,13 @@
 A shape is m part latents z (m, d). Each part latent becomes a 3D Gaussian (mean,
 orthonormal axes, eigenvalues, mixture weight) and a small occupancy field of its own, in the
 Gaussian's frame, reaching `window` standard deviations from its mean (or `support`, if
-nearer: 2 makes part locality at 2 sigma 1). The shape is the smooth union of the part fields. So the
-latent space is part-local by construction: changing part latent i changes the shape only
-inside part i's support (old or new), a point far from every Gaussian costs no network
-evaluation, and a point's part is the part whose field is largest there. SPAGHETTI mixes the parts with a transformer before decoding, which
-makes every part latent reach the whole shape; here the sketch and refinement networks,
-which see all parts, keep them coherent instead (see docs/shape_decoder.md).
+nearer: 2 makes part locality at 2 sigma 1). The shape is the smooth union of the part
+fields. So the latent space is part-local by construction: changing part latent i changes
+the shape only inside part i's support (old or new), a point far from every Gaussian costs
+no network evaluation, and a point's part is the part whose field is largest there.
+SPAGHETTI mixes the parts with a transformer before decoding, which makes every part latent
+reach the whole shape; here the sketch and refinement networks, which see all parts, keep
+them coherent instead (see docs/shape_decoder.md).
 """
 from __future__ import annotations
 
