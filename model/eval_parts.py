@@ -37,8 +37,8 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
     the corpus trains it (True: framed as any input is, `SketchPipeline.infer`)."""
     out = {}
     for category in categories:
-        right = total = dropped_right = dropped = 0
-        by_label, right_by_label = Counter(), Counter()   # left-out slots per owner label
+        right = total = 0
+        dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
         for k in range(shapes):
             shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config)
@@ -49,16 +49,14 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     guess = pipe.infer(image, reframe).presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
-                    dropped_right += int((guess == truth)[~truth].sum())
-                    dropped += int((~truth).sum())
                     for slot in np.nonzero(~truth)[0]:
                         label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
-                        by_label[label] += 1
-                        right_by_label[label] += int(not guess[slot])
+                        dropped[label] += 1
+                        dropped_right[label] += int(not guess[slot])
             log(f"presence {category} {k + 1}/{shapes}")
-        out[category] = {"accuracy": right / max(total, 1), "left_out_accuracy": dropped_right / max(dropped, 1),
-                         "slots": total, "left_out_by_label": {label: (right_by_label[label], n)
-                                                               for label, n in sorted(by_label.items())}}
+        out[category] = {"accuracy": right / max(total, 1),
+                         "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,
+                         "left_out_by_label": {label: (dropped_right[label], n) for label, n in sorted(dropped.items())}}
     return out
 
 
