@@ -222,13 +222,13 @@ class ShapeDecoder(nn.Module):
         u = g.local(x, c.window)                                       # (B, N, m, 3): 1 = the window's edge
         r2 = (u ** 2).sum(-1).masked_fill(~present[:, None], float("inf"))
         k = min(c.neighbours, r2.shape[-1])
-        edge = 1.0 if c.support is None else (c.support / c.window) ** 2
+        edge = 1.0 if c.support is None else (c.support / c.window) ** 2   # where a field stops, in r2
         inside = r2 < edge
         if inside.sum(-1).max() <= k:                                  # no point needs choosing among its windows
             b, n, i = torch.nonzero(inside, as_tuple=True)
         else:
             near, part = r2.topk(k, dim=-1, largest=False)             # the k parts nearest each point
-            b, n, j = torch.nonzero(near < edge, as_tuple=True)        # the pairs inside a window
+            b, n, j = torch.nonzero(near < edge, as_tuple=True)        # the pairs inside a field's reach
             i = part[b, n, j]
         m = r2.shape[-1]
         pad = lambda t: Fn.pad(t, (0, -len(t) % PAIRS))               # padding pairs repeat pair 0
