@@ -96,6 +96,19 @@ def positional_encoding(x: torch.Tensor, frequencies: int) -> torch.Tensor:
     return torch.cat([x, torch.sin(angles).flatten(-2), torch.cos(angles).flatten(-2)], -1)
 
 
+def grow_octaves(weight: torch.Tensor, old: int, new: int) -> torch.Tensor:
+    """A layer's weight (out, 3 + 6 old) on positional_encoding(x, old), widened to take
+    positional_encoding(x, new): the new octaves' columns are zero, so it computes the same."""
+    if new < old:
+        raise ValueError(f"cannot shrink a positional encoding from {old} to {new} octaves")
+    out = weight.new_zeros(len(weight), 3 + 6 * new)
+    out[:, :3] = weight[:, :3]
+    for block in range(2):   # sin, then cos: (coordinate, octave) in turn
+        old_cols = weight[:, 3 + 3 * old * block:3 + 3 * old * (block + 1)].unflatten(1, (3, old))
+        out[:, 3 + 3 * new * block:3 + 3 * new * (block + 1)].unflatten(1, (3, new))[:, :, :old] = old_cols
+    return out
+
+
 class PartFields(nn.Module):
     """One small occupancy field per part, in that part's own frame.
 

@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as Fn
 
-from .decoder import ShapeDecoder, ShapeDecoderConfig
+from .decoder import ShapeDecoder, ShapeDecoderConfig, grow_octaves
 from .part_encoder import PartEncoder
 from .shape_set import ShapeSet
 from .training import TrainingRun, distributed
@@ -185,8 +185,13 @@ def fixed_latents(path: Path, ids: list[str]) -> torch.Tensor:
 
 
 def start_from(model: ShapeModel, path: Path) -> None:
-    """Copy the tensors of shipped shape weights whose name and size match into `model`."""
-    tensors, _ = load_weights(path)
+    """Copy the tensors of shipped shape weights whose name and size match into `model`. A
+    decoder with fewer positional octaves carries over too: the new octaves start at zero."""
+    tensors, meta = load_weights(path)
+    octaves = meta["decoder"]["frequencies"], model.decoder.config.frequencies
+    if octaves[0] != octaves[1]:
+        name = "decoder.fields.point_in.weight"
+        tensors[name] = grow_octaves(tensors[name], *octaves)
     own = model.state_dict()
     same = {k: v for k, v in tensors.items() if k in own and own[k].shape == v.shape}
     if not same:

@@ -6,7 +6,7 @@ import pytest
 import torch
 import trimesh
 
-from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, orthonormal
+from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, grow_octaves, orthonormal
 from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
 from model.data.surface import BOX, grid_points
 from model.slots import assign_slots, slot_moments
@@ -78,6 +78,23 @@ def test_a_support_nearer_than_the_window_cuts_every_part_field_there():
     alike = ((r2 < 4.0) | (r2 >= TINY.window ** 2)).all(-1)      # no part has the point between 2 and 3 sigma
     assert alike.sum() > 100 and torch.equal(a[0, alike], b[0, alike])
     assert (b[0, ~within] == EMPTY).all() and (a[0, ~within] != EMPTY).any()   # beyond 2 sigma of every part: empty
+
+
+def test_more_octaves_grown_from_fewer_give_the_same_field_and_then_learn_their_own():
+    torch.manual_seed(5)
+    few, more = build_decoder(TINY), build_decoder(replace(TINY, frequencies=5))
+    state = few.state_dict()
+    state["fields.point_in.weight"] = grow_octaves(state["fields.point_in.weight"], 3, 5)
+    more.load_state_dict(state)
+    z, x = torch.randn(1, 4, 16), torch.rand(1, 3000, 3) * 2 - 1
+    a, _ = few(z, x)
+    b, _ = more(z, x)
+    torch.testing.assert_close(a, b)
+    b.sum().backward()   # the new octaves' columns are not stuck at zero: they get a gradient
+    grad = more.fields.point_in.weight.grad
+    assert grad[:, 3 + 3 * 5:].abs().sum() > 0 and grad[:, 3:3 + 3 * 5].unflatten(1, (3, 5))[:, :, 3:].abs().sum() > 0
+    with pytest.raises(ValueError, match="shrink"):
+        grow_octaves(state["fields.point_in.weight"], 5, 3)
 
 
 def test_inference_path_gives_the_training_paths_logits():

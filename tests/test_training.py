@@ -2,6 +2,7 @@
 export, a new decoder over a fixed latent table, a sketch network scored by a decoder; and
 what the sketch training's batches are made of (partial share, augmentation per style)."""
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -14,7 +15,7 @@ from model.data.build import CorpusConfig, build_corpus
 from model.decoder import ShapeDecoderConfig
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
-from model.train_shape import ShapeTrainConfig, train_shape
+from model.train_shape import ShapeModel, ShapeTrainConfig, start_from, train_shape
 from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, train_sketch
 from model.weights import load_weights, save_weights
 
@@ -83,6 +84,16 @@ def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
     a, b = load_weights(first / "shape_decoder")[0], load_weights(tmp_path / "second" / "shape_decoder")[0]
     assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("encoder."))   # not trained
     assert not torch.equal(a["decoder.fields.out.weight"], b["decoder.fields.out.weight"])   # trained
+
+
+def test_a_decoder_with_more_octaves_starts_from_one_with_fewer(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
+    first = ShapeSpace.load(tmp_path / "first" / "shape_decoder")
+    wider = ShapeModel(replace(DECODER, frequencies=DECODER.frequencies + 2), shapes=2)
+    start_from(wider, tmp_path / "first" / "shape_decoder")
+    z, x = first.latents.z[:1], torch.rand(1, 2000, 3) * 2 - 1
+    with torch.no_grad():
+        torch.testing.assert_close(wider.decoder(z, x)[0], first.decoder(z, x)[0], atol=1e-5, rtol=1e-4)
 
 
 def test_a_refit_moves_the_table_towards_a_frozen_decoder(corpus, tmp_path):
