@@ -107,7 +107,7 @@ def _train_refine(args) -> int:
 
 
 def _eval_shape(args) -> int:
-    from model.eval_shape import evaluate_shape, markdown
+    from model.eval_shape import evaluate_shape, markdown, missed_markdown
     from model.shape_space import ShapeSpace
 
     space = ShapeSpace.load(Path(args.weights))
@@ -115,6 +115,8 @@ def _eval_shape(args) -> int:
     print(f"command: sens eval shape --weights {args.weights} --per-category {args.per_category} "
           f"--heldout {args.heldout} --invert-steps {args.invert_steps} --swaps {args.swaps} --timings {args.timings}")
     print(markdown(results))
+    print()
+    print(missed_markdown(results))
     return 0
 
 

@@ -1,7 +1,8 @@
 """`sens eval shape`: how good the shipped shape decoder is, per category.
 
 - reconstruction IoU at 64^3 against the exact occupancy of the generator, on training
-  shapes (their shipped latents) and on held-out shapes after inversion;
+  shapes (their shipped latents) and on held-out shapes after inversion; and for the training
+  shapes, the share of each part label's inside voxels that the decoder leaves out;
 - part locality: swap one part latent for the same part of another shape; the share of the
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
 - meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, parts asked at the
@@ -13,6 +14,7 @@
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 import numpy as np
 import torch
@@ -64,6 +66,14 @@ def invert_samples(space: ShapeSpace, shape, samples, steps: int) -> torch.Tenso
                         labels=shape.labels, instances=[p.instance for p in shape.parts])
 
 
+def mean(values) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")   # nan, not a warning, for a skipped figure
+
+
+def median(values) -> float:
+    return float(np.median(values)) if len(values) else float("nan")
+
+
 def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20, invert_steps: int = 150,
                    swaps: int = 20, timings: int = 10, seed: int = 0, log=print) -> dict[str, dict[str, float]]:
     grid = voxel_centres(64)
@@ -76,11 +86,16 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
         rng = np.random.default_rng((seed, k))
         rows = [i for i, c in enumerate(space.latents.categories) if c == category]
         chosen = rng.choice(rows, size=min(per_category, len(rows)), replace=False)
-        train_iou = []
+        train_iou, inside, missed = [], Counter(), Counter()
         for i in chosen:
-            shape_seed = int(space.latents.ids[i].rsplit("_", 1)[1])
-            exact = generate(category, shape_seed).sdf(grid) < 0
-            train_iou.append(iou(space.occupancy(space.latents.z[i], grid) > 0, exact))
+            shape = generate(category, int(space.latents.ids[i].rsplit("_", 1)[1]))
+            exact = shape.sdf(grid) < 0
+            decoded = space.occupancy(space.latents.z[i], grid) > 0
+            train_iou.append(iou(decoded, exact))
+            # each inside voxel's part label (that of its nearest part), and whether the decoder has it
+            labels = np.array([p.label for p in shape.parts])[nearest_part(shape)(grid[exact])]
+            inside.update(labels)
+            missed.update(labels[~decoded[exact]])
         held_iou = []
         for k in range(heldout):
             shape, _, samples = heldout_shape(category, k)
@@ -118,12 +133,12 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 decim.append(mesh_chamfer(small, full))
                 coarse.append(mesh_chamfer(full, full_dense))
         results[category] = {
-            "train_iou": float(np.mean(train_iou)), "heldout_iou": float(np.mean(held_iou)) if held_iou else float("nan"),
-            "locality": float(np.mean(local)) if local else float("nan"),
-            "mesh_p50_ms": 1000 * float(np.median(exact)), "live_p50_ms": 1000 * float(np.median(live)),
-            "dense_p50_ms": 1000 * float(np.median(dense)), "speedup": float(np.median(dense) / np.median(exact)),
-            "decimation_cd": float(np.mean(decim)) if decim else float("nan"),
-            "coarse_to_fine_cd": float(np.mean(coarse)) if coarse else float("nan"),
+            "train_iou": mean(train_iou), "heldout_iou": mean(held_iou), "locality": mean(local),
+            "mesh_p50_ms": 1000 * median(exact), "live_p50_ms": 1000 * median(live),
+            "dense_p50_ms": 1000 * median(dense), "speedup": median(dense) / median(exact),
+            "decimation_cd": mean(decim), "coarse_to_fine_cd": mean(coarse),
+            # of the training shapes' inside voxels of each part label, the share the decoder leaves out
+            "missed_by_label": {str(label): missed[label] / count for label, count in sorted(inside.items())},
         }
         log(f"{category}: {results[category]}")
     return results
@@ -137,6 +152,14 @@ def markdown(results: dict[str, dict[str, float]]) -> str:
         lines.append(f"| {c} | {r['train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
                      f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
                      f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} |")
+    return "\n".join(lines)
+
+
+def missed_markdown(results: dict[str, dict]) -> str:
+    """Where train IoU goes: per category, each part label's share of inside voxels missed."""
+    lines = ["| category | inside voxels missed, by part label |", "|---|---|"]
+    for c, r in results.items():
+        lines.append(f"| {c} | " + ", ".join(f"{label} {share:.2f}" for label, share in r["missed_by_label"].items()) + " |")
     return "\n".join(lines)
 
 

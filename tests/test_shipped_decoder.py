@@ -111,3 +111,16 @@ def test_bench_mesh_compares_settings_against_dense_meshes(capsys):
     assert [(r[1].strip(), r[2].strip()) for r in rows] == [("17", "3,0")] * 3 and all(float(r[3]) > 0 for r in rows)
     with pytest.raises(SystemExit, match="COARSEST:BAND"):
         main(["bench", "mesh", "--settings", "17"])
+
+
+def test_eval_shape_says_which_part_labels_the_decoder_misses(space):
+    from model.eval_shape import evaluate_shape, missed_markdown
+
+    results = evaluate_shape(space, per_category=2, heldout=0, swaps=0, timings=0, log=lambda *_: None)
+    for category, r in results.items():
+        missed = r["missed_by_label"]
+        assert missed and all(0.0 <= share <= 1.0 for share in missed.values()), category
+        assert min(missed.values()) < 0.2, category   # the bulk of a training shape decodes
+    assert {"seat", "back"} <= set(results["chair"]["missed_by_label"])
+    assert {"fuselage", "wing"} <= set(results["airplane"]["missed_by_label"])
+    assert "| chair | " in missed_markdown(results)
