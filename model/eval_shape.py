@@ -93,7 +93,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
             decoded = space.occupancy(space.latents.z[i], grid) > 0
             train_iou.append(iou(decoded, exact))
             # each inside voxel's part label (that of its nearest part), and whether the decoder has it
-            labels = np.array([p.label for p in shape.parts])[nearest_part(shape)(grid[exact])]
+            labels = np.array(shape.labels)[nearest_part(shape)(grid[exact])]
             inside.update(labels)
             missed.update(labels[~decoded[exact]])
         held_iou = []
