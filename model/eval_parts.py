@@ -6,6 +6,9 @@
   ink fills the window), or with --window as the corpus stores it (its full sketch's window).
   Accuracy over all slots, and over the slots that were left out of the drawing (the harder
   half), also per label of the part behind them (a chair's left-out leg is one of four).
+  Also over the slots whose part is in sight in the full sketch's view (at least SEEN_PIXELS
+  pixels of its render): leaving out a part that nothing shows (a bulb inside its shade, a
+  landing gear behind an engine) leaves the sketch as it was, so no network can tell.
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,
@@ -18,7 +21,7 @@ from collections import Counter
 import numpy as np
 import torch
 
-from .data.build import CorpusConfig, sketch_view, view_cameras
+from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.shapes import shape_rng
 from .eval_shape import HELDOUT_SEED, heldout_shape, invert_samples
 from .pipeline import SketchPipeline
@@ -31,30 +34,47 @@ def slot_owners(shape, samples, config) -> np.ndarray:
                         [p.instance for p in shape.parts], config.parts, config.slot_layout)[1]
 
 
+SEEN_PIXELS = 16   # a part in sight covers at least this many pixels of the 256 x 256 view (a 4 x 4 patch)
+
+
+def parts_in_sight(mesh, camera, n_parts: int) -> np.ndarray:
+    """(P,) bool: which parts the view's full render shows, framed as the sketches are."""
+    framed = framed_render(mesh, camera, 256)
+    if framed is None:
+        return np.zeros(n_parts, bool)
+    part = framed[0].part
+    return np.bincount(part[part >= 0], minlength=n_parts)[:n_parts] >= SEEN_PIXELS
+
+
 def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, reframe: bool = True,
                       log=print) -> dict:
     """`reframe` False: each partial sketch goes to the network in its full sketch's window, as
     the corpus trains it (True: framed as any input is, `SketchPipeline.infer`)."""
     out = {}
     for category in categories:
-        right = total = 0
+        right = total = seen_right = seen = 0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
         for k in range(shapes):
             shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config)
             rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), rng):
+                sight = parts_in_sight(mesh, camera, len(shape.parts))
                 for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256):
                     truth = np.isin(owner, np.nonzero(present)[0])
                     guess = pipe.infer(image, reframe).presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
+                    decidable = (owner < 0) | sight[np.maximum(owner, 0)]   # a slot without a part is decidable
+                    seen_right += int((guess == truth)[decidable].sum())
+                    seen += int(decidable.sum())
                     for slot in np.nonzero(~truth)[0]:
                         label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
                         dropped[label] += 1
                         dropped_right[label] += int(not guess[slot])
             log(f"presence {category} {k + 1}/{shapes}")
-        out[category] = {"accuracy": right / max(total, 1),
+        out[category] = {"accuracy": right / max(total, 1), "in_sight_accuracy": seen_right / max(seen, 1),
+                         "in_sight_slots": seen,
                          "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,
                          "left_out_by_label": {label: (dropped_right[label], n) for label, n in sorted(dropped.items())}}
     return out
@@ -91,11 +111,12 @@ def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, tria
 
 
 def markdown(presence: dict, refinement: dict) -> str:
-    lines = ["| category | presence accuracy | on left-out slots | slots | refined L1 | mean-latent L1 | ratio |"
-             " category-mean L1 | ratio |", "|" + "---|" * 9]
+    lines = ["| category | presence accuracy | on left-out slots | slots | on parts in sight (slots) | refined L1 |"
+             " mean-latent L1 | ratio | category-mean L1 | ratio |", "|" + "---|" * 10]
     for c in sorted(presence.keys() | refinement.keys()):
         p, r = presence.get(c), refinement.get(c)
-        left = f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']}" if p else " | | "
+        left = (f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']} | "
+                f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']})") if p else " | | | "
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
                  f"{r['ratio_category']:.2f}") if r else " | | | | "
         lines.append(f"| {c} | {left} | {right} |")
