@@ -62,6 +62,19 @@ def _data_build(args) -> int:
     return 0
 
 
+def _data_add_style(args) -> int:
+    from model.data.build import add_style
+
+    for corpus in args.corpora:
+        try:
+            stats = add_style(Path(corpus), args.style, workers=args.workers, progress=not args.quiet)
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"sens data add-style: {corpus}: {exc}")
+        print(f"{corpus}: added {stats['sketches']} {args.style} sketches to {stats['shapes']} shapes "
+              f"in {stats['seconds']:.1f} s")
+    return 0
+
+
 def _data_preview(args) -> int:
     from model.data.preview import write_preview
 
@@ -379,6 +392,13 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=2)
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(run=_data_build)
+
+    a = data.add_parser("add-style", help="add one sketch of a later style to every shape of built corpora")
+    a.add_argument("style", help="see_through: every part's outline drawn whole, as if the others were glass")
+    a.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair data/lamp")
+    a.add_argument("--workers", type=int, default=2)
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(run=_data_add_style)
 
     v = data.add_parser("preview", help="write contact sheets (shapes x styles, and variety)")
     v.add_argument("--out", default="docs/contact_sheet.png")

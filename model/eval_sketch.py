@@ -29,10 +29,10 @@ from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
 from .pipeline import SketchPipeline
 
-# the styles of a whole shape (eval parts scores partial), the outline drawn with a marker, and
-# in thin lines on a large page ("thin" last: it draws no random numbers, so the other styles'
-# sketches are what they were before it came)
-FULL_STYLES = [s for s in S.STYLES if s != "partial"] + ["bold", "thin"]
+# the styles of a whole shape (eval parts scores partial), the outline drawn with a marker, in
+# thin lines on a large page, and see-through ("thin" draws no random numbers, and the styles
+# that came later come after it, so the other styles' sketches are what they were before)
+FULL_STYLES = [s for s in S.STYLES if s != "partial"] + ["bold", "thin", *S.LATER_STYLES]
 TAU = 0.02  # F-score distance threshold (canonical units; the shape's longest side is 1.8)
 
 

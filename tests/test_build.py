@@ -7,7 +7,8 @@ import trimesh
 
 from backend.cli import main
 from model.data import sketch as S
-from model.data.build import CorpusConfig, build_corpus, build_shape, decode_sketches, read_manifest, view_cameras
+from model.data.build import (CorpusConfig, add_style, build_corpus, build_shape, decode_sketches, read_manifest,
+                              view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
 
@@ -81,6 +82,27 @@ def test_corpus_build_resumes_and_skips_done_shapes(tmp_path):
     data = np.load(tmp_path / "shapes" / "chair_000002.npz")
     images = decode_sketches(data)
     assert len(images) == len(entries[-1]["sketches"]) and images[0].shape == (256, 256)
+
+
+def test_a_later_style_is_added_once_to_every_shape_and_survives_an_interruption(tmp_path):
+    config = CorpusConfig(counts={"chair": 2, "lamp": 1}, **SMALL)
+    build_corpus(tmp_path, config, workers=1, progress=False)
+    before = {e["id"]: e for e in read_manifest(tmp_path)}
+    with pytest.raises(ValueError, match="unknown added style"):
+        add_style(tmp_path, "outline", workers=1, progress=False)
+    assert add_style(tmp_path, "see_through", workers=1, progress=False)["sketches"] == 3
+    for entry in read_manifest(tmp_path):
+        old = before[entry["id"]]["sketches"]
+        assert entry["sketches"][:-1] == old and entry["sketches"][-1]["style"] == "see_through"
+        images = decode_sketches(np.load(tmp_path / "shapes" / f"{entry['id']}.npz"))
+        assert len(images) == len(old) + 1 and (images[-1] < 128).any()   # the new sketch has ink
+    after = (tmp_path / "manifest.jsonl").read_text()
+    assert add_style(tmp_path, "see_through", workers=1, progress=False)["shapes"] == 0   # nothing left to add
+    # interrupted after the files got their sketch but before the manifest did: the entries come
+    # back as they were, without drawing again
+    (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in before.values()))
+    assert add_style(tmp_path, "see_through", workers=1, progress=False)["shapes"] == 0
+    assert (tmp_path / "manifest.jsonl").read_text() == after
 
 
 def test_cli_build_prints_throughput(tmp_path, capsys):

@@ -269,3 +269,15 @@ def test_a_framed_render_is_the_normalized_view():
     span = max(xs.max() - xs.min(), ys.max() - ys.min()) + 1
     assert abs(span - 256 * (1 - 2 * S.MARGIN)) < 6        # fills the square up to the margin
     assert framed.mask.sum() > 1.5 * full.mask.sum()      # magnified
+
+
+def test_see_through_draws_the_part_hidden_behind_another():
+    mesh = merge(sphere_mesh(0.5, (0, 0, 0.4), part=0), sphere_mesh(0.2, (0, 0, -0.4), part=1))
+    camera = Camera(azimuth=0, elevation=0, distance=3.0)
+    r = render(mesh, camera)
+    # the hidden sphere's silhouette: a ring well inside the front sphere's outline
+    yy, xx = np.mgrid[:256, :256]
+    radius = np.hypot(xx - 127.5, yy - 127.5)
+    ring = (radius > 15) & (radius < 35)
+    assert not (S.outline(r, width=1.0)[ring] < 128).any()
+    assert (S.see_through(mesh, camera, width=1.0)[ring] < 128).sum() > 50

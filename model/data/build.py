@@ -132,6 +132,8 @@ def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng
             image = S.freehand(r, rng)[0]
         elif style == "stick":
             image = S.stick(r, rng)[0]
+        elif style == "see_through":
+            image = S.see_through(mesh, camera, width=rng.uniform(1.0, 2.0), size=size, window=window)
         elif style == "bold":   # a test style: the outline drawn with a marker (training thickens lines in augment)
             image = S.outline(r, width=rng.uniform(3.0, 4.5))
         elif style == "thin":   # a test style: the outline in 1-pixel lines at 4 times the size, as a vector tool draws it
@@ -284,6 +286,83 @@ def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bo
     seconds = time.time() - start
     return {"shapes": len(jobs), "skipped": len(done), "sketches": sketches, "seconds": seconds,
             "sketches_per_second": sketches / seconds if seconds > 0 else 0.0}
+
+
+def _style_rng(entry: dict, style: str) -> np.random.Generator:
+    """The random numbers of one shape's added sketch: the same on every run."""
+    return np.random.default_rng([*shape_rng(entry["category"], entry["seed"]).integers(2 ** 63, size=2),
+                                  sum(map(ord, style))])
+
+
+def _style_work(job):
+    """One shape's sketch of an added style: (view, PNG bytes), or (view, None) when that view
+    draws nothing."""
+    entry, style, config = job
+    rng = _style_rng(entry, style)
+    view = int(rng.integers(len(entry["views"])))
+    mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
+    for _, image, _ in sketch_view(mesh, Camera(**entry["views"][view]), [style], len(entry["labels"]), rng,
+                                   config.render_size):
+        return view, encode_png(image)
+    return view, None
+
+
+def _write_manifest(out: Path, entries: list[dict]) -> None:
+    path = Path(out) / "manifest.jsonl"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(e) + "\n" for e in entries))
+    os.replace(tmp, path)
+
+
+def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) -> dict:
+    """Add one sketch of `style` (one of S.LATER_STYLES) from one of its views, drawn at
+    random, to every generated shape of the corpus in `out` that has none yet. Each shape's
+    file is rewritten atomically with the sketch appended, and the manifest every 100 shapes
+    and at the end; an interrupted run resumes, and a shape whose file got its sketch before
+    the manifest did gets its manifest entry back without drawing it again."""
+    from tqdm import tqdm
+
+    if style not in S.LATER_STYLES:
+        raise ValueError(f"unknown added style {style!r}; expected one of {S.LATER_STYLES}")
+    out = Path(out)
+    config = CorpusConfig.load(out / "corpus.json")
+    entries = read_manifest(out)
+    jobs = []
+    for entry in entries:
+        if entry["seed"] is None or any(s["style"] == style for s in entry["sketches"]):
+            continue   # an imported mesh (no generator to draw it again from), or done
+        stored = len(np.load(out / "shapes" / f"{entry['id']}.npz")["sketch_offsets"]) - 1
+        if stored > len(entry["sketches"]):   # drawn and saved, then interrupted before the manifest
+            view = int(_style_rng(entry, style).integers(len(entry["views"])))
+            entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
+        else:
+            jobs.append((entry, style, config))
+    start, added = time.time(), 0
+    if workers > 1:
+        pool = get_context("spawn").Pool(workers, initializer=_init_worker)
+        results = pool.imap(_style_work, jobs, chunksize=1)
+    else:
+        _init_worker()
+        pool, results = None, map(_style_work, jobs)
+    try:
+        for k, ((entry, _, _), (view, png)) in enumerate(tqdm(zip(jobs, results), total=len(jobs), disable=not progress,
+                                                               desc=style, unit="shape")):
+            if png is not None:
+                path = out / "shapes" / f"{entry['id']}.npz"
+                arrays = dict(np.load(path))
+                arrays["sketch_offsets"] = np.append(arrays["sketch_offsets"], arrays["sketch_offsets"][-1] + len(png))
+                arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(png, np.uint8)])
+                save_entry(out, entry, arrays)
+                entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
+                added += 1
+            if k % 100 == 99:
+                _write_manifest(out, entries)
+    finally:
+        _write_manifest(out, entries)
+        if pool is not None:
+            pool.close()
+            pool.join()
+    return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
 
 
 def drawn_strokes(category: str, seed: int, style: str = "freehand", camera: Camera | None = None,

@@ -16,6 +16,8 @@ from .render import Render
 
 F = np.float32
 STYLES = ("shaded", "outline", "partial", "abstract", "freehand", "stick")
+# styles that came after the corpus of record: a corpus gets them with `sens data add-style`
+LATER_STYLES = ("see_through",)
 SIZE = 256
 MARGIN = 0.06  # fraction of the normalized image left empty on each side
 
@@ -213,6 +215,19 @@ def partial(mesh, camera, keep: np.ndarray, width: float = 1.5, size: int = SIZE
 
     r = render(mesh.subset(keep[mesh.face_part]), camera, size, window=window)
     return outline(r, width), r
+
+
+def see_through(mesh, camera, width: float = 1.5, size: int = SIZE, window=None) -> np.ndarray:
+    """See-through outline, the way people draw a chair on paper: every part's outline drawn
+    whole, as if the others were glass, so a back leg shows behind the seat and the front
+    legs. Each part is rendered alone in the full view's `window` and its edges are joined."""
+    from .render import render
+
+    edges = None
+    for part in np.unique(mesh.face_part):
+        e = outline_edges(render(mesh.subset(mesh.face_part == part), camera, size, window=window))
+        edges = e if edges is None else edges | e
+    return draw_edges(edges, width)
 
 
 def trace(edges: np.ndarray, min_length: int = 6) -> list[np.ndarray]:
