@@ -15,6 +15,7 @@ import io
 import json
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -246,6 +247,21 @@ def _init_worker():
     threadpool_limits(1)
 
 
+@contextmanager
+def _mapped(work, jobs, workers: int, ordered: bool):
+    """`work` over `jobs`: on `workers` processes (one thread each), or in this one."""
+    if workers <= 1:
+        _init_worker()
+        yield map(work, jobs)
+        return
+    pool = get_context("spawn").Pool(workers, initializer=_init_worker)
+    try:
+        yield (pool.imap if ordered else pool.imap_unordered)(work, jobs, chunksize=1)
+    finally:
+        pool.close()
+        pool.join()
+
+
 def _work(job):
     category, seed, config = job
     entry, arrays = build_shape(category, seed, config)
@@ -266,23 +282,12 @@ def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bo
     jobs = [(c, s, config) for c, n in config.counts.items() for s in range(config.first_seed, config.first_seed + n)
             if shape_id(c, s) not in done]
     start, sketches = time.time(), 0
-    with open_manifest(out) as manifest:
-        if workers > 1:
-            pool = get_context("spawn").Pool(workers, initializer=_init_worker)
-            results = pool.imap_unordered(_work, jobs, chunksize=1)
-        else:
-            _init_worker()
-            pool, results = None, map(_work, jobs)
-        try:
-            for entry, arrays in tqdm(results, total=len(jobs), disable=not progress, desc="shapes", unit="shape"):
-                save_entry(out, entry, arrays)
-                manifest.write(json.dumps(entry) + "\n")
-                manifest.flush()
-                sketches += len(entry["sketches"])
-        finally:
-            if pool is not None:
-                pool.close()
-                pool.join()
+    with open_manifest(out) as manifest, _mapped(_work, jobs, workers, ordered=False) as results:
+        for entry, arrays in tqdm(results, total=len(jobs), disable=not progress, desc="shapes", unit="shape"):
+            save_entry(out, entry, arrays)
+            manifest.write(json.dumps(entry) + "\n")
+            manifest.flush()
+            sketches += len(entry["sketches"])
     seconds = time.time() - start
     return {"shapes": len(jobs), "skipped": len(done), "sketches": sketches, "seconds": seconds,
             "sketches_per_second": sketches / seconds if seconds > 0 else 0.0}
@@ -338,30 +343,21 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
         else:
             jobs.append((entry, style, config))
     start, added = time.time(), 0
-    if workers > 1:
-        pool = get_context("spawn").Pool(workers, initializer=_init_worker)
-        results = pool.imap(_style_work, jobs, chunksize=1)
-    else:
-        _init_worker()
-        pool, results = None, map(_style_work, jobs)
     try:
-        for k, ((entry, _, _), (view, png)) in enumerate(tqdm(zip(jobs, results), total=len(jobs), disable=not progress,
-                                                               desc=style, unit="shape")):
-            if png is not None:
-                path = out / "shapes" / f"{entry['id']}.npz"
-                arrays = dict(np.load(path))
-                arrays["sketch_offsets"] = np.append(arrays["sketch_offsets"], arrays["sketch_offsets"][-1] + len(png))
-                arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(png, np.uint8)])
-                save_entry(out, entry, arrays)
-                entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
-                added += 1
-            if k % 100 == 99:
-                _write_manifest(out, entries)
+        with _mapped(_style_work, jobs, workers, ordered=True) as results:
+            for k, ((entry, _, _), (view, png)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
+                                                                   disable=not progress, desc=style, unit="shape")):
+                if png is not None:
+                    arrays = dict(np.load(out / "shapes" / f"{entry['id']}.npz"))
+                    arrays["sketch_offsets"] = np.append(arrays["sketch_offsets"], arrays["sketch_offsets"][-1] + len(png))
+                    arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(png, np.uint8)])
+                    save_entry(out, entry, arrays)
+                    entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
+                    added += 1
+                if k % 100 == 99:
+                    _write_manifest(out, entries)
     finally:
         _write_manifest(out, entries)
-        if pool is not None:
-            pool.close()
-            pool.join()
     return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
 
 
