@@ -49,8 +49,9 @@ def _seeds(category: str, count: int, start: int) -> list[int]:
 
 
 def style_sheet(per_category: int = 4, start: int = 0, categories=("chair", "lamp", "airplane")) -> np.ndarray:
-    """Rows: shapes (covering the families); columns: the five styles from one view."""
+    """Rows: shapes (covering the families); columns: every style from one view (the later ones last)."""
     config = CorpusConfig()
+    styles = [*S.STYLES, *S.LATER_STYLES]
     tiles = []
     for category in categories:
         for seed in _seeds(category, per_category, start):
@@ -58,12 +59,12 @@ def style_sheet(per_category: int = 4, start: int = 0, categories=("chair", "lam
             mesh = shape_mesh(shape, config.mesh_resolution, config.mesh_faces)
             rng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
             camera = view_cameras(CorpusConfig(views=1), rng)[0]
-            row = {style: image for style, image, _ in sketch_view(mesh, camera, list(S.STYLES), len(shape.parts), rng, 256)}
-            for k, style in enumerate(S.STYLES):
+            row = {style: image for style, image, _ in sketch_view(mesh, camera, styles, len(shape.parts), rng, 256)}
+            for k, style in enumerate(styles):
                 tile = cv2.resize(row.get(style, np.full((256, 256), 255, np.uint8)), (TILE, TILE), interpolation=cv2.INTER_AREA)
                 text = f"{category} {shape.family}" if k == 0 else style
                 tiles.append(_label(tile, text))
-    return _grid(tiles, len(S.STYLES))
+    return _grid(tiles, len(styles))
 
 
 def variety_sheet(per_category: int = 12, start: int = 0, categories=("chair", "lamp", "airplane"), cols: int = 12) -> np.ndarray:
