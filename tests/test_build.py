@@ -113,6 +113,13 @@ def test_cli_build_prints_throughput(tmp_path, capsys):
     assert json.loads((tmp_path / "corpus.json").read_text())["counts"] == {"airplane": 1}
 
 
+def test_cli_add_style_rejects_an_unknown_style_and_a_folder_without_a_corpus(tmp_path):
+    with pytest.raises(SystemExit, match="unknown added style 'outline'"):
+        main(["data", "add-style", "outline", str(tmp_path), "--quiet"])
+    with pytest.raises(SystemExit, match="corpus.json"):
+        main(["data", "add-style", "see_through", str(tmp_path), "--quiet"])
+
+
 def test_import_meshes_skips_broken_files(tmp_path):
     src = tmp_path / "meshes"
     src.mkdir()
