@@ -332,6 +332,7 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
     out = Path(out)
     config = CorpusConfig.load(out / "corpus.json")
     entries = read_manifest(out)
+    whole = lambda entry, view: {"view": view, "style": style, "present": list(range(len(entry["labels"])))}
     jobs = []
     for entry in entries:
         if entry["seed"] is None or any(s["style"] == style for s in entry["sketches"]):
@@ -339,7 +340,7 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
         stored = len(np.load(out / "shapes" / f"{entry['id']}.npz")["sketch_offsets"]) - 1
         if stored > len(entry["sketches"]):   # drawn and saved, then interrupted before the manifest
             view = int(_style_rng(entry, style).integers(len(entry["views"])))
-            entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
+            entry["sketches"].append(whole(entry, view))
         else:
             jobs.append((entry, style, config))
     start, added = time.time(), 0
@@ -352,7 +353,7 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
                     arrays["sketch_offsets"] = np.append(arrays["sketch_offsets"], arrays["sketch_offsets"][-1] + len(png))
                     arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(png, np.uint8)])
                     save_entry(out, entry, arrays)
-                    entry["sketches"].append({"view": view, "style": style, "present": list(range(len(entry["labels"])))})
+                    entry["sketches"].append(whole(entry, view))
                     added += 1
                 if k % 100 == 99:
                     _write_manifest(out, entries)
