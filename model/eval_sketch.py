@@ -4,7 +4,7 @@ Test set: shapes generated from seeds no training run uses, each sketched in eve
 from several views, exactly as the corpus is, as an outline drawn with a marker ("bold",
 lines 7-11 px wide where the corpus outlines are 1-5), and as one drawn in 1-pixel lines on a
 1024-pixel page ("thin": a third of a pixel once normalized, as a vector tool's line drawing
-comes out). Metrics per (category, style), as the paper
+comes out), and in the later styles (see-through). Metrics per (category, style), as the paper
 defines them: Chamfer distance on 100k surface points (mean squared nearest-neighbour
 distance, both ways, summed), EMD on 1k points (exact assignment, mean distance), IoU at
 64^3 against the exact occupancy, F-score at 0.02. Baselines in the same run: nearest

@@ -1,9 +1,11 @@
-"""The six sketch styles of the corpus (the paper's five and our "stick"), the one sketch
+"""The six sketch styles of the corpus (the paper's five and our "stick"), a later one
+("see_through", added to a built corpus by `sens data add-style`), the one sketch
 normalization, and augmentation.
 
 Images are uint8 (H, W): 255 is paper, 0 is ink. Strokes are polylines (K, 2) in pixel
 coordinates (x right, y down). Every style takes a `Render` (depth, normals, part ids of
-one view); `outline` is also what the app uses to put a decoded shape back on the canvas.
+one view) but "partial" and "see_through", which render the mesh's parts again; `outline`
+is also what the app uses to put a decoded shape back on the canvas.
 """
 from __future__ import annotations
 
