@@ -157,22 +157,3 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert "left-out slots right, by the label" in markdown(result, {})
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
 
-
-def test_a_part_hidden_behind_another_is_not_in_sight():
-    import trimesh
-
-    from model.data.render import Camera
-    from model.data.surface import Mesh
-    from model.eval_parts import parts_in_sight
-
-    def sphere(radius, z, part):
-        s = trimesh.creation.icosphere(subdivisions=3, radius=radius)
-        s.apply_translation((0, 0, z))
-        return s.vertices.astype(np.float32), s.faces.astype(np.int32), np.full(len(s.faces), part, np.int16)
-
-    (va, fa, pa), (vb, fb, pb) = sphere(0.5, 0.4, 0), sphere(0.2, -0.4, 1)   # part 1 right behind part 0
-    mesh = Mesh(np.concatenate([va, vb]), np.concatenate([fa, fb + len(va)]), np.concatenate([pa, pb]))
-    front = parts_in_sight(mesh, Camera(azimuth=0, elevation=0, distance=3.0), 3)
-    side = parts_in_sight(mesh, Camera(azimuth=90, elevation=0, distance=3.0), 3)
-    assert front.tolist() == [True, False, False]   # part 2 has no faces at all
-    assert side.tolist() == [True, True, False]

@@ -271,8 +271,22 @@ def test_a_framed_render_is_the_normalized_view():
     assert framed.mask.sum() > 1.5 * full.mask.sum()      # magnified
 
 
+def one_behind_another() -> Mesh:
+    """Part 1, a small sphere, right behind part 0 seen from the front (the camera on +z)."""
+    return merge(sphere_mesh(0.5, (0, 0, 0.4), part=0), sphere_mesh(0.2, (0, 0, -0.4), part=1))
+
+
+def test_a_part_hidden_behind_another_is_not_in_sight():
+    from model.eval_parts import parts_in_sight
+
+    front = parts_in_sight(one_behind_another(), Camera(azimuth=0, elevation=0, distance=3.0), 3)
+    side = parts_in_sight(one_behind_another(), Camera(azimuth=90, elevation=0, distance=3.0), 3)
+    assert front.tolist() == [True, False, False]   # part 2 has no faces at all
+    assert side.tolist() == [True, True, False]
+
+
 def test_see_through_draws_the_part_hidden_behind_another():
-    mesh = merge(sphere_mesh(0.5, (0, 0, 0.4), part=0), sphere_mesh(0.2, (0, 0, -0.4), part=1))
+    mesh = one_behind_another()
     camera = Camera(azimuth=0, elevation=0, distance=3.0)
     r = render(mesh, camera)
     # the hidden sphere's silhouette: a ring well inside the front sphere's outline
