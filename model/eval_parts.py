@@ -37,9 +37,9 @@ def slot_owners(shape, samples, config) -> np.ndarray:
 SEEN_PIXELS = 16   # a part in sight covers at least this many pixels of the 256 x 256 view (a 4 x 4 patch)
 
 
-def parts_in_sight(mesh, camera, n_parts: int) -> np.ndarray:
-    """(P,) bool: which parts the view's full render shows, framed as the sketches are."""
-    framed = framed_render(mesh, camera, 256)
+def parts_in_sight(framed, n_parts: int) -> np.ndarray:
+    """(P,) bool: which parts a view's full render shows; `framed` is its framed_render (the
+    render the view's sketches are drawn from), None when the shape is out of sight."""
     if framed is None:
         return np.zeros(n_parts, bool)
     part = framed[0].part
@@ -59,8 +59,9 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
             owner = slot_owners(shape, samples, pipe.space.config)
             rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
             for camera in view_cameras(CorpusConfig(views=views), rng):
-                sight = parts_in_sight(mesh, camera, len(shape.parts))
-                for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256):
+                framed = framed_render(mesh, camera, 256)
+                sight = parts_in_sight(framed, len(shape.parts))
+                for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256, framed):
                     truth = np.isin(owner, np.nonzero(present)[0])
                     guess = pipe.infer(image, reframe).presence > 0.5
                     right += int((guess == truth).sum())

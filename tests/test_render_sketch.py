@@ -277,10 +277,11 @@ def one_behind_another() -> Mesh:
 
 
 def test_a_part_hidden_behind_another_is_not_in_sight():
+    from model.data.build import framed_render
     from model.eval_parts import parts_in_sight
 
-    front = parts_in_sight(one_behind_another(), Camera(azimuth=0, elevation=0, distance=3.0), 3)
-    side = parts_in_sight(one_behind_another(), Camera(azimuth=90, elevation=0, distance=3.0), 3)
+    front = parts_in_sight(framed_render(one_behind_another(), Camera(azimuth=0, elevation=0, distance=3.0)), 3)
+    side = parts_in_sight(framed_render(one_behind_another(), Camera(azimuth=90, elevation=0, distance=3.0)), 3)
     assert front.tolist() == [True, False, False]   # part 2 has no faces at all
     assert side.tolist() == [True, True, False]
 

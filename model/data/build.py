@@ -108,12 +108,13 @@ def framed_render(mesh: Mesh, camera: Camera, size: int = 256, probe: int = 96, 
     return render(mesh, camera, size, window=window, **kw), window
 
 
-def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng, size: int):
+def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng, size: int, framed=None):
     """The sketches of one view, each normalized to 256x256 (every style of a view shares
     the window of the full shape, so partial sketches align with their full sketch).
+    `framed`: the view's framed_render, if the caller has it already.
 
     Yields (style, image, present (P,) bool)."""
-    framed = framed_render(mesh, camera, size)
+    framed = framed_render(mesh, camera, size) if framed is None else framed
     if framed is None:
         return
     r, window = framed
