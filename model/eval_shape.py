@@ -2,7 +2,9 @@
 
 - reconstruction IoU at 64^3 against the exact occupancy of the generator, on training
   shapes (their shipped latents) and on held-out shapes after inversion; and for the training
-  shapes, the share of each part label's inside voxels that the decoder leaves out;
+  shapes, the share of each part label's inside voxels that the decoder leaves out, and their
+  IoU once Gaussian noise of standard deviation NOISE is added to their latents (how brittle
+  the latent space is: a sketch network's latents are off by about 0.35 a number);
 - part locality: swap one part latent for the same part of another shape; the share of the
   changed occupancy voxels that lie within 2 sigma of that part's Gaussian (old or new);
 - meshing: p50 time of a 128^3-effective coarse-to-fine mesh (float32, parts asked at the
@@ -27,6 +29,7 @@ from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher
 from .shape_space import ShapeSpace
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range
+NOISE = 0.2             # the latent noise of the noisy train IoU
 
 
 def voxel_centres(res: int = 64) -> np.ndarray:
@@ -86,12 +89,15 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
         rng = np.random.default_rng((seed, k))
         rows = [i for i, c in enumerate(space.latents.categories) if c == category]
         chosen = rng.choice(rows, size=min(per_category, len(rows)), replace=False)
-        train_iou, inside, missed = [], Counter(), Counter()
+        train_iou, noisy_iou, inside, missed = [], [], Counter(), Counter()
+        noise = torch.Generator().manual_seed(seed * 1000 + k)
         for i in chosen:
             shape = generate(category, int(space.latents.ids[i].rsplit("_", 1)[1]))
             exact = shape.sdf(grid) < 0
-            decoded = space.occupancy(space.latents.z[i], grid) > 0
+            z = space.latents.z[i]
+            decoded = space.occupancy(z, grid) > 0
             train_iou.append(iou(decoded, exact))
+            noisy_iou.append(iou(space.occupancy(z + NOISE * torch.randn(z.shape, generator=noise), grid) > 0, exact))
             # each inside voxel's part label (that of its nearest part), and whether the decoder has it
             labels = np.array(shape.labels)[nearest_part(shape)(grid[exact])]
             inside.update(labels)
@@ -133,7 +139,8 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 decim.append(mesh_chamfer(small, full))
                 coarse.append(mesh_chamfer(full, full_dense))
         results[category] = {
-            "train_iou": mean(train_iou), "heldout_iou": mean(held_iou), "locality": mean(local),
+            "train_iou": mean(train_iou), "noisy_train_iou": mean(noisy_iou), "heldout_iou": mean(held_iou),
+            "locality": mean(local),
             "mesh_p50_ms": 1000 * median(exact), "live_p50_ms": 1000 * median(live),
             "dense_p50_ms": 1000 * median(dense), "speedup": median(dense) / median(exact),
             "decimation_cd": mean(decim), "coarse_to_fine_cd": mean(coarse),
@@ -145,11 +152,11 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
 
 
 def markdown(results: dict[str, dict[str, float]]) -> str:
-    head = ("| category | train IoU | held-out IoU (inverted) | part locality | mesh p50 (ms) | fast mesh p50 (ms) "
-            "| dense p50 (ms) | speed-up | decimation CD | coarse-to-fine CD |")
-    lines = [head, "|" + "---|" * 10]
+    head = (f"| category | train IoU | train IoU, latent noise {NOISE} | held-out IoU (inverted) | part locality "
+            "| mesh p50 (ms) | fast mesh p50 (ms) | dense p50 (ms) | speed-up | decimation CD | coarse-to-fine CD |")
+    lines = [head, "|" + "---|" * 11]
     for c, r in results.items():
-        lines.append(f"| {c} | {r['train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
+        lines.append(f"| {c} | {r['train_iou']:.3f} | {r['noisy_train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
                      f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
                      f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} |")
     return "\n".join(lines)

@@ -51,6 +51,11 @@ class ShapeTrainConfig:
     # learns a residual on its shipped one, kept small by `latent_weight`, so that networks
     # trained on the table stay valid while the table follows the decoder it is decoded by
     refit: bool = False
+    # with `latents` (not a refit): every shape's latent is shaken by Gaussian noise of a
+    # standard deviation drawn per shape from [0, latent_noise] at every step, so latents near
+    # the table's (what the sketch networks predict: their error is about 0.35 a number) decode
+    # to the table shape instead of the noise a brittle decoder makes of them
+    latent_noise: float = 0.0
     # shipped shape weights (e.g. "weights/shape_decoder") whose tensors of the same name and
     # size start this run (the Gaussian head, the encoder)
     init: str | None = None
@@ -71,15 +76,17 @@ class ShapeModel(nn.Module):
     is frozen."""
 
     def __init__(self, config: ShapeDecoderConfig, shapes: int, sparse: bool = True, fixed: torch.Tensor | None = None,
-                 refit: bool = False):
+                 refit: bool = False, noise: float = 0.0):
         super().__init__()
         self.decoder = ShapeDecoder(config)
         self.encoder = PartEncoder(config)
         self.residual = nn.Embedding(shapes, config.parts * config.latent, sparse=sparse)
         nn.init.zeros_(self.residual.weight)
-        self.fixed, self.refit = fixed, refit
+        self.fixed, self.refit, self.noise = fixed, refit, noise
         if refit and fixed is None:
             raise ValueError("refitting needs the latent table to start from")
+        if noise and (fixed is None or refit):
+            raise ValueError("latent noise trains a decoder on a fixed latent table (latents, no refit)")
         if fixed is not None:
             self.encoder.requires_grad_(False)
             (self.decoder if refit else self.residual).requires_grad_(False)
@@ -88,7 +95,11 @@ class ShapeModel(nn.Module):
         """Part latents (B, m, d) of the batch's shapes."""
         if self.fixed is not None:
             z = self.fixed[batch["index"].cpu()].to(batch["x"].device)
-            return z + self.residual(batch["index"]).view_as(z) if self.refit else z
+            if self.refit:
+                return z + self.residual(batch["index"]).view_as(z)
+            if self.noise and self.training:
+                z = z + self.noise * torch.rand(len(z), 1, 1, device=z.device) * torch.randn_like(z)
+            return z
         z = self.encoder(batch["surface"], batch["surface_slot"], batch["slot_mean"], batch["slot_cov"], batch["slot_share"])
         return z + self.residual(batch["index"]).view_as(z)
 
@@ -134,7 +145,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     torch.manual_seed(config.seed)
     model = ShapeModel(config.decoder, len(shapes), sparse=world == 1,
                        fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None,
-                       refit=config.refit).to(device)
+                       refit=config.refit, noise=config.latent_noise).to(device)
     if config.init:
         start_from(model, Path(config.init))
     nets = [p for n, p in model.named_parameters() if not n.startswith("residual") and p.requires_grad]
@@ -200,7 +211,9 @@ def start_from(model: ShapeModel, path: Path) -> None:
 
 
 def export(model: ShapeModel, shapes: ShapeSet, config: ShapeTrainConfig, out: Path) -> None:
-    """Ship the decoder and encoder (float16) and the training shapes' latents."""
+    """Ship the decoder and encoder (float16) and the training shapes' latents (without the
+    training's latent noise)."""
+    model.eval()
     c = asdict(config.decoder)
     save_weights({f"decoder.{k}": v for k, v in model.decoder.state_dict().items()}
                  | {f"encoder.{k}": v for k, v in model.encoder.state_dict().items()},

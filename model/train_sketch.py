@@ -3,7 +3,9 @@
 The sketch network learns to map corpus sketches (all five styles, augmented on the fly:
 perspective, flip, stroke width, as SketchSet.augmentation allows) to the part latents the
 shape decoder's training gave their shapes; partial sketches add the presence loss; with
-`decoder`, the occupancy that the predicted latents decode to is scored too. The refinement
+`decoder`, the occupancy that the predicted latents decode to is scored too, and with
+`decoder_lr` that decoder's part fields learn to decode the predicted latents as well as the
+table's (the run exports it beside the network). The refinement
 network learns to regenerate masked part latents from the others, on the same latents.
 """
 from __future__ import annotations
@@ -46,6 +48,13 @@ class SketchTrainConfig:
     # every latent number alike, the decoder knows which ones move the surface
     decoder: str | None = None
     occupancy_weight: float = 1.0
+    # with `decoder`: its part fields train too, at this learning rate (0: frozen), on the
+    # occupancy of the predicted latents and, with the same weight, of the table's latents of
+    # the same shapes (which keeps the table decoding as before). The Gaussian head stays
+    # frozen, so every table latent keeps its parts' frames and windows, and part locality.
+    # The run then exports the decoder beside the network (`out`/shape_decoder, the table as
+    # `out`/latents): a decoder fitted to what the network predicts, not only to the table
+    decoder_lr: float = 0.0
     points: int = 1024        # occupancy samples per shape and step (half near the surface)
     # presence: a share of every batch drawn from the partial sketches (None: as they come, about
     # 1 in 5), and the weight of a full sketch in the presence loss against a partial one's 1
@@ -79,6 +88,8 @@ class SketchTrainConfig:
         check_reframe(self.reframe)   # a bad config fails here, not after the corpus has loaded
         if self.trained not in TRAINED:
             raise ValueError(f"trained must be one of {TRAINED}, got {self.trained!r}")
+        if self.decoder_lr and (not self.decoder or self.trained == "presence"):
+            raise ValueError("decoder_lr trains the decoder that scores the latents: give decoder, and train all")
         if self.trained == "presence" and not self.init:
             raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
 
@@ -158,27 +169,60 @@ def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, ge
 
 
 class OccupancyScore:
-    """A frozen shape decoder and the training shapes' occupancy samples: binary cross-entropy
-    of the occupancy that predicted latents decode to."""
+    """A shape decoder and the training shapes' occupancy samples: binary cross-entropy of the
+    occupancy that predicted latents decode to. The decoder is frozen, or with `fields` its part
+    fields train (SketchTrainConfig.decoder_lr)."""
 
-    def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False):
+    def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False,
+                 fields: bool = False):
         from .shape_set import ShapeSet
         from .shape_space import ShapeSpace
 
         space = ShapeSpace.load(weights, latents)
+        self.weights = weights
         self.decoder = space.decoder.to(device).requires_grad_(False)
+        if fields:
+            self.decoder.train().fields.requires_grad_(True)
         ids = space.latents.ids
         self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids), layout=self.decoder.config.slot_layout)
         where = {sid: i for i, sid in enumerate(self.shapes.ids)}
         self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
         self.points, self.device, self.bfloat16 = points, device, bfloat16
 
-    def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator,
+                 table: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """The cross-entropy of latents z (B, m, d) of training rows `rows`; with `table`
+        (their table latents) also that of the table latents at the same points."""
         index = self.shape_of_row[rows.cpu()]
         samples = self.shapes.batch(index, self.points, 1, generator)
+        x, inside = samples["x"].to(self.device), samples["inside"].to(self.device)
+        score = lambda latents: nn.functional.binary_cross_entropy_with_logits(self.decoder(latents, x)[0], inside)
         with bfloat16_step(self.device, self.bfloat16):
-            logits, _ = self.decoder(z, samples["x"].to(self.device))
-        return nn.functional.binary_cross_entropy_with_logits(logits, samples["inside"].to(self.device))
+            return score(z) if table is None else (score(z), score(table))
+
+    def export(self, out: Path, trained_with: dict) -> None:
+        """The decoder as shape weights in `out`/shape_decoder (the encoder and config of the
+        weights it started from), and the latent table beside it as `out`/latents."""
+        import shutil
+
+        tensors, meta = load_weights(self.weights)
+        tensors.update({f"decoder.{k}": v for k, v in self.decoder.state_dict().items()})
+        save_weights(tensors, {**meta, "fine_tuned_with": trained_with}, out / "shape_decoder")
+        latents = Path(trained_with["latents"])
+        for suffix in (".safetensors", ".json"):
+            shutil.copyfile(latents.with_suffix(suffix), (out / "latents").with_suffix(suffix))
+
+
+class Joint(nn.Module):
+    """The sketch network and a decoder that trains with it, as one module: one checkpoint,
+    and under DDP one set of synchronised gradients; calling it runs the network."""
+
+    def __init__(self, net: SketchNet, decoder: nn.Module):
+        super().__init__()
+        self.net, self.decoder = net, decoder
+
+    def forward(self, sketch):
+        return self.net(sketch)
 
 
 def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
@@ -197,19 +241,25 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         net.requires_grad_(False)
         for p in net.presence_parameters():
             p.requires_grad_(True)
-    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)
-    run = TrainingRun(Path(config.out), net, {"opt": opt}, config.steps, config.minutes, config.warmup,
-                      [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
-    model = torch.nn.parallel.DistributedDataParallel(net) if world > 1 else net
     score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
-                           device, config.bfloat16) if config.decoder and not presence_only else None
+                           device, config.bfloat16, fields=config.decoder_lr > 0) if config.decoder and not presence_only else None
+    optimizers = {"opt": torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)}
+    schedule = {"opt": config.lr}
+    trained = net
+    if config.decoder_lr:
+        trained = Joint(net, score.decoder)
+        optimizers["decoder_opt"] = torch.optim.AdamW(score.decoder.fields.parameters(), lr=config.decoder_lr, weight_decay=0.0)
+        schedule["decoder_opt"] = config.decoder_lr
+    run = TrainingRun(Path(config.out), trained, optimizers, config.steps, config.minutes, config.warmup,
+                      [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
+    model = torch.nn.parallel.DistributedDataParallel(trained) if world > 1 else trained
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
                disable=not progress or rank != 0, desc="sketch network")
     for step in bar:
-        if not run.set_lr(step, {"opt": config.lr}):
+        if not run.set_lr(step, schedule):
             break
         index = draw_batch(data.partial, config.batch, config.partial_share, generator)
         batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe).items()}
@@ -222,12 +272,22 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
             terms["loss"] = terms["cls"]
         if score is not None:
             full = ~batch["partial"]
-            terms["occupancy"] = score(z[full], batch["row"][full], generator) if full.any() else z.new_zeros(())
+            if not full.any():
+                terms["occupancy"] = z.new_zeros(())
+            elif config.decoder_lr:
+                terms["occupancy"], terms["table_occupancy"] = score(z[full], batch["row"][full], generator, batch["z"][full])
+                terms["loss"] = terms["loss"] + config.occupancy_weight * terms["table_occupancy"]
+            else:
+                terms["occupancy"] = score(z[full], batch["row"][full], generator)
             terms["loss"] = terms["loss"] + config.occupancy_weight * terms["occupancy"]
-        opt.zero_grad(set_to_none=True)
+        for opt in optimizers.values():
+            opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+        if config.decoder_lr:
+            torch.nn.utils.clip_grad_norm_(score.decoder.fields.parameters(), 1.0)
+        for opt in optimizers.values():
+            opt.step()
         last = {k: float(v.detach()) for k, v in terms.items()}
         bar.set_postfix(loss=f"{last['loss']:.4f}")
         done = step + 1
@@ -235,6 +295,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     if rank == 0 and last:
         run.checkpoint(done)
         save_weights(net.state_dict(), {"net": asdict(config.net), "trained_with": asdict(config)}, Path(config.out) / "sketch_net")
+        if config.decoder_lr:
+            score.export(Path(config.out), asdict(config))
     return last
 
 

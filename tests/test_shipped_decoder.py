@@ -31,8 +31,12 @@ def test_training_latents_decode_to_labelled_meshes(space):
     for category in ("chair", "lamp", "airplane"):
         z = space.latents.of(category)[0]
         mesh = space.mesh(z, res=65)
-        assert len(mesh.faces) > 500, category
+        assert len(mesh.faces) > 200, category   # the first airplane is a slim one: 440 faces at 65^3
         assert np.abs(mesh.vertices).max() <= BOX
+        extent = mesh.vertices.max(0) - mesh.vertices.min(0)
+        # most of the shape, whose longest side is 1.8 (at 65^3 a wing thinner than the grid
+        # step loses its tips: that airplane spans 1.53 here, 1.82 at 129^3)
+        assert 1.4 < extent.max() < 2.0, category
         assert mesh.face_part.min() >= 0 and mesh.face_part.max() < space.config.parts
         assert len(np.unique(mesh.face_part)) >= 4, category   # several parts show
 
@@ -113,7 +117,7 @@ def test_bench_mesh_compares_settings_against_dense_meshes(capsys):
         main(["bench", "mesh", "--settings", "17"])
 
 
-def test_eval_shape_says_which_part_labels_the_decoder_misses(space):
+def test_eval_shape_says_which_part_labels_the_decoder_misses_and_what_latent_noise_costs(space):
     from model.eval_shape import evaluate_shape, missed_markdown
 
     results = evaluate_shape(space, per_category=2, heldout=0, swaps=0, timings=0, log=lambda *_: None)
@@ -124,3 +128,5 @@ def test_eval_shape_says_which_part_labels_the_decoder_misses(space):
     assert {"seat", "back"} <= set(results["chair"]["missed_by_label"])
     assert {"fuselage", "wing"} <= set(results["airplane"]["missed_by_label"])
     assert "| chair | " in missed_markdown(results)
+    for category, r in results.items():   # noise in the latents costs IoU, but leaves a shape
+        assert 0.1 < r["noisy_train_iou"] < r["train_iou"], category

@@ -86,6 +86,25 @@ def test_a_new_decoder_over_a_fixed_latent_table_keeps_it(corpus, tmp_path):
     assert not torch.equal(a["decoder.fields.out.weight"], b["decoder.fields.out.weight"])   # trained
 
 
+def test_latent_noise_shakes_the_table_in_training_only(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
+    first = tmp_path / "first"
+    train_shape(shape_config(corpus, tmp_path / "noisy", latents=str(first / "latents"), init=str(first / "shape_decoder"),
+                             latent_noise=0.5), progress=False)
+    old, new = load_weights(first / "latents")[0], load_weights(tmp_path / "noisy" / "latents")[0]
+    torch.testing.assert_close(new["latents"], old["latents"])         # exported without the noise
+    table = old["latents"].float()
+    model = ShapeModel(DECODER, shapes=2, fixed=table, noise=0.5)
+    batch = {"index": torch.tensor([0, 1]), "x": torch.zeros(2, 1, 3)}
+    shaken = model.latents(batch)
+    assert not torch.equal(shaken, table) and (shaken - table).abs().max() < 0.5 * 6   # a draw of at most 6 sigma
+    torch.testing.assert_close(model.eval().latents(batch), table)
+    with pytest.raises(ValueError, match="fixed latent table"):
+        ShapeModel(DECODER, shapes=2, noise=0.5)
+    with pytest.raises(ValueError, match="fixed latent table"):
+        ShapeModel(DECODER, shapes=2, fixed=table, refit=True, noise=0.5)
+
+
 def test_a_decoder_with_more_octaves_starts_from_one_with_fewer(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
     first = ShapeSpace.load(tmp_path / "first" / "shape_decoder")
@@ -131,6 +150,26 @@ def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
                                           warmup=1, threads=1), progress=False)
     assert last["occupancy"] > 0 and last["loss"] > last["latent"] + last["cls"]
     assert (tmp_path / "sketch" / "sketch_net.safetensors").exists()
+    assert not (tmp_path / "sketch" / "shape_decoder.safetensors").exists()   # the decoder was frozen
+
+
+def test_a_decoder_trained_with_the_sketch_network_keeps_its_gaussians_and_table(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
+    shape = tmp_path / "shape"
+    net = SketchNetConfig(image=256, patch=32, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=16, latent=16)
+    config = SketchTrainConfig(latents=str(shape / "latents"), corpora=[str(corpus)], out=str(tmp_path / "joint"), net=net,
+                               decoder=str(shape / "shape_decoder"), decoder_lr=1e-3, points=64, steps=3, batch=4,
+                               warmup=1, threads=1, checkpoint_every=2)
+    last = train_sketch(config, progress=False)
+    assert last["table_occupancy"] > 0 and last["loss"] > last["latent"] + last["occupancy"] + last["table_occupancy"]
+    before, after = load_weights(shape / "shape_decoder")[0], load_weights(tmp_path / "joint" / "shape_decoder")[0]
+    assert before.keys() == after.keys()
+    assert not torch.equal(before["decoder.fields.out.weight"], after["decoder.fields.out.weight"])   # trained
+    assert all(torch.equal(before[k], after[k]) for k in before if not k.startswith("decoder.fields."))
+    space = ShapeSpace.load(tmp_path / "joint" / "shape_decoder")   # with the table beside it
+    torch.testing.assert_close(space.latents.z, load_weights(shape / "latents")[0]["latents"].float())
+    with pytest.raises(ValueError, match="decoder_lr"):
+        train_sketch(replace(config, decoder=None, out=str(tmp_path / "bad")), progress=False)
 
 
 def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tmp_path):
