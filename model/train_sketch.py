@@ -179,7 +179,7 @@ class OccupancyScore:
         from .shape_space import ShapeSpace
 
         space = ShapeSpace.load(weights, latents)
-        self.weights = weights
+        self.weights, self.latents = weights, latents   # what export writes the trained decoder beside
         self.decoder = space.decoder.to(device).requires_grad_(False)
         if fields:
             self.decoder.train().fields.requires_grad_(True)
@@ -208,9 +208,8 @@ class OccupancyScore:
         tensors, meta = load_weights(self.weights)
         tensors.update({f"decoder.{k}": v for k, v in self.decoder.state_dict().items()})
         save_weights(tensors, {**meta, "fine_tuned_with": trained_with}, out / "shape_decoder")
-        latents = Path(trained_with["latents"])
         for suffix in (".safetensors", ".json"):
-            shutil.copyfile(latents.with_suffix(suffix), (out / "latents").with_suffix(suffix))
+            shutil.copyfile(self.latents.with_suffix(suffix), (out / "latents").with_suffix(suffix))
 
 
 class Joint(nn.Module):
