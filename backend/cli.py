@@ -75,6 +75,23 @@ def _data_add_style(args) -> int:
     return 0
 
 
+def _data_add_view(args) -> int:
+    from model.data.build import AddedView, add_view
+
+    try:
+        view = AddedView(args.name, tuple(args.azimuth), tuple(args.elevation), tuple(args.styles.split(",")))
+    except ValueError as exc:
+        raise SystemExit(f"sens data add-view: {exc}")
+    for corpus in args.corpora:
+        try:
+            stats = add_view(Path(corpus), view, workers=args.workers, progress=not args.quiet)
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"sens data add-view: {corpus}: {exc}")
+        print(f"{corpus}: added view {view.name!r} with {stats['sketches']} sketches to {stats['shapes']} shapes "
+              f"in {stats['seconds']:.1f} s")
+    return 0
+
+
 def _data_preview(args) -> int:
     from model.data.preview import write_preview
 
@@ -399,6 +416,18 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--workers", type=int, default=2)
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(run=_data_add_style)
+
+    w = data.add_parser("add-view", help="add a named view, sketched in some styles, to every shape of built corpora")
+    w.add_argument("name", help="the view's name: a shape gets each named view once")
+    w.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/airplane")
+    w.add_argument("--azimuth", type=float, nargs=2, default=(160.0, 200.0), metavar=("LO", "HI"),
+                   help="degrees, 0 = front, 180 = behind (default 160 200: a plan view, nose up the page)")
+    w.add_argument("--elevation", type=float, nargs=2, default=(70.0, 90.0), metavar=("LO", "HI"),
+                   help="degrees above the horizon (default 70 90)")
+    w.add_argument("--styles", default="outline,freehand", help="comma-separated whole-shape styles")
+    w.add_argument("--workers", type=int, default=2)
+    w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.set_defaults(run=_data_add_view)
 
     v = data.add_parser("preview", help="write contact sheets (shapes x styles, and variety)")
     v.add_argument("--out", default="docs/contact_sheet.png")

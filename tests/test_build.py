@@ -7,7 +7,7 @@ import trimesh
 
 from backend.cli import main
 from model.data import sketch as S
-from model.data.build import (CorpusConfig, add_style, build_corpus, build_shape, decode_sketches, read_manifest,
+from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, decode_sketches, read_manifest,
                               view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
@@ -103,6 +103,34 @@ def test_a_later_style_is_added_once_to_every_shape_and_survives_an_interruption
     (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in before.values()))
     assert add_style(tmp_path, "see_through", workers=1, progress=False)["shapes"] == 0
     assert (tmp_path / "manifest.jsonl").read_text() == after
+
+
+def test_an_added_view_is_added_once_and_an_interrupted_shape_is_drawn_again_the_same(tmp_path):
+    build_corpus(tmp_path, CorpusConfig(counts={"airplane": 2}, **SMALL), workers=1, progress=False)
+    before = {e["id"]: e for e in read_manifest(tmp_path)}
+    with pytest.raises(ValueError, match="whole-shape styles"):
+        AddedView("plan", (160, 200), (70, 90), ("partial",))
+    plan = AddedView("plan", (170, 190), (80, 90))
+    stats = add_view(tmp_path, plan, workers=1, progress=False)
+    assert (stats["shapes"], stats["sketches"]) == (2, 4)
+    after = (tmp_path / "manifest.jsonl").read_text()
+    files = {i: (tmp_path / "shapes" / f"{i}.npz").read_bytes() for i in before}
+    for entry in read_manifest(tmp_path):
+        old = before[entry["id"]]
+        view = len(old["views"])
+        assert entry["added_views"] == {"plan": view} and entry["views"][:view] == old["views"]
+        assert 80 <= entry["views"][view]["elevation"] <= 90
+        assert entry["sketches"][:len(old["sketches"])] == old["sketches"]
+        assert [(s["view"], s["style"]) for s in entry["sketches"][len(old["sketches"]):]] == [(view, "outline"), (view, "freehand")]
+        images = decode_sketches(np.load(tmp_path / "shapes" / f"{entry['id']}.npz"))
+        assert len(images) == len(entry["sketches"]) and all((im < 128).any() for im in images[-2:])
+    assert add_view(tmp_path, plan, workers=1, progress=False)["shapes"] == 0   # each name once
+    # interrupted after the files got their sketches but before the manifest did: each file is
+    # cut back to its entry and drawn again, to the same bytes
+    (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in before.values()))
+    assert add_view(tmp_path, plan, workers=1, progress=False)["sketches"] == 4
+    assert (tmp_path / "manifest.jsonl").read_text() == after
+    assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
 
 
 def test_cli_build_prints_throughput(tmp_path, capsys):

@@ -48,6 +48,19 @@ def test_nearer_part_wins_and_azimuth_turns_the_camera():
     assert (left == 1).sum() > 20 and (right == 2).sum() > 20 and not (left == 2).any()
 
 
+@pytest.mark.parametrize("azimuth", [0.0, 180.0, 60.0])
+def test_a_plan_view_does_not_turn_over_as_it_reaches_straight_down(azimuth):
+    # a +z sphere (the front) and a -z one: from behind (azimuth 180) the front is up the page,
+    # from the front it is down, just short of straight down and straight down alike
+    mesh = merge(sphere_mesh(0.2, (0, 0, 0.6), part=1), sphere_mesh(0.2, (0, 0, -0.6), part=2))
+    rows = []
+    for elevation in (80.0, 89.9, 90.0):
+        r = render(mesh, Camera(azimuth=azimuth, elevation=elevation, distance=3.0))
+        rows.append(np.nonzero(r.part == 1)[0].mean() - np.nonzero(r.part == 2)[0].mean())
+    assert all(abs(row) > 20 for row in rows) and len({np.sign(row) for row in rows}) == 1
+    assert (rows[0] < 0) == (abs(azimuth) > 90)   # image rows grow down the page
+
+
 def test_back_face_culling_changes_nothing_on_a_closed_mesh():
     mesh = shape_mesh(generate("chair", 2), 65)
     cam = Camera(30, 20, 3.4)

@@ -363,6 +363,79 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
     return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
 
 
+@dataclass(frozen=True)
+class AddedView:
+    """A view added to every shape of a built corpus, `name`d so it is added once: a camera
+    drawn from these ranges (degrees; distance and lens from the corpus's), sketched in
+    `styles`. The corpus's own views stop at the elevation people mostly draw from; a plan
+    view (an airplane drawn from above, nose up the page) is behind and high above the shape:
+    azimuth about 180, elevation about 90."""
+    name: str
+    azimuth: tuple[float, float]
+    elevation: tuple[float, float]
+    styles: tuple[str, ...] = ("outline", "freehand")
+
+    def __post_init__(self):
+        unknown = [s for s in self.styles if s not in S.STYLES + S.LATER_STYLES or s == "partial"]
+        if unknown or not self.styles:
+            raise ValueError(f"an added view is drawn in whole-shape styles, not {unknown or 'none'}")
+        if not (-90 <= self.elevation[0] <= self.elevation[1] <= 90):
+            raise ValueError(f"elevation range {self.elevation} is not within [-90, 90]")
+
+
+def _view_work(job):
+    """One shape's added view: (camera, [PNG bytes of each style that draws something])."""
+    entry, view, config = job
+    rng = _style_rng(entry, f"view {view.name}")
+    camera = Camera(float(rng.uniform(*view.azimuth)), float(rng.uniform(*view.elevation)),
+                    float(rng.uniform(*config.distance)), float(rng.uniform(*config.fov)))
+    mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
+    drawn = sketch_view(mesh, camera, list(view.styles), len(entry["labels"]), rng, config.render_size)
+    return asdict(camera), [(style, encode_png(image)) for style, image, _ in drawn]
+
+
+def _cut_sketches(arrays: dict, count: int) -> dict:
+    """A shape file's arrays with only its first `count` sketches."""
+    end = arrays["sketch_offsets"][count]
+    return {**arrays, "sketch_offsets": arrays["sketch_offsets"][:count + 1], "sketch_png": arrays["sketch_png"][:end]}
+
+
+def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True) -> dict:
+    """Add `view` and its sketches to every generated shape of the corpus in `out` that has no
+    view of that name yet (the entry's "added_views" maps names to view indices). Files are
+    rewritten atomically, the manifest every 100 shapes and at the end; a shape file that holds
+    more sketches than its manifest entry (saved, then interrupted) is cut back to its entry
+    and drawn again, the same way (its random numbers depend on the shape and the name only)."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    config = CorpusConfig.load(out / "corpus.json")
+    entries = read_manifest(out)
+    jobs = [(e, view, config) for e in entries if e["seed"] is not None and view.name not in e.get("added_views", {})]
+    start, added = time.time(), 0
+    try:
+        with _mapped(_view_work, jobs, workers, ordered=True) as results:
+            for k, ((entry, _, _), (camera, pngs)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
+                                                                     disable=not progress, desc=view.name, unit="shape")):
+                arrays = _cut_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), len(entry["sketches"]))
+                blob = b"".join(png for _, png in pngs)
+                arrays["sketch_offsets"] = np.concatenate([arrays["sketch_offsets"], arrays["sketch_offsets"][-1]
+                                                           + np.cumsum([len(png) for _, png in pngs], dtype=np.int64)])
+                arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(blob, np.uint8)])
+                save_entry(out, entry, arrays)
+                index = len(entry["views"])
+                entry["views"].append(camera)
+                entry["sketches"] += [{"view": index, "style": style, "present": list(range(len(entry["labels"])))}
+                                      for style, _ in pngs]
+                entry.setdefault("added_views", {})[view.name] = index
+                added += len(pngs)
+                if k % 100 == 99:
+                    _write_manifest(out, entries)
+    finally:
+        _write_manifest(out, entries)
+    return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
+
+
 def drawn_strokes(category: str, seed: int, style: str = "freehand", camera: Camera | None = None,
                   res: int = 65) -> list[np.ndarray]:
     """The strokes (polylines (K, 2), pixels of a 256x256 page) of a freehand or abstract

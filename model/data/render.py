@@ -40,7 +40,10 @@ class Camera:
         eye, target = self.eye, np.asarray(self.target, F)
         forward = target - eye
         forward /= np.linalg.norm(forward)
-        up = np.array([0, 1, 0], F) if abs(forward[1]) < 0.999 else np.array([0, 0, -1], F)
+        # looking straight down (or up), the image's up is the way the camera faces, as it is
+        # just short of there (a fixed -z flipped a plan view from behind upside down)
+        az = np.deg2rad(self.azimuth)
+        up = np.array([0, 1, 0], F) if abs(forward[1]) < 0.999 else -np.sign(forward[1]) * np.array([-np.sin(az), 0, -np.cos(az)], F)
         right = np.cross(forward, up)
         right /= np.linalg.norm(right)
         true_up = np.cross(right, forward)
