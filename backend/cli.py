@@ -76,10 +76,11 @@ def _data_add_style(args) -> int:
 
 
 def _data_add_view(args) -> int:
-    from model.data.build import AddedView, add_view
+    from model.data.build import PLAN_VIEW, AddedView, add_view
 
     try:
-        view = AddedView(args.name, tuple(args.azimuth), tuple(args.elevation), tuple(args.styles.split(",")))
+        view = AddedView(args.name, tuple(args.azimuth or PLAN_VIEW.azimuth), tuple(args.elevation or PLAN_VIEW.elevation),
+                         tuple(args.styles.split(",")) if args.styles else PLAN_VIEW.styles)
     except ValueError as exc:
         raise SystemExit(f"sens data add-view: {exc}")
     for corpus in args.corpora:
@@ -166,16 +167,18 @@ def _eval_pipeline(args):
 
 def _eval_sketch(args) -> int:
     from model.eval_shape import HELDOUT_SEED
+    from model.data.build import PLAN_VIEW
     from model.eval_sketch import evaluate_sketch, markdown
 
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
     first_seed = HELDOUT_SEED if args.first_seed is None else args.first_seed
     results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
-                              args.points, Path(args.gallery) if args.gallery else None, first_seed)
+                              args.points, Path(args.gallery) if args.gallery else None, first_seed,
+                              view=PLAN_VIEW if args.plan else None)
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
-          f"--views {args.views} --points {args.points}{seeds}")
+          f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else ""))
     print(markdown(results))
     return 0
 
@@ -420,11 +423,11 @@ def parser() -> argparse.ArgumentParser:
     w = data.add_parser("add-view", help="add a named view, sketched in some styles, to every shape of built corpora")
     w.add_argument("name", help="the view's name: a shape gets each named view once")
     w.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/airplane")
-    w.add_argument("--azimuth", type=float, nargs=2, default=(160.0, 200.0), metavar=("LO", "HI"),
-                   help="degrees, 0 = front, 180 = behind (default 160 200: a plan view, nose up the page)")
-    w.add_argument("--elevation", type=float, nargs=2, default=(70.0, 90.0), metavar=("LO", "HI"),
-                   help="degrees above the horizon (default 70 90)")
-    w.add_argument("--styles", default="outline,freehand", help="comma-separated whole-shape styles")
+    w.add_argument("--azimuth", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="degrees, 0 = front, 180 = behind (default: the plan view's 160 200, nose up the page)")
+    w.add_argument("--elevation", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="degrees above the horizon (default: the plan view's 70 90)")
+    w.add_argument("--styles", help="comma-separated whole-shape styles (default: outline,freehand)")
     w.add_argument("--workers", type=int, default=2)
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(run=_data_add_view)
@@ -490,6 +493,9 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--first-seed", type=int,
                     help="the test shapes' first seed (default: the held-out range; 0: training shapes, to tell "
                          "underfitting from overfitting)")
+    es.add_argument("--plan", action="store_true",
+                    help="sketch each shape from --views plan views instead (from behind and high above, outline "
+                         "and freehand: the view `sens data add-view plan` adds)")
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")

@@ -23,7 +23,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from .data import sketch as S
-from .data.build import CorpusConfig, framed_render, read_manifest, sketch_view, view_cameras
+from .data.build import AddedView, CorpusConfig, framed_render, read_manifest, sketch_view, view_cameras
 from .data.shapes import generate, shape_rng
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
@@ -96,10 +96,12 @@ class PixelRetrieval:
 
 def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shapes: int = 10, views: int = 2,
                     points: int = 100_000, gallery: Path | None = None, first_seed: int = HELDOUT_SEED,
-                    log=print) -> dict:
+                    view: AddedView | None = None, log=print) -> dict:
     """`first_seed` 0 scores training shapes (the corpus's seeds and views, other random sketch
     draws) instead: against the held-out figures, it tells underfitting from overfitting. There
-    retrieval finds the shape's own sketches and novelty is near 0, by construction."""
+    retrieval finds the shape's own sketches and novelty is near 0, by construction.
+    `view`: each shape is sketched from `views` cameras of that added view, in its styles,
+    instead of the corpus's views in every style."""
     space = pipe.space
     grid = voxel_centres(64)
     rng = np.random.default_rng(0)
@@ -115,8 +117,11 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             mesh = shape_mesh(shape, 129, 16000)
             ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
             vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
-            for camera in view_cameras(CorpusConfig(views=views), vrng):
-                for style, image, _ in sketch_view(mesh, camera, FULL_STYLES, len(shape.parts), vrng, 256):
+            cameras = (view_cameras(CorpusConfig(views=views), vrng) if view is None
+                       else [view.camera(vrng, CorpusConfig()) for _ in range(views)])
+            for camera in cameras:
+                for style, image, _ in sketch_view(mesh, camera, FULL_STYLES if view is None else list(view.styles),
+                                                   len(shape.parts), vrng, 256):
                     z = pipe.infer(image).z
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):

@@ -382,13 +382,19 @@ class AddedView:
         if not (-90 <= self.elevation[0] <= self.elevation[1] <= 90):
             raise ValueError(f"elevation range {self.elevation} is not within [-90, 90]")
 
+    def camera(self, rng: np.random.Generator, config: CorpusConfig) -> Camera:
+        return Camera(float(rng.uniform(*self.azimuth)), float(rng.uniform(*self.elevation)),
+                      float(rng.uniform(*config.distance)), float(rng.uniform(*config.fov)))
+
+
+PLAN_VIEW = AddedView("plan", (160.0, 200.0), (70.0, 90.0))   # the airplanes' fifth view (session 23)
+
 
 def _view_work(job):
     """One shape's added view: (camera, [PNG bytes of each style that draws something])."""
     entry, view, config = job
     rng = _style_rng(entry, f"view {view.name}")
-    camera = Camera(float(rng.uniform(*view.azimuth)), float(rng.uniform(*view.elevation)),
-                    float(rng.uniform(*config.distance)), float(rng.uniform(*config.fov)))
+    camera = view.camera(rng, config)
     mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
     drawn = sketch_view(mesh, camera, list(view.styles), len(entry["labels"]), rng, config.render_size)
     return asdict(camera), [(style, encode_png(image)) for style, image, _ in drawn]
