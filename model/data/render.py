@@ -43,7 +43,8 @@ class Camera:
         # looking straight down (or up), the image's up is the way the camera faces, as it is
         # just short of there (a fixed -z flipped a plan view from behind upside down)
         az = np.deg2rad(self.azimuth)
-        up = np.array([0, 1, 0], F) if abs(forward[1]) < 0.999 else -np.sign(forward[1]) * np.array([-np.sin(az), 0, -np.cos(az)], F)
+        facing = np.array([-np.sin(az), 0, -np.cos(az)], F)   # the camera's heading, level
+        up = np.array([0, 1, 0], F) if abs(forward[1]) < 0.999 else -np.sign(forward[1]) * facing
         right = np.cross(forward, up)
         right /= np.linalg.norm(right)
         true_up = np.cross(right, forward)
