@@ -313,6 +313,13 @@ def _style_work(job):
     return view, None
 
 
+def _with_sketches(arrays: dict, pngs: list[bytes]) -> dict:
+    """A shape file's arrays with the sketches `pngs` (PNG bytes) appended."""
+    ends = arrays["sketch_offsets"][-1] + np.cumsum([len(png) for png in pngs], dtype=np.int64)
+    return {**arrays, "sketch_offsets": np.concatenate([arrays["sketch_offsets"], ends]),
+            "sketch_png": np.concatenate([arrays["sketch_png"], np.frombuffer(b"".join(pngs), np.uint8)])}
+
+
 def _write_manifest(out: Path, entries: list[dict]) -> None:
     path = Path(out) / "manifest.jsonl"
     tmp = path.with_suffix(".tmp")
@@ -350,10 +357,7 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
             for k, ((entry, _, _), (view, png)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
                                                                    disable=not progress, desc=style, unit="shape")):
                 if png is not None:
-                    arrays = dict(np.load(out / "shapes" / f"{entry['id']}.npz"))
-                    arrays["sketch_offsets"] = np.append(arrays["sketch_offsets"], arrays["sketch_offsets"][-1] + len(png))
-                    arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(png, np.uint8)])
-                    save_entry(out, entry, arrays)
+                    save_entry(out, entry, _with_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), [png]))
                     entry["sketches"].append(whole(entry, view))
                     added += 1
                 if k % 100 == 99:
@@ -424,11 +428,7 @@ def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True
             for k, ((entry, _, _), (camera, pngs)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
                                                                      disable=not progress, desc=view.name, unit="shape")):
                 arrays = _cut_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), len(entry["sketches"]))
-                blob = b"".join(png for _, png in pngs)
-                arrays["sketch_offsets"] = np.concatenate([arrays["sketch_offsets"], arrays["sketch_offsets"][-1]
-                                                           + np.cumsum([len(png) for _, png in pngs], dtype=np.int64)])
-                arrays["sketch_png"] = np.concatenate([arrays["sketch_png"], np.frombuffer(blob, np.uint8)])
-                save_entry(out, entry, arrays)
+                save_entry(out, entry, _with_sketches(arrays, [png for _, png in pngs]))
                 index = len(entry["views"])
                 entry["views"].append(camera)
                 entry["sketches"] += [{"view": index, "style": style, "present": list(range(len(entry["labels"])))}
