@@ -175,10 +175,11 @@ def _eval_sketch(args) -> int:
     first_seed = HELDOUT_SEED if args.first_seed is None else args.first_seed
     results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
                               args.points, Path(args.gallery) if args.gallery else None, first_seed,
-                              view=PLAN_VIEW if args.plan else None)
+                              view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only)
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
-          f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else ""))
+          f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else "")
+          + (" --iou-only" if args.iou_only else ""))
     print(markdown(results))
     return 0
 
@@ -496,6 +497,9 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--plan", action="store_true",
                     help="sketch each shape from --views plan views instead (from behind and high above, outline "
                          "and freehand: the view `sens data add-view plan` adds)")
+    es.add_argument("--iou-only", action="store_true",
+                    help="the network's IoU alone: no CD, EMD, F-score, baselines or novelty (a tenth of the time "
+                         "per sketch, to compare two networks on more shapes)")
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")

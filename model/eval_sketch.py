@@ -96,8 +96,10 @@ class PixelRetrieval:
 
 def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shapes: int = 10, views: int = 2,
                     points: int = 100_000, gallery: Path | None = None, first_seed: int = HELDOUT_SEED,
-                    view: AddedView | None = None, log=print) -> dict:
-    """`first_seed` 0 scores training shapes (the corpus's seeds and views, other random sketch
+                    view: AddedView | None = None, iou_only: bool = False, log=print) -> dict:
+    """`iou_only`: the network's IoU alone, without meshes, baselines or novelty, a tenth of
+    the time per sketch, to compare two networks on more shapes.
+    `first_seed` 0 scores training shapes (the corpus's seeds and views, other random sketch
     draws) instead: against the held-out figures, it tells underfitting from overfitting. There
     retrieval finds the shape's own sketches and novelty is near 0, by construction.
     `view`: each shape is sketched from `views` cameras of that added view, in its styles,
@@ -105,7 +107,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     space = pipe.space
     grid = voxel_centres(64)
     rng = np.random.default_rng(0)
-    retrieval = PixelRetrieval(space.latents, corpora)
+    retrieval = None if iou_only else PixelRetrieval(space.latents, corpora)
     mean_latent = space.latents.z.mean(0)
     train_surface = {}  # row -> 1k surface points of the decoded training latent, for novelty
     results: dict[tuple[str, str, str], list[dict]] = {}
@@ -115,7 +117,8 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             seed = first_seed + k
             shape = generate(category, seed)
             mesh = shape_mesh(shape, 129, 16000)
-            ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
+            inside = shape.sdf(grid) < 0
+            ref = None if iou_only else Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], inside)
             vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
             cameras = (view_cameras(CorpusConfig(views=views), vrng) if view is None
                        else [view.camera(vrng, CorpusConfig()) for _ in range(views)])
@@ -123,6 +126,9 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
                 for style, image, _ in sketch_view(mesh, camera, FULL_STYLES if view is None else list(view.styles),
                                                    len(shape.parts), vrng, 256):
                     z = pipe.infer(image).z
+                    if iou_only:
+                        results.setdefault((category, style, "sens"), []).append({"iou": iou(space.occupancy(z, grid) > 0, inside)})
+                        continue
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):
                         results.setdefault((category, style, method), []).append(scores(space, latent, ref, grid, rng, points))
@@ -205,10 +211,17 @@ def write_gallery(space, rows, path: Path) -> None:
 
 
 def markdown(results: dict) -> str:
+    """The table, and per category the network's mean IoU over the styles of the corpus of
+    record and the two drawings of outlines (the later styles apart, as in earlier tables)."""
     lines = ["| category | style | method | CD | EMD | IoU 64^3 | F@0.02 | novelty CD |", "|" + "---|" * 8]
+    cell = lambda r, m, digits: f"{r[m]:.{digits}f}" if m in r else ""
     for (category, style, method), r in sorted(results.items()):
-        nov = f"{r['novelty']:.4f}" if "novelty" in r else ""
-        lines.append(f"| {category} | {style} | {method} | {r['cd']:.4f} | {r['emd']:.4f} | {r['iou']:.3f} | {r['f']:.3f} | {nov} |")
+        lines.append(f"| {category} | {style} | {method} | " + " | ".join(
+            cell(r, m, d) for m, d in (("cd", 4), ("emd", 4), ("iou", 3), ("f", 3), ("novelty", 4))) + " |")
+    lines.append("")
+    for category in sorted({c for c, _, _ in results}):
+        ious = [r["iou"] for (c, style, m), r in results.items() if (c, m) == (category, "sens") and style not in S.LATER_STYLES]
+        lines.append(f"{category}: mean IoU {np.mean(ious):.3f} over {len(ious)} styles (later styles apart)")
     return "\n".join(lines)
 
 

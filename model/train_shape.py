@@ -56,11 +56,21 @@ class ShapeTrainConfig:
     # the table's (what the sketch networks predict: their error is about 0.35 a number) decode
     # to the table shape instead of the noise a brittle decoder makes of them
     latent_noise: float = 0.0
+    # with `latents` (not a refit): shape weights (e.g. "weights/shape_decoder") whose occupancy
+    # at the same points and latents is the target instead of the corpus's inside/outside, so
+    # that a cheaper decoder (a narrower `decoder.hidden`) learns the field of one that has
+    # already been trained with the networks; its Gaussian head is the teacher's, frozen, so
+    # every part keeps its frame and window, and the networks their meaning
+    teacher: str | None = None
     # shipped shape weights (e.g. "weights/shape_decoder") whose tensors of the same name and
     # size start this run (the Gaussian head, the encoder)
     init: str | None = None
     threads: int = 2
     seed: int = 0
+
+    def __post_init__(self):
+        if self.teacher and (not self.latents or self.refit):
+            raise ValueError("a teacher's field is learnt over its latent table: give latents, and no refit")
 
     @classmethod
     def from_dict(cls, data: dict) -> "ShapeTrainConfig":
@@ -148,6 +158,9 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
                        refit=config.refit, noise=config.latent_noise).to(device)
     if config.init:
         start_from(model, Path(config.init))
+    teacher = None
+    if config.teacher:
+        teacher = load_teacher(Path(config.teacher), model.decoder).to(device)
     nets = [p for n, p in model.named_parameters() if not n.startswith("residual") and p.requires_grad]
     optimizers = {"residual_opt": (torch.optim.SparseAdam if world == 1 else torch.optim.Adam)(
         model.residual.parameters(), lr=config.residual_lr)}
@@ -168,7 +181,11 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
             break
         index = torch.randint(0, len(shapes), (config.batch,), generator=generator)
         batch = {k: v.to(device) for k, v in shapes.batch(index, config.points, config.surface, generator).items()}
-        terms = losses(*ddp(batch), batch, config)
+        logits, g, z = ddp(batch)
+        if teacher is not None:
+            with torch.no_grad():
+                batch["inside"] = torch.sigmoid(teacher(z, batch["x"])[0])
+        terms = losses(logits, g, z, batch, config)
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
@@ -183,6 +200,19 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         run.checkpoint(done)
         export(model, shapes, config, out=Path(config.out))
     return last
+
+
+def load_teacher(path: Path, student: ShapeDecoder) -> ShapeDecoder:
+    """The frozen decoder of shape weights `path`, whose Gaussian head `student` takes, frozen too."""
+    from .shape_space import ShapeSpace
+
+    teacher = ShapeSpace.load(path).decoder.eval().requires_grad_(False)
+    if (teacher.config.parts, teacher.config.latent, teacher.config.width) != (student.config.parts, student.config.latent,
+                                                                              student.config.width):
+        raise ValueError(f"the teacher {path} has other parts, latents or Gaussian head than the decoder it teaches")
+    student.to_gaussian.load_state_dict(teacher.to_gaussian.state_dict())
+    student.to_gaussian.requires_grad_(False)
+    return teacher
 
 
 def fixed_latents(path: Path, ids: list[str]) -> torch.Tensor:

@@ -41,6 +41,9 @@ class SketchTrainConfig:
     corpora: list[str] = field(default_factory=lambda: ["data/chair", "data/lamp", "data/airplane"])
     categories: list[str] | None = None   # None: every category (the multi-class network)
     styles: list[str] = field(default_factory=lambda: list(S.STYLES))  # an ablation drops "abstract" or "partial"
+    # the views added to a corpus after it was built (`sens data add-view NAME`) to train on, by
+    # name: None every one the corpora have, [] none (the corpus's own views only)
+    views: list[str] | None = None
     out: str = "runs/sketch"
     init: str | None = None   # weights to start from (the multi-class network, to fine-tune on chairs; or one with fewer layers, to grow)
     # shape weights (e.g. "weights/shape_decoder") whose frozen decoder scores the predicted latents
@@ -103,7 +106,7 @@ class SketchTrainConfig:
 class SketchSet:
     """Every corpus sketch of the shapes that have latents, with its targets."""
 
-    def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES):
+    def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES, views=None):
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
@@ -115,15 +118,16 @@ class SketchSet:
                     continue
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
                 blob, off = data["sketch_png"], data["sketch_offsets"]
+                left_out = {i for name, i in entry.get("added_views", {}).items() if views is not None and name not in views}
                 for k, s in enumerate(entry["sketches"]):
-                    if s["style"] not in styles:
+                    if s["style"] not in styles or s["view"] in left_out:
                         continue
                     self.rows.append(row)
                     self.pngs.append(blob[off[k]:off[k + 1]].copy())
                     self.present.append(np.isin(slot_part[row], s["present"]))
                     self.styles.append(s["style"])
         if not self.rows:
-            raise ValueError("no sketches match the latents, categories and styles asked for")
+            raise ValueError("no sketches match the latents, categories, styles and views asked for")
         self.rows = torch.tensor(self.rows)
         self.present = torch.from_numpy(np.stack(self.present))
         self.partial = torch.tensor([style == "partial" for style in self.styles])
@@ -229,7 +233,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
 
     torch.set_num_threads(config.threads)
     rank, world, device = distributed()
-    data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles)
+    data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles,
+                     config.views)
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
     if config.init:

@@ -157,3 +157,13 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert "left-out slots right, by the label" in markdown(result, {})
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
 
+
+def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weights):
+    from model.eval_sketch import FULL_STYLES, evaluate_sketch, markdown
+
+    results = evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], shapes=1, views=1,
+                              iou_only=True, log=lambda _: None)
+    assert set(results) == {("chair", style, "sens") for style in FULL_STYLES}
+    assert all(set(r) == {"iou"} and 0 <= r["iou"] <= 1 for r in results.values())
+    table = markdown(results)
+    assert "| chair | outline | sens |  |  | " in table and f"over {len(FULL_STYLES) - 1} styles" in table

@@ -105,6 +105,29 @@ def test_latent_noise_shakes_the_table_in_training_only(corpus, tmp_path):
         ShapeModel(DECODER, shapes=2, fixed=table, refit=True, noise=0.5)
 
 
+def test_a_narrower_decoder_learns_the_field_of_its_teacher_under_the_teachers_gaussians(corpus, tmp_path):
+    teacher_dir = tmp_path / "teacher"
+    train_shape(shape_config(corpus, teacher_dir, steps=20), progress=False)
+    common = {"latents": str(teacher_dir / "latents"), "init": str(teacher_dir / "shape_decoder"),
+              "teacher": str(teacher_dir / "shape_decoder"), "decoder": replace(DECODER, hidden=16), "lr": 3e-3}
+    for name, steps in (("short", 1), ("long", 80)):
+        train_shape(shape_config(corpus, tmp_path / name, steps=steps, **common), progress=False)
+    teacher = ShapeSpace.load(teacher_dir / "shape_decoder")
+    z, x = teacher.latents.z, torch.rand(2, 4000, 3) * 2 - 1
+    gap = {}
+    with torch.no_grad():
+        target = torch.sigmoid(teacher.decoder(z, x)[0])
+        for name in ("short", "long"):
+            student = ShapeSpace.load(tmp_path / name / "shape_decoder")
+            assert student.config.hidden == 16
+            assert all(torch.equal(v, teacher.decoder.to_gaussian.state_dict()[k])
+                       for k, v in student.decoder.to_gaussian.state_dict().items())   # the teacher's, frozen
+            gap[name] = float((torch.sigmoid(student.decoder(z, x)[0]) - target).abs().mean())
+    assert gap["long"] < 0.5 * gap["short"]
+    with pytest.raises(ValueError, match="latent table"):
+        ShapeTrainConfig(teacher=str(teacher_dir / "shape_decoder"))
+
+
 def test_a_decoder_with_more_octaves_starts_from_one_with_fewer(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
     first = ShapeSpace.load(tmp_path / "first" / "shape_decoder")
@@ -252,3 +275,22 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
         data.batch(torch.arange(len(data)), rng, augment=False, reframe="full")
     with pytest.raises(ValueError, match="reframe"):
         SketchTrainConfig.from_dict({"reframe": "full"})
+
+
+def test_the_sketches_of_an_added_view_train_only_where_the_config_names_it(tmp_path):
+    from model.data.build import AddedView, add_view
+
+    folder = tmp_path / "corpus"
+    build_corpus(folder, CorpusConfig(counts={"airplane": 1}, views=1, styles=("outline",), styles_per_view=1,
+                                      uniform_samples=64, near_samples=64, surface_samples=64), workers=1, progress=False)
+    add_view(folder, AddedView("plan", (170, 190), (80, 90)), workers=1, progress=False)
+    save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
+                 {"ids": ["airplane_000000"], "categories": ["airplane"]}, tmp_path / "latents")
+    every = SketchSet(tmp_path / "latents", [folder])
+    own = SketchSet(tmp_path / "latents", [folder], views=[])
+    assert (len(every), len(own), len(SketchSet(tmp_path / "latents", [folder], views=["plan"]))) == (3, 1, 3)
+    # the corpus's own sketch is the one kept, byte for byte
+    assert np.array_equal(own.pngs[0], every.pngs[0]) and own.styles == ["outline"]
+    assert len(SketchSet(tmp_path / "latents", [folder], views=["elevation"])) == 1   # a name the corpus lacks adds nothing
+    with pytest.raises(ValueError, match="views"):
+        SketchSet(tmp_path / "latents", [folder], styles=("freehand",), views=[])
