@@ -173,9 +173,12 @@ def _eval_sketch(args) -> int:
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
     first_seed = HELDOUT_SEED if args.first_seed is None else args.first_seed
-    results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
-                              args.points, Path(args.gallery) if args.gallery else None, first_seed,
-                              view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only)
+    try:
+        results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
+                                  args.points, Path(args.gallery) if args.gallery else None, first_seed,
+                                  view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only)
+    except ValueError as exc:   # options that do not go together
+        raise SystemExit(f"sens eval sketch: {exc}")
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else "")

@@ -104,6 +104,8 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     retrieval finds the shape's own sketches and novelty is near 0, by construction.
     `view`: each shape is sketched from `views` cameras of that added view, in its styles,
     instead of the corpus's views in every style."""
+    if iou_only and gallery is not None:
+        raise ValueError("a gallery shows the nearest training shapes, which iou_only does not look for")
     space = pipe.space
     grid = voxel_centres(64)
     rng = np.random.default_rng(0)

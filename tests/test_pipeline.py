@@ -167,3 +167,5 @@ def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weig
     assert all(set(r) == {"iou"} and 0 <= r["iou"] <= 1 for r in results.values())
     table = markdown(results)
     assert "| chair | outline | sens |  |  | " in table and f"over {len(FULL_STYLES) - 1} styles" in table
+    with pytest.raises(ValueError, match="gallery"):   # before any work, not after the whole run
+        evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], gallery=Path("g.png"), iou_only=True)
