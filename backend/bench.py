@@ -167,7 +167,7 @@ def sketch_latents(pipe, sketches: int) -> dict:
             for category in CATEGORIES}
 
 
-def bench_infer(model: str = "multi", sketches: int = 4, threads: int | None = None) -> dict:
+def bench_infer(model: str = "auto", sketches: int = 4, threads: int | None = None) -> dict:
     """p50 / p95 of sketch -> part latents and sketch -> decimated mesh, over `sketches`
     freehand sketches per category, each timed after every stroke (warm-up not counted)."""
     from .engine import Engine, EngineConfig, rasterize

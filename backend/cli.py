@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 WEIGHTS = Path(__file__).resolve().parent.parent / "weights"  # the shipped networks
+MODELS = ("auto", "multi", "chair")  # model.pipeline.MODELS (a test keeps them equal), here so --help needs no torch
 
 
 def _override(config, args, names=(), lists=()):
@@ -288,7 +289,8 @@ def _infer(args) -> int:
         raise SystemExit("sens infer: --faces must be 0 (no decimation) or more")
     mesh = pipe.mesh(result, res=args.res, max_faces=args.faces or None)
     export_mesh(mesh, Path(args.output))
-    print(f"wrote {args.output}: {len(mesh.faces)} faces; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
+    drawn = f"; read as {result.category}" if result.category else ""
+    print(f"wrote {args.output}: {len(mesh.faces)} faces{drawn}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
     if args.preview:
         cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR))
         print(f"wrote {args.preview}")
@@ -485,7 +487,7 @@ def parser() -> argparse.ArgumentParser:
     e.set_defaults(run=_eval_shape)
 
     es = evaluate.add_parser("sketch", help="the sketch network on held-out shapes, with baselines")
-    es.add_argument("--model", default="multi", choices=["multi", "chair"])
+    es.add_argument("--model", default="multi", choices=MODELS)
     es.add_argument("--weights", default=str(WEIGHTS))
     es.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     es.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="training corpora (retrieval baseline)")
@@ -506,7 +508,7 @@ def parser() -> argparse.ArgumentParser:
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")
-    ed.add_argument("--model", default="multi", choices=["multi", "chair"])
+    ed.add_argument("--model", default="multi", choices=MODELS)
     ed.add_argument("--weights", default=str(WEIGHTS))
     ed.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     ed.add_argument("--folder", default="tests/sketches", help="<category>_*.png sketches")
@@ -514,7 +516,7 @@ def parser() -> argparse.ArgumentParser:
     ed.set_defaults(run=_eval_drawn)
 
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
-    ep.add_argument("--model", default="multi", choices=["multi", "chair"])
+    ep.add_argument("--model", default="multi", choices=MODELS)
     ep.add_argument("--weights", default=str(WEIGHTS))
     ep.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
     ep.add_argument("--categories", default="chair,lamp,airplane")
@@ -543,7 +545,8 @@ def parser() -> argparse.ArgumentParser:
     inf = top.add_parser("infer", help="sketch image -> part-aware mesh (the offline pipeline)")
     inf.add_argument("sketch", help="an image of dark strokes on a light background, any size")
     inf.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
-    inf.add_argument("--model", default="multi", choices=["multi", "chair"])
+    inf.add_argument("--model", default="auto", choices=MODELS,
+                     help="auto (default): the multi-class network, then the chair network for a chair")
     inf.add_argument("--res", type=int, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
     inf.add_argument("--faces", type=int, default=8000,
                      help="decimate to this many faces; 0 keeps the full marching-cubes mesh, which is always "
@@ -564,7 +567,7 @@ def parser() -> argparse.ArgumentParser:
     srv = top.add_parser("serve", help="the web app: frontend, WebSocket protocol, exports")
     srv.add_argument("--host", help="default 127.0.0.1 (SENS_HOST); 0.0.0.0 to serve the network")
     srv.add_argument("--port", type=int, help="default 8000 (SENS_PORT)")
-    srv.add_argument("--model", choices=["multi", "chair"], help="sketch network (SENS_MODEL), default multi")
+    srv.add_argument("--model", choices=MODELS, help="sketch network (SENS_MODEL), default auto")
     srv.add_argument("--weights", help="weights folder (SENS_WEIGHTS), default the shipped weights/")
     srv.add_argument("--resolution", type=int, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
     srv.add_argument("--faces", type=int, help="face budget of a live mesh (SENS_FACES), default 8000")
@@ -592,7 +595,7 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--port", type=int, default=8765, help="port of the server the benchmark starts")
     bs.set_defaults(run=_bench_serve)
     bi = bench.add_parser("infer", help="sketch -> part latents and sketch -> decimated mesh, in this process")
-    bi.add_argument("--model", default="multi", choices=["multi", "chair"])
+    bi.add_argument("--model", default="auto", choices=MODELS, help="default auto, as sens serve")
     bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
     bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
     bi.set_defaults(run=_bench_infer)

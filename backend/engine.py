@@ -111,7 +111,7 @@ def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:
 
 @dataclass
 class EngineConfig:
-    model: str = "multi"              # which shipped sketch network: "multi" or "chair"
+    model: str = "auto"               # which shipped sketch networks: "auto", "multi" or "chair" (model.pipeline)
     weights: str = str(WEIGHTS)
     resolution: int = 65              # live meshing grid (2^k + 1)
     coarsest: int = LIVE_COARSEST     # live meshing's coarse grid; its cells are refined where the surface

@@ -127,15 +127,17 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             for camera in cameras:
                 for style, image, _ in sketch_view(mesh, camera, FULL_STYLES if view is None else list(view.styles),
                                                    len(shape.parts), vrng, 256):
-                    z = pipe.infer(image).z
+                    result = pipe.infer(image)
+                    z = result.z
+                    routed = {} if result.category is None else {"routed": float(result.category == category)}
                     if iou_only:
-                        results.setdefault((category, style, "sens"), []).append({"iou": iou(space.occupancy(z, grid) > 0, inside)})
+                        results.setdefault((category, style, "sens"), []).append({"iou": iou(space.occupancy(z, grid) > 0, inside), **routed})
                         continue
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):
                         results.setdefault((category, style, method), []).append(scores(space, latent, ref, grid, rng, points))
                     nov, top = novelty(space, z, category, train_surface, rng)
-                    results[(category, style, "sens")][-1]["novelty"] = nov
+                    results[(category, style, "sens")][-1].update(novelty=nov, **routed)
                     if len(rows_for_gallery) < 12 and style in ("outline", "freehand"):
                         rows_for_gallery.append((image, z, top))
             log(f"{category} {k + 1}/{shapes}")
@@ -223,7 +225,9 @@ def markdown(results: dict) -> str:
     lines.append("")
     for category in sorted({c for c, _, _ in results}):
         ious = [r["iou"] for (c, style, m), r in results.items() if (c, m) == (category, "sens") and style not in S.LATER_STYLES]
-        lines.append(f"{category}: mean IoU {np.mean(ious):.3f} over {len(ious)} styles (later styles apart)")
+        routed = [r["routed"] for (c, _, m), r in results.items() if (c, m) == (category, "sens") and "routed" in r]
+        lines.append(f"{category}: mean IoU {np.mean(ious):.3f} over {len(ious)} styles (later styles apart)"
+                     + (f"; sketches read as {category}s: {np.mean(routed):.1%}" if routed else ""))
     return "\n".join(lines)
 
 

@@ -1,6 +1,6 @@
 """The offline SENS pipeline: a sketch image in, a part-labelled mesh out.
 
-    pipe = SketchPipeline.load()                  # shipped weights
+    pipe = SketchPipeline.load()                  # shipped weights, "auto" (below)
     result = pipe.infer(image)                    # any size, dark strokes on light paper
     result = pipe.refine(result, parts=[3, 4])    # regenerate some parts from the others
     mesh = pipe.mesh(result)                      # parts with presence < 0.01 are completions
@@ -22,12 +22,18 @@ from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
 from .weights import load_weights
 
 COMPLETION = 0.01  # below this presence score a part was not drawn: the network completed it
+# "multi": one network for chairs, lamps and airplanes, no class hint; "chair": the chair network;
+# "auto": the multi-class network names the category (its latents' nearest training latents)
+# and a category with a network of its own is inferred again by that one.
+MODELS = ("auto", "multi", "chair")
+SPECIALISTS = ("chair",)
 
 
 @dataclass
 class Result:
     z: torch.Tensor         # (m, d) part latents
     presence: np.ndarray    # (m,) presence scores in [0, 1]
+    category: str | None = None   # what "auto" took the sketch for
 
     @property
     def completed(self) -> np.ndarray:
@@ -75,20 +81,34 @@ def traced_for_one_sketch(net: SketchNet) -> torch.jit.ScriptModule:
 
 
 class SketchPipeline:
-    def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None):
-        if (sketch_net.config.parts, sketch_net.config.latent) != (space.config.parts, space.config.latent):
-            raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
+    def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None,
+                 specialists: dict[str, SketchNet] | None = None):
+        """`specialists`: networks of one category each; a sketch that `sketch_net`'s latents
+        place in such a category is inferred again by that category's network."""
+        specialists = specialists or {}
+        for net in (sketch_net, *specialists.values()):
+            if (net.config.parts, net.config.latent) != (space.config.parts, space.config.latent):
+                raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
+            if net.config.image != sketch_net.config.image:
+                raise ValueError("the category networks take sketches of another size than the first network")
+        if specialists and space.latents is None:
+            raise ValueError("routing sketches to category networks needs the training latents")
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
         self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
+        self._specialists = {c: traced_for_one_sketch(net) for c, net in specialists.items()}
 
     @classmethod
-    def load(cls, model: str = "multi", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
-        """`model`: "multi" (chairs, lamps, airplanes, no class hint) or "chair"; `sketch_net`:
-        another sketch network's weights (a training run's export, say) to use instead of it."""
+    def load(cls, model: str = "auto", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
+        """`model`: one of MODELS; `sketch_net`: another sketch network's weights (a training
+        run's export, say) to use instead of the multi-class or chair network."""
+        if model not in MODELS:
+            raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
         weights = Path(weights)
         refine = weights / "refine_net"
-        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(Path(sketch_net or weights / f"sketch_net_{model}")),
-                   load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None)
+        first = "multi" if model == "auto" else model
+        specialists = {c: load_sketch_net(weights / f"sketch_net_{c}") for c in SPECIALISTS} if model == "auto" else None
+        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(Path(sketch_net or weights / f"sketch_net_{first}")),
+                   load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None, specialists)
 
     @torch.no_grad()
     def infer(self, image: np.ndarray, reframe: bool = True) -> Result:
@@ -97,8 +117,12 @@ class SketchPipeline:
         size = self.sketch_net.config.image
         if not reframe and image.shape != (size, size):
             raise ValueError(f"a sketch taken as it is must be {size} x {size} grayscale, got {image.shape}")
-        z, logits = self._one_sketch(sketch_input(image, size) if reframe else ink(image)[None])
-        return Result(z[0], torch.sigmoid(logits[0]).numpy())
+        x = sketch_input(image, size) if reframe else ink(image)[None]
+        z, logits = self._one_sketch(x)
+        category = self.space.latents.category_of(z[0]) if self._specialists else None
+        if category in self._specialists:
+            z, logits = self._specialists[category](x)
+        return Result(z[0], torch.sigmoid(logits[0]).numpy(), category)
 
     @torch.no_grad()
     def refine(self, result: Result, parts) -> Result:

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +35,27 @@ class Latents:
     ids: list[str]
     categories: list[str]
 
+    @cached_property
+    def _flat(self) -> tuple[torch.Tensor, torch.Tensor]:
+        table = self.z.flatten(1).float()
+        return table, (table ** 2).sum(1)
+
     def of(self, category: str) -> torch.Tensor:
         rows = [i for i, c in enumerate(self.categories) if c == category]
         if not rows:
             raise ValueError(f"no training shapes of category {category!r}; have {sorted(set(self.categories))}")
         return self.z[rows]
+
+    def category_of(self, z: torch.Tensor, k: int = 5) -> str:
+        """The category most of the `k` training latents nearest to `z` (m, d) belong to. On the
+        sketch network's latents of held-out sketches it names the category every time
+        (docs/eval_sketch.md, "Session 26")."""
+        table, squares = self._flat
+        z = z.flatten().float()
+        d = squares - 2 * (table @ z)   # the squared distance less |z|^2, the same for every row
+        nearest = torch.topk(d, min(k, len(d)), largest=False).indices.tolist()
+        votes = [self.categories[i] for i in nearest]
+        return max(dict.fromkeys(votes), key=votes.count)   # a tie goes to the nearer latent's category
 
 
 class ShapeSpace:

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from backend import cli
 from backend.cli import main
 from model.data.sketch import draw_strokes
-from model.pipeline import COMPLETION, Result, SketchPipeline, preview, sketch_input
-from model.shape_space import WEIGHTS, ShapeSpace
+from model.pipeline import COMPLETION, MODELS, Result, SketchPipeline, preview, sketch_input
+from model.shape_space import WEIGHTS, Latents, ShapeSpace
 from model.sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
 from model.weights import save_weights
 
@@ -37,7 +38,8 @@ def weights(tmp_path_factory):
             (folder / f"{name}{ext}").write_bytes((WEIGHTS / f"{name}{ext}").read_bytes())
     torch.manual_seed(0)
     cfg = SketchNetConfig(width=32, heads=2, encoder_layers=1, decoder_layers=1)
-    save_weights(SketchNet(cfg).state_dict(), {"net": vars(cfg)}, folder / "sketch_net_multi")
+    for model in ("multi", "chair"):
+        save_weights(SketchNet(cfg).state_dict(), {"net": vars(cfg)}, folder / f"sketch_net_{model}")
     rcfg = RefineNetConfig(width=32, heads=2, layers=1)
     save_weights(RefineNet(rcfg).state_dict(), {"net": vars(rcfg)}, folder / "refine_net")
     return folder
@@ -80,6 +82,35 @@ def test_the_traced_network_infers_what_the_network_does(weights):
         torch.testing.assert_close(result.z, z[0], atol=1e-4, rtol=1e-4)
         np.testing.assert_allclose(result.presence, torch.sigmoid(logits[0]).numpy(), atol=1e-5)
     assert not torch.allclose(pipe.infer(chair_drawing()).z, z[0], atol=1e-3)   # it reads the sketch
+
+
+def test_the_nearest_training_latents_name_the_category():
+    z = torch.zeros(7, 2, 3)
+    z[:3] += 1.0                                    # three chairs about (1, ..., 1)
+    z[3:, 0, 0] = torch.tensor([-1.0, -1.1, -1.2, -1.3])   # four lamps about the origin
+    table = Latents(z, [f"s{i}" for i in range(7)], ["chair"] * 3 + ["lamp"] * 4)
+    assert table.category_of(torch.full((2, 3), 0.9)) == "chair"
+    assert table.category_of(torch.zeros(2, 3)) == "lamp"
+    assert table.category_of(torch.full((2, 3), 0.9), k=7) == "lamp"    # most of the seven
+    assert table.category_of(torch.full((2, 3), 0.9), k=6) == "chair"   # three all: the nearer
+
+
+def test_auto_infers_a_chair_again_with_the_chair_network(weights):
+    auto, multi, chair = (SketchPipeline.load(m, weights) for m in ("auto", "multi", "chair"))
+    drawn = {name: cv2.imread(str(Path(__file__).parent / "sketches" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
+             for name in ("chair_front", "lamp", "airplane")}
+    for image in drawn.values():
+        result, first = auto.infer(image), multi.infer(image)
+        assert result.category == multi.space.latents.category_of(first.z)
+        used = chair if result.category == "chair" else multi
+        torch.testing.assert_close(result.z, used.infer(image).z)
+        np.testing.assert_allclose(result.presence, used.infer(image).presence)
+        assert multi.infer(image).category is None
+    if weights == WEIGHTS:   # the shipped networks read the drawings right
+        assert [auto.infer(image).category for image in drawn.values()] == ["chair", "lamp", "airplane"]
+    with pytest.raises(ValueError, match="unknown model"):
+        SketchPipeline.load("sofa", weights)
+    assert cli.MODELS == MODELS
 
 
 def test_a_sketch_framed_for_the_network_can_be_taken_as_it_is(weights):
