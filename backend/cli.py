@@ -333,6 +333,8 @@ def _serve(args) -> int:
             setattr(config.engine, name, getattr(args, name))
     if args.faces is not None:
         config.engine.face_budget = args.faces
+    if config.engine.model not in MODELS:
+        raise SystemExit(f"sens serve: unknown model {config.engine.model!r} (SENS_MODEL); choose one of {', '.join(MODELS)}")
     json_logs = args.log_json or os.environ.get("SENS_LOG_FORMAT") == "json"
     if not args.quiet and not json_logs:
         print(f"SENS studio on http://{config.host}:{config.port}/ (model {config.engine.model})")

@@ -200,3 +200,9 @@ def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weig
     assert "| chair | outline | sens |  |  | " in table and f"over {len(FULL_STYLES) - 1} styles" in table
     with pytest.raises(ValueError, match="gallery"):   # before any work, not after the whole run
         evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], gallery=Path("g.png"), iou_only=True)
+
+
+def test_serve_refuses_an_unknown_model_before_it_starts(monkeypatch):
+    monkeypatch.setenv("SENS_MODEL", "sofa")
+    with pytest.raises(SystemExit, match="unknown model 'sofa'"):
+        main(["serve", "--port", "1"])
