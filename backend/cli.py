@@ -289,8 +289,8 @@ def _infer(args) -> int:
         raise SystemExit("sens infer: --faces must be 0 (no decimation) or more")
     mesh = pipe.mesh(result, res=args.res, max_faces=args.faces or None)
     export_mesh(mesh, Path(args.output))
-    drawn = f"; read as {result.category}" if result.category else ""
-    print(f"wrote {args.output}: {len(mesh.faces)} faces{drawn}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
+    read = f"; read as {result.category}" if result.category else ""
+    print(f"wrote {args.output}: {len(mesh.faces)} faces{read}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
     if args.preview:
         cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR))
         print(f"wrote {args.preview}")
