@@ -102,10 +102,10 @@ def test_auto_infers_a_chair_again_with_the_chair_network(weights):
     for image in drawn.values():
         result, first = auto.infer(image), multi.infer(image)
         assert result.category == multi.space.latents.category_of(first.z)
-        used = chair if result.category == "chair" else multi
-        torch.testing.assert_close(result.z, used.infer(image).z)
-        np.testing.assert_allclose(result.presence, used.infer(image).presence)
-        assert multi.infer(image).category is None
+        expected = chair.infer(image) if result.category == "chair" else first
+        torch.testing.assert_close(result.z, expected.z)
+        np.testing.assert_allclose(result.presence, expected.presence)
+        assert first.category is None
     if weights == WEIGHTS:   # the shipped networks read the drawings right
         assert [auto.infer(image).category for image in drawn.values()] == ["chair", "lamp", "airplane"]
     with pytest.raises(ValueError, match="unknown model"):
