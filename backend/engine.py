@@ -42,12 +42,14 @@ class Stroke:
 
 @dataclass(frozen=True, eq=False)
 class Shape:
-    """A decoded shape: part latents z (m, d), presence scores (m,), its mesh, and the
-    sketch image (256, 256) the sketch network saw, when it came from one."""
+    """A decoded shape: part latents z (m, d), presence scores (m,), its mesh, the sketch
+    image (256, 256) the sketch network saw, when it came from one, and the category the
+    sketch was read as, when the model routes sketches by category ("auto")."""
     z: torch.Tensor
     presence: np.ndarray
     mesh: Mesh
     sketch: np.ndarray | None = None
+    category: str | None = None
 
     @property
     def completed(self) -> np.ndarray:
@@ -140,23 +142,23 @@ class Engine:
     # ------------------------------------------------------------ shapes
 
     def _shape(self, z: torch.Tensor, presence: np.ndarray, sketch: np.ndarray | None = None,
-               cancelled: Callable[[], bool] | None = None) -> Shape:
+               cancelled: Callable[[], bool] | None = None, category: str | None = None) -> Shape:
         mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget, cancelled=cancelled)
         if len(mesh.faces) == 0:
             raise ValueError("the shape decoded to nothing; add strokes or undo")
-        return Shape(z, presence.astype(F), mesh, sketch)
+        return Shape(z, presence.astype(F), mesh, sketch, category)
 
     def generate(self, strokes: list[Stroke], cancelled: Callable[[], bool] | None = None) -> Shape:
         """The SENS inference: the sketch network's part latents, meshed. `cancelled()` is asked
         between the stages; when it says true, `Cancelled` is raised."""
         sketch = rasterize(strokes)
         result = self.pipeline.infer(sketch)
-        return self._shape(result.z, result.presence, sketch, cancelled)
+        return self._shape(result.z, result.presence, sketch, cancelled, result.category)
 
     def refine(self, shape: Shape, parts: list[int]) -> Shape:
         """Regenerate the selected parts' latents from the others (refinement)."""
         refined = self.pipeline.refine(Result(shape.z, shape.presence), parts)
-        return self._shape(refined.z, shape.presence)
+        return self._shape(refined.z, shape.presence, category=shape.category)
 
     def replace(self, shape: Shape, strokes: list[Stroke], parts: list[int]) -> Shape:
         """Part-based modelling: the selected parts' latents (and presence) from the current
@@ -172,7 +174,7 @@ class Engine:
         z = self.pipeline.space.replace_parts(shape.z, torch.as_tensor(source_z), parts)
         presence = shape.presence.copy()
         presence[parts] = np.asarray(source_presence)[parts]
-        return self._shape(z, presence, sketch)
+        return self._shape(z, presence, sketch, category=shape.category)
 
     # ------------------------------------------------------------ selection and outline
 

@@ -336,12 +336,15 @@ def mesh_frame(header: dict, vertices: np.ndarray, faces: np.ndarray, face_part:
 
 def shape_frame(shape, header: dict) -> bytes:
     """The mesh frame of a shape (an `engine.Shape`, or None for an empty frame): its mesh and,
-    in the header, its parts, presence scores and completed parts besides `header`."""
+    in the header, its parts, presence scores, completed parts and (when known) the category
+    its sketch was read as, besides `header`."""
     if shape is None:
         return mesh_frame(header, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8))
     m = shape.mesh
     header = {**header, "presence": np.round(shape.presence, 4).tolist(),
               "completed": np.nonzero(shape.completed)[0].tolist(), "parts": shape.parts}
+    if shape.category is not None:
+        header["category"] = shape.category
     return mesh_frame(header, m.vertices, m.faces, np.maximum(m.face_part, 0))
 
 

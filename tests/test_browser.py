@@ -133,6 +133,7 @@ def test_draw_select_refine_undo_outline_export(page):
     page.wait_for_timeout(300)
     first = frame(page)
     assert first["faces"] > 500 and len(first["parts"]) >= 2
+    assert page.text_content("#latency").endswith("read as chair")
     page.screenshot(path=str(OUT / "drawn.png"))
     latencies = page.evaluate("window.sens.stats.latencies")
     (OUT / "latency.json").write_text(json.dumps({"pen_up_to_shape_ms": latencies,

@@ -47,6 +47,7 @@ def test_drawing_yields_a_part_labelled_mesh(server):
             assert faces.max() < len(vertices)
             assert set(np.unique(parts)) <= set(header["parts"]) and len(header["parts"]) >= 2
             assert len(header["presence"]) == 16 and all(0 <= p <= 1 for p in header["presence"])
+            assert header["category"] == "chair"          # the default model (auto) read it as a chair
             assert max(c.mesh_bytes) <= 200_000
     run(main())
 
@@ -63,6 +64,7 @@ def test_refine_changes_only_the_selected_parts_and_undo_restores_the_mesh(serve
             c.drain_meshes()
             await c.request("refine")
             _, h1, v1, f1, p1 = await c.next_mesh()
+            assert h1["category"] == header["category"]   # refined, still the shape the sketch was read as
             z1 = session.doc.shape.z
             others = [i for i in range(16) if i != part]
             assert torch_equal(z1[others], z0[others]) and not torch_equal(z1[part], z0[part])

@@ -153,7 +153,7 @@ conn.addEventListener("mesh", ({ detail }) => {
       stats.latencies.push(ms);
       stats.breakdown.push({ total: ms, compute: detail.header.compute_ms, received: detail.received - penUp,
                              built: built - penUp, acked: acked - penUp });
-      $("latency").textContent = `shape in ${ms.toFixed(0)} ms`;
+      $("latency").textContent = `shape in ${ms.toFixed(0)} ms` + (detail.header.category ? `, read as ${detail.header.category}` : "");
       penUp = null;
     }
   });
