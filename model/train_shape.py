@@ -49,7 +49,9 @@ class ShapeTrainConfig:
     latents: str | None = None
     # with `latents`: refit that table to a frozen decoder (`init`) instead; each shape's latent
     # learns a residual on its shipped one, kept small by `latent_weight`, so that networks
-    # trained on the table stay valid while the table follows the decoder it is decoded by
+    # trained on the table stay valid while the table follows the decoder it is decoded by.
+    # Shapes the table lacks (a corpus built since) start from the encoder's guess, and the
+    # exported table is the whole one it started from, with these shapes' rows new or refitted
     refit: bool = False
     # with `latents` (not a refit): every shape's latent is shaken by Gaussian noise of a
     # standard deviation drawn per shape from [0, latent_noise] at every step, so latents near
@@ -110,8 +112,12 @@ class ShapeModel(nn.Module):
             if self.noise and self.training:
                 z = z + self.noise * torch.rand(len(z), 1, 1, device=z.device) * torch.randn_like(z)
             return z
-        z = self.encoder(batch["surface"], batch["surface_slot"], batch["slot_mean"], batch["slot_cov"], batch["slot_share"])
+        z = self.guess(batch)
         return z + self.residual(batch["index"]).view_as(z)
+
+    def guess(self, batch: dict) -> torch.Tensor:
+        """The encoder's part latents (B, m, d) from the batch's labelled surface points."""
+        return self.encoder(batch["surface"], batch["surface_slot"], batch["slot_mean"], batch["slot_cov"], batch["slot_share"])
 
     def forward(self, batch: dict):
         """-> occupancy logits (B, N) at batch["x"], the Gaussians, and what the latent
@@ -153,11 +159,16 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     shapes = shapes or ShapeSet.load([Path(c) for c in config.corpora], config.decoder.parts, config.max_shapes,
                                      progress=progress and rank == 0, layout=config.decoder.slot_layout)
     torch.manual_seed(config.seed)
-    model = ShapeModel(config.decoder, len(shapes), sparse=world == 1,
-                       fixed=fixed_latents(Path(config.latents), shapes.ids) if config.latents else None,
+    fixed, missing = fixed_latents(Path(config.latents), shapes.ids, config.refit) if config.latents else (None, [])
+    model = ShapeModel(config.decoder, len(shapes), sparse=world == 1, fixed=fixed,
                        refit=config.refit, noise=config.latent_noise).to(device)
     if config.init:
         start_from(model, Path(config.init))
+    if missing:
+        if not config.init:
+            raise ValueError("shapes without a latent start from the encoder's guess: give init, the weights that have it")
+        with torch.no_grad():
+            model.fixed[missing] = torch.cat([model.guess(b) for b in whole_surface(shapes, torch.tensor(missing), device)]).cpu()
     teacher = None
     if config.teacher:
         teacher = load_teacher(Path(config.teacher), model.decoder).to(device)
@@ -215,14 +226,25 @@ def load_teacher(path: Path, student: ShapeDecoder) -> ShapeDecoder:
     return teacher
 
 
-def fixed_latents(path: Path, ids: list[str]) -> torch.Tensor:
-    """The shipped latents of the shapes `ids`, in that order."""
+def fixed_latents(path: Path, ids: list[str], allow_missing: bool = False) -> tuple[torch.Tensor, list[int]]:
+    """The shipped latents of the shapes `ids`, in that order, and the positions of the shapes
+    the table lacks (zeros there); those are an error unless `allow_missing`."""
     tensors, meta = load_weights(path)
     row = {k: i for i, k in enumerate(meta["ids"])}
-    missing = [k for k in ids if k not in row]
-    if missing:
-        raise ValueError(f"{len(missing)} training shapes have no latent in {path} (first: {missing[0]})")
-    return tensors["latents"][[row[k] for k in ids]]
+    missing = [j for j, k in enumerate(ids) if k not in row]
+    if missing and not allow_missing:
+        raise ValueError(f"{len(missing)} training shapes have no latent in {path} (first: {ids[missing[0]]})")
+    z = torch.zeros(len(ids), *tensors["latents"].shape[1:])
+    known = [j for j, k in enumerate(ids) if k in row]
+    z[known] = tensors["latents"][[row[ids[j]] for j in known]]
+    return z, missing
+
+
+def whole_surface(shapes: ShapeSet, index: torch.Tensor, device):
+    """Batches of the shapes `index`, 64 at a time, with every labelled surface point."""
+    everything = shapes.surface_points.shape[1]
+    for chunk in index.split(64):
+        yield {k: v.to(device) for k, v in shapes.batch(chunk, 2, everything, torch.Generator().manual_seed(0)).items()}
 
 
 def start_from(model: ShapeModel, path: Path) -> None:
@@ -249,9 +271,17 @@ def export(model: ShapeModel, shapes: ShapeSet, config: ShapeTrainConfig, out: P
                  | {f"encoder.{k}": v for k, v in model.encoder.state_dict().items()},
                  {"decoder": c, "trained_with": asdict(config)}, out / "shape_decoder")
     with torch.no_grad():
-        latents = torch.cat([model.latents({k: v for k, v in shapes.batch(torch.arange(i, min(i + 64, len(shapes))), 2, shapes.surface_points.shape[1],
-                                                                              torch.Generator().manual_seed(0)).items()})
-                             for i in range(0, len(shapes), 64)])
-    save_weights({"latents": latents, "slot_part": shapes.slot_part}, {"ids": shapes.ids, "categories": shapes.categories},
-                 out / "latents")
+        latents = torch.cat([model.latents(b) for b in whole_surface(shapes, torch.arange(len(shapes)),
+                                                                     next(model.parameters()).device)]).cpu()
+    slot_part = shapes.slot_part
+    ids, categories = list(shapes.ids), list(shapes.categories)
+    if config.refit:   # the rest of the table the refit started from stays as it was
+        tensors, meta = load_weights(Path(config.latents))
+        ours = set(ids)
+        kept = [i for i, k in enumerate(meta["ids"]) if k not in ours]
+        latents = torch.cat([tensors["latents"][kept], latents])
+        slot_part = torch.cat([tensors["slot_part"][kept].to(slot_part.dtype), slot_part])
+        ids = [meta["ids"][i] for i in kept] + ids
+        categories = [meta["categories"][i] for i in kept] + categories
+    save_weights({"latents": latents, "slot_part": slot_part}, {"ids": ids, "categories": categories}, out / "latents")
 

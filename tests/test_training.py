@@ -164,6 +164,34 @@ def test_a_refit_moves_the_table_towards_a_frozen_decoder(corpus, tmp_path):
         train_shape(shape_config(corpus, tmp_path / "no_table", refit=True), progress=False)
 
 
+
+def test_a_refit_fits_new_shapes_and_keeps_the_rest_of_its_table(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
+    first = tmp_path / "first"
+    tensors, meta = load_weights(first / "latents")
+    # the table knows chair 0 and a lamp the corpus does not have; chair 1 is new to it
+    lamp = torch.randn(1, *tensors["latents"].shape[1:])
+    save_weights({"latents": torch.cat([tensors["latents"][:1], lamp]), "slot_part": tensors["slot_part"][[0, 0]]},
+                 {"ids": ["chair_000000", "lamp_000007"], "categories": ["chair", "lamp"]}, tmp_path / "table")
+    train_shape(shape_config(corpus, tmp_path / "refit", latents=str(tmp_path / "table"),
+                             init=str(first / "shape_decoder"), refit=True, steps=10), progress=False)
+    out, out_meta = load_weights(tmp_path / "refit" / "latents")
+    assert out_meta["ids"] == ["lamp_000007", "chair_000000", "chair_000001"]
+    assert out_meta["categories"] == ["lamp", "chair", "chair"]
+    assert torch.equal(out["latents"][0], lamp[0].half().float())                 # not in the run: as it was
+    assert torch.equal(out["slot_part"][2], tensors["slot_part"][1])
+
+    space = ShapeSpace.load(first / "shape_decoder")
+    data = np.load(corpus / "shapes" / "chair_000001.npz")
+    x = np.concatenate([data["uniform_points"], data["near_points"]]).astype(np.float32)
+    inside = torch.from_numpy(np.concatenate([data["uniform_sdf"], data["near_sdf"]]) < 0).float()
+    error = lambda z: float(Fn.binary_cross_entropy_with_logits(torch.from_numpy(space.occupancy(z, x)), inside))
+    # the new shape started from the encoder's guess, not from nothing
+    assert error(out["latents"][2]) < error(torch.zeros_like(out["latents"][2]))
+    assert error(out["latents"][2]) < error(out["latents"][1])
+    with pytest.raises(ValueError, match="no latent"):
+        train_shape(shape_config(corpus, tmp_path / "not_a_refit", latents=str(tmp_path / "table")), progress=False)
+
 def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
     shape = tmp_path / "shape"
