@@ -164,7 +164,6 @@ def test_a_refit_moves_the_table_towards_a_frozen_decoder(corpus, tmp_path):
         train_shape(shape_config(corpus, tmp_path / "no_table", refit=True), progress=False)
 
 
-
 def test_a_refit_fits_new_shapes_and_keeps_the_rest_of_its_table(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "first"), progress=False)
     first = tmp_path / "first"
@@ -191,6 +190,7 @@ def test_a_refit_fits_new_shapes_and_keeps_the_rest_of_its_table(corpus, tmp_pat
     assert error(out["latents"][2]) < error(out["latents"][1])
     with pytest.raises(ValueError, match="no latent"):
         train_shape(shape_config(corpus, tmp_path / "not_a_refit", latents=str(tmp_path / "table")), progress=False)
+
 
 def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
