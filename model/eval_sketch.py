@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from scipy.ndimage import binary_erosion, distance_transform_edt
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
@@ -111,7 +112,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     rng = np.random.default_rng(0)
     retrieval = None if iou_only else PixelRetrieval(space.latents, corpora)
     mean_latent = space.latents.z.mean(0)
-    train_surface = {}  # row -> 1k surface points of the decoded training latent, for novelty
+    training = TrainingShapes(space)
     results: dict[tuple[str, str, str], list[dict]] = {}
     rows_for_gallery = []
     for category in categories:
@@ -136,7 +137,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
                     retrieved, row = retrieval(image)
                     for method, latent in (("sens", z), ("retrieval", retrieved), ("mean", mean_latent)):
                         results.setdefault((category, style, method), []).append(scores(space, latent, ref, grid, rng, points))
-                    nov, top = novelty(space, z, category, train_surface, rng)
+                    nov, top = training.nearest(z, output_points(space, z, rng), category)
                     results[(category, style, "sens")][-1].update(novelty=nov, **routed)
                     if len(rows_for_gallery) < 12 and style in ("outline", "freehand"):
                         rows_for_gallery.append((image, z, top))
@@ -146,31 +147,62 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
     return {key: {m: float(np.nanmean([r[m] for r in rs])) for m in rs[0]} for key, rs in results.items()}
 
 
-def novelty(space, z, category, cache, rng, top: int = 4) -> tuple[float, list[int]]:
-    """CD from the output to its nearest training shape (decoded training latents, 1k points),
-    and the rows of the `top` nearest training shapes."""
-    return nearest_training(space, output_points(space, z, rng), category, cache, rng, top)
-
-
 def output_points(space, z, rng) -> np.ndarray:
     """1k surface points of the shape that latents z decode to."""
     return surface_samples(space.mesh(z, res=65, max_faces=None), 1000, rng)[0]
 
 
-def nearest_training(space, out: np.ndarray, category, cache, rng, top: int = 4,
-                     pool: int | None = None) -> tuple[float, list[int]]:
-    """CD from surface points `out` to the nearest training shape of `category` and the rows
-    of the `top` nearest; `pool`: only the category's first `pool` training shapes. `cache`
-    keeps the decoded training shapes' points across calls."""
-    best = []
-    for row in [i for i, c in enumerate(space.latents.categories) if c == category][:pool]:
-        if row not in cache:
-            mesh = space.mesh(space.latents.z[row], res=33, max_faces=None)
-            cache[row] = surface_samples(mesh, 1000, rng)[0] if len(mesh.faces) else None
-        if cache[row] is not None:
-            best.append((chamfer(out, cache[row]), row))
-    best.sort()
-    return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
+class TrainingShapes:
+    """The decoded training shapes of a table, to find those nearest an output by CD on 1k
+    surface points (novelty, and the drawn sketches' category). Meshing every training shape
+    (0.2 s each) and comparing the output with each (9 ms a CD) takes minutes per sketch with
+    thousands of them. So a category's shapes are first ranked by a coarse CD, between the
+    boundary voxels of their occupancy at 24^3 and the output's (by distance transforms), and
+    only the `shortlist` best are meshed (once) and compared by CD. On 20 held-out chair
+    sketches against 300 training chairs, the truly nearest ranked 0-22nd by the coarse CD
+    (0-289th at 16^3). `pool`: only each category's first `pool` training shapes, to compare
+    categories with as many shapes each."""
+
+    def __init__(self, space, shortlist: int | None = 64, pool: int | None = None, res: int = 24):
+        self.space, self.shortlist, self.pool, self.res = space, shortlist, pool, res
+        self.grid = voxel_centres(res)
+        self.coarse: dict[str, tuple] = {}                          # category -> rows, boundaries, distances^2
+        self.points: dict[int, np.ndarray | None] = {}              # row -> 1k surface points (None: empty)
+        self.rng = np.random.default_rng(0)
+
+    def _voxels(self, z) -> tuple[np.ndarray, np.ndarray]:
+        """The boundary voxels of z's occupancy (res^3,) and every voxel's squared distance to them."""
+        r = self.res
+        occupied = (self.space.occupancy(z, self.grid) > 0).reshape(r, r, r)
+        boundary = occupied & ~binary_erosion(occupied)
+        if not boundary.any():
+            return boundary.ravel(), np.full(r ** 3, np.inf, np.float32)
+        return boundary.ravel(), ((distance_transform_edt(~boundary) * (2 / r)) ** 2).astype(np.float32).ravel()
+
+    def _coarse(self, category: str) -> tuple:
+        if category not in self.coarse:
+            rows = np.array([i for i, c in enumerate(self.space.latents.categories) if c == category][:self.pool], dtype=int)
+            voxels = [self._voxels(self.space.latents.z[row]) for row in rows]
+            self.coarse[category] = (rows, np.array([b for b, _ in voxels]).reshape(len(rows), -1),
+                                     np.array([d for _, d in voxels]).reshape(len(rows), -1))
+        return self.coarse[category]
+
+    def _surface(self, row: int) -> np.ndarray | None:
+        if row not in self.points:
+            mesh = self.space.mesh(self.space.latents.z[row], res=33, max_faces=None)
+            self.points[row] = surface_samples(mesh, 1000, self.rng)[0] if len(mesh.faces) else None
+        return self.points[row]
+
+    def nearest(self, z, out: np.ndarray, category: str, top: int = 4) -> tuple[float, list[int]]:
+        """CD from the output (latents z, surface points `out`) to the nearest training shape
+        of `category`, and the rows of the `top` nearest."""
+        rows, boundaries, distances = self._coarse(category)
+        boundary, distance = self._voxels(z)
+        with np.errstate(invalid="ignore", divide="ignore"):   # an empty shape is infinitely far
+            coarse = (boundaries @ np.nan_to_num(distance, posinf=1e3)) / boundaries.sum(1) + distances[:, boundary].mean(1)
+        order = np.argsort(np.nan_to_num(coarse, nan=np.inf), kind="stable")[:self.shortlist]
+        best = sorted((chamfer(out, points), int(row)) for row in rows[order] if (points := self._surface(int(row))) is not None)
+        return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
 
 
 def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = None, pool: int = 300,
@@ -180,14 +212,14 @@ def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = No
     shape (CD, as novelty, among the first `pool` of every category) should be of that category."""
     space = pipe.space
     categories = sorted(set(space.latents.categories))
-    caches = {c: {} for c in categories}
+    training = TrainingShapes(space, pool=pool)
     rows, gallery_rows = [], []
     for path in sorted(Path(folder).glob("*.png")):
         drawn = path.stem.split("_")[0]
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         z = pipe.infer(image).z
         out = output_points(space, z, np.random.default_rng(0))
-        nearest = {c: nearest_training(space, out, c, caches[c], np.random.default_rng(0), pool=pool) for c in categories}
+        nearest = {c: training.nearest(z, out, c) for c in categories}
         best = min(categories, key=lambda c: nearest[c][0])
         rows.append({"sketch": path.name, "drawn": drawn, "nearest": best, **{f"cd_{c}": nearest[c][0] for c in categories}})
         gallery_rows.append((image, z, nearest[best][1]))

@@ -202,6 +202,24 @@ def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weig
         evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], gallery=Path("g.png"), iou_only=True)
 
 
+def test_the_nearest_training_shapes_are_found_through_a_coarse_shortlist():
+    from model.eval_sketch import TrainingShapes, output_points
+
+    space = ShapeSpace.load()
+    table = space.latents
+    rows = [i for i, c in enumerate(table.categories) if c == "chair"][:10] + [i for i, c in enumerate(table.categories) if c == "lamp"][:3]
+    space.latents = Latents(table.z[rows], [table.ids[i] for i in rows], [table.categories[i] for i in rows])
+    z = space.latents.z[6]                                      # a training chair as the output
+    out = output_points(space, z, np.random.default_rng(1))
+    short, every = TrainingShapes(space, shortlist=3), TrainingShapes(space, shortlist=None)
+    cd, top = short.nearest(z, out, "chair")
+    assert top[0] == 6 and cd < 0.02 and len(top) == 3          # 1k points each: about 0.005 apart
+    assert set(short.points) == set(top)                        # only the shortlist was meshed
+    assert every.nearest(z, out, "chair")[1][0] == 6 and len(every.points) == 10
+    assert short.nearest(z, out, "lamp")[0] > 3 * cd            # no lamp is as near as the chair itself
+    assert set(TrainingShapes(space, pool=4).nearest(z, out, "chair")[1]) <= {0, 1, 2, 3}
+
+
 def test_serve_refuses_an_unknown_model_before_it_starts(monkeypatch):
     monkeypatch.setenv("SENS_MODEL", "sofa")
     with pytest.raises(SystemExit, match="unknown model 'sofa'"):
