@@ -183,7 +183,7 @@ def _eval_sketch(args) -> int:
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else "")
-          + (" --iou-only" if args.iou_only else ""))
+          + (" --iou-only" if args.iou_only else f" --corpora {args.corpora}"))
     print(markdown(results))
     return 0
 

@@ -121,7 +121,12 @@ class SketchPipeline:
         z, logits = self._one_sketch(x)
         category = self.space.latents.category_of(z[0]) if self._specialists else None
         if category in self._specialists:
-            z, logits = self._specialists[category](x)
+            # the category's network gives the latents; a part counts as drawn only where both
+            # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,
+            # seeds 0-9 and 10-19) the chair network alone scores 0.779 / 0.773, the
+            # multi-class one 0.808 / 0.815, the lower of the two 0.819 / 0.817
+            z, own = self._specialists[category](x)
+            logits = torch.minimum(logits, own)
         return Result(z[0], torch.sigmoid(logits[0]).numpy(), category)
 
     @torch.no_grad()

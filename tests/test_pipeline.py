@@ -104,7 +104,8 @@ def test_auto_infers_a_chair_again_with_the_chair_network(weights):
         assert result.category == multi.space.latents.category_of(first.z)
         expected = chair.infer(image) if result.category == "chair" else first
         torch.testing.assert_close(result.z, expected.z)
-        np.testing.assert_allclose(result.presence, expected.presence)
+        # a part is drawn only where both networks see it drawn
+        np.testing.assert_allclose(result.presence, np.minimum(expected.presence, first.presence), rtol=1e-6)
         assert first.category is None
     if weights == WEIGHTS:   # the shipped networks read the drawings right
         assert [auto.infer(image).category for image in drawn.values()] == ["chair", "lamp", "airplane"]
