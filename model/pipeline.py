@@ -24,7 +24,8 @@ from .weights import load_weights
 COMPLETION = 0.01  # below this presence score a part was not drawn: the network completed it
 # "multi": one network for chairs, lamps and airplanes, no class hint; "chair": the chair network;
 # "auto": the multi-class network names the category (its latents' nearest training latents)
-# and a category with a network of its own is inferred again by that one.
+# and a category with a network of its own is inferred again by that one, which gives the
+# latents; a part counts as drawn only where both networks see it drawn (`SketchPipeline.infer`).
 MODELS = ("auto", "multi", "chair")
 SPECIALISTS = ("chair",)
 
@@ -84,7 +85,8 @@ class SketchPipeline:
     def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None,
                  specialists: dict[str, SketchNet] | None = None):
         """`specialists`: networks of one category each; a sketch that `sketch_net`'s latents
-        place in such a category is inferred again by that category's network."""
+        place in such a category is inferred again by that category's network (the latents
+        are its; the presence scores the lower of the two networks')."""
         specialists = specialists or {}
         for net in (sketch_net, *specialists.values()):
             if (net.config.parts, net.config.latent) != (space.config.parts, space.config.latent):
