@@ -175,8 +175,8 @@ class TrainingShapes:
         r = self.res
         occupied = (self.space.occupancy(z, self.grid) > 0).reshape(r, r, r)
         boundary = occupied & ~binary_erosion(occupied)
-        if not boundary.any():
-            return boundary.ravel(), np.full(r ** 3, np.inf, np.float32)
+        if not boundary.any():   # an empty shape: as far as the cube's diagonal from everything
+            return boundary.ravel(), np.full(r ** 3, 12.0, np.float32)
         return boundary.ravel(), ((distance_transform_edt(~boundary) * (2 / r)) ** 2).astype(np.float32).ravel()
 
     def _coarse(self, category: str) -> tuple:
@@ -198,9 +198,10 @@ class TrainingShapes:
         of `category`, and the rows of the `top` nearest."""
         rows, boundaries, distances = self._coarse(category)
         boundary, distance = self._voxels(z)
-        with np.errstate(invalid="ignore", divide="ignore"):   # an empty shape is infinitely far
-            coarse = (boundaries @ np.nan_to_num(distance, posinf=1e3)) / boundaries.sum(1) + distances[:, boundary].mean(1)
-        order = np.argsort(np.nan_to_num(coarse, nan=np.inf), kind="stable")[:self.shortlist]
+        counts = boundaries.sum(1)
+        coarse = boundaries @ distance / np.maximum(counts, 1) + distances[:, boundary].sum(1) / max(boundary.sum(), 1)
+        coarse[counts == 0] = np.inf                                # an empty training shape comes last
+        order = np.argsort(coarse, kind="stable")[:self.shortlist]
         best = sorted((chamfer(out, points), int(row)) for row in rows[order] if (points := self._surface(int(row))) is not None)
         return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
 
