@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -81,6 +82,11 @@ def traced_for_one_sketch(net: SketchNet) -> torch.jit.ScriptModule:
         return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
 
 
+def _no_grad(net, x: torch.Tensor):
+    with torch.no_grad():   # grad mode is per thread
+        return net(x)
+
+
 class SketchPipeline:
     def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None,
                  specialists: dict[str, SketchNet] | None = None):
@@ -98,6 +104,11 @@ class SketchPipeline:
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
         self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
         self._specialists = {c: traced_for_one_sketch(net) for c, net in specialists.items()}
+        # the category networks run on a thread of their own, beside the first network
+        # (`infer`); torch calls release the GIL, so on two cores they overlap
+        self._spare = ThreadPoolExecutor(1, "sens-specialist", initializer=torch.set_flush_denormal,
+                                         initargs=(True,)) if specialists else None
+        self._spare_busy = None   # the last sketch's category networks, maybe still running
 
     @classmethod
     def load(cls, model: str = "auto", weights: Path = WEIGHTS, sketch_net: Path | None = None) -> "SketchPipeline":
@@ -120,6 +131,14 @@ class SketchPipeline:
         if not reframe and image.shape != (size, size):
             raise ValueError(f"a sketch taken as it is must be {size} x {size} grayscale, got {image.shape}")
         x = sketch_input(image, size) if reframe else ink(image)[None]
+        # the category networks start at once, before the first network has named the
+        # category: a chair sketch then costs the slower of the two networks, not both
+        # (docs/eval_sketch.md, "Session 31"). Not while the last sketch's still run (the
+        # sketches come faster than a network runs): that sketch waits for no queue.
+        ahead = {}
+        if self._spare and (self._spare_busy is None or self._spare_busy.done()):
+            ahead = {c: self._spare.submit(_no_grad, net, x) for c, net in self._specialists.items()}
+            self._spare_busy = list(ahead.values())[-1]   # one thread: the last submitted ends last
         z, logits = self._one_sketch(x)
         category = self.space.latents.category_of(z[0]) if self._specialists else None
         if category in self._specialists:
@@ -127,7 +146,7 @@ class SketchPipeline:
             # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,
             # seeds 0-9 and 10-19) the chair network alone scores 0.779 / 0.773, the
             # multi-class one 0.808 / 0.815, the lower of the two 0.819 / 0.817
-            z, own = self._specialists[category](x)
+            z, own = ahead[category].result() if ahead else self._specialists[category](x)
             logits = torch.minimum(logits, own)
         return Result(z[0], torch.sigmoid(logits[0]).numpy(), category)
 

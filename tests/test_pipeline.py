@@ -1,6 +1,7 @@
 """The offline pipeline and `sens infer`: input handling, refinement, previews. Uses the
 shipped shape decoder with the shipped sketch network where present; input errors are
 checked on any network."""
+from concurrent.futures import Future
 from pathlib import Path
 
 import cv2
@@ -107,6 +108,12 @@ def test_auto_infers_a_chair_again_with_the_chair_network(weights):
         # a part is drawn only where both networks see it drawn
         np.testing.assert_allclose(result.presence, np.minimum(expected.presence, first.presence), rtol=1e-6)
         assert first.category is None
+    # the chair network runs beside the multi-class one, or in line while the last sketch's
+    # still runs: the same latents either way
+    auto._spare_busy = Future()   # never done
+    for image in drawn.values():
+        result = auto.infer(image)
+        torch.testing.assert_close(result.z, (chair if result.category == "chair" else multi).infer(image).z)
     if weights == WEIGHTS:   # the shipped networks read the drawings right
         assert [auto.infer(image).category for image in drawn.values()] == ["chair", "lamp", "airplane"]
     with pytest.raises(ValueError, match="unknown model"):
