@@ -129,7 +129,11 @@ def frame(page) -> dict:
 def test_draw_select_refine_undo_outline_export(page):
     chair = drawn_strokes("chair", 3)
     draw(page, chair)
-    page.wait_for_function(polling=POLL_MS, expression=f"window.sens.stats.latencies.length >= {len(chair)}", timeout=90_000)
+    # the shape of the whole sketch on screen (while the server is slower than the pen, one
+    # shape answers several strokes, so there may be fewer latencies than strokes)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.stats.latencies.length >= 1 && !window.sens.stats.awaiting",
+                           timeout=90_000)
+    assert page.evaluate("window.sens.pad.strokes.size") == len(chair)
     page.wait_for_timeout(300)
     first = frame(page)
     assert first["faces"] > 500 and len(first["parts"]) >= 2

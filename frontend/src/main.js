@@ -34,7 +34,10 @@ window.sens.conn = conn;
 
 let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: true };
 let penUp = null;        // when the last stroke ended, for the pen-up -> shape latency
+let penUpRevision = Infinity;   // the revision its ack names: a mesh of an older one does not show it
 let acked = null;        // when the server acknowledged it
+// true from a pen-up until the shape that includes that stroke is on screen
+Object.defineProperty(stats, "awaiting", { get: () => penUp !== null });
 
 // ---------------------------------------------------------------- messages
 
@@ -148,7 +151,7 @@ conn.addEventListener("mesh", ({ detail }) => {
   $("spinner").hidden = true;
   requestAnimationFrame(() => {            // on screen once the next frame has been drawn
     stats.meshes += 1;
-    if (penUp !== null) {
+    if (penUp !== null && detail.header.revision >= penUpRevision) {
       const ms = performance.now() - penUp;
       stats.latencies.push(ms);
       stats.breakdown.push({ total: ms, compute: detail.header.compute_ms, received: detail.received - penUp,
@@ -181,7 +184,8 @@ pad.addEventListener("points", ({ detail }) => {
 pad.addEventListener("end", ({ detail }) => {
   const rest = detail.points.slice(detail.sent);
   penUp = state.live ? performance.now() : null;
-  request("stroke.end", { id: detail.id, points: rest }).then(() => { acked = performance.now(); }).catch(resync);
+  penUpRevision = Infinity;
+  request("stroke.end", { id: detail.id, points: rest }).then((ack) => { acked = performance.now(); penUpRevision = ack.revision; }).catch(resync);
 });
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);
@@ -216,6 +220,7 @@ const actions = {
   generate: () => {
     if (pad.isEmpty()) { say("Draw something first.", true); return; }
     penUp = performance.now();
+    penUpRevision = 0;      // the sketch stays as it is: whichever shape comes next shows it
     $("spinner").hidden = false;
     request("generate").catch(() => { $("spinner").hidden = true; });
   },
