@@ -185,7 +185,9 @@ pad.addEventListener("end", ({ detail }) => {
   const rest = detail.points.slice(detail.sent);
   penUp = state.live ? performance.now() : null;
   penUpRevision = Infinity;
-  request("stroke.end", { id: detail.id, points: rest }).then((ack) => { acked = performance.now(); penUpRevision = ack.revision; }).catch(resync);
+  request("stroke.end", { id: detail.id, points: rest })
+    .then((ack) => { acked = performance.now(); penUpRevision = ack.revision; })
+    .catch(() => { penUp = null; resync(); });   // no shape will answer it
 });
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);
