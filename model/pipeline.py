@@ -101,6 +101,8 @@ class SketchPipeline:
                 raise ValueError("the category networks take sketches of another size than the first network")
         if specialists and space.latents is None:
             raise ValueError("routing sketches to category networks needs the training latents")
+        if specialists:
+            space.latents.nearest(space.latents.z[0])   # build its index now, not at the first sketch
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
         self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
         self._specialists = {c: traced_for_one_sketch(net) for c, net in specialists.items()}

@@ -96,6 +96,20 @@ def test_the_nearest_training_latents_name_the_category():
     assert table.category_of(torch.full((2, 3), 0.9), k=6) == "chair"   # three all: the nearer
 
 
+def test_the_nearest_training_latents_are_those_of_all_the_distances():
+    # latents of 96 main directions and noise in all 256: the principal directions' bound is
+    # loose enough that the search widens its candidates, to part of the table for some queries
+    # and to all of it for others
+    g = torch.Generator().manual_seed(0)
+    flat = torch.randn(3000, 96, generator=g) @ torch.randn(96, 256, generator=g) / 8 + 0.8 * torch.randn(3000, 256, generator=g)
+    table = Latents(flat.reshape(3000, 4, 64), [f"s{i}" for i in range(3000)], ["chair"] * 3000)
+    for i in range(0, 3000, 150):
+        z = table.z[i] + 0.5 * torch.randn(4, 64, generator=g)
+        every = ((flat - z.flatten()) ** 2).sum(1)
+        assert table.nearest(z, 5).tolist() == torch.argsort(every)[:5].tolist()
+    assert table.nearest(table.z[42], 1).tolist() == [42]
+
+
 def test_auto_infers_a_chair_again_with_the_chair_network(weights):
     auto, multi, chair = (SketchPipeline.load(m, weights) for m in ("auto", "multi", "chair"))
     drawn = {name: cv2.imread(str(Path(__file__).parent / "sketches" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
