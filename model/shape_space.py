@@ -57,11 +57,12 @@ class Latents:
     def nearest(self, z: torch.Tensor, k: int = 5) -> torch.Tensor:
         """The rows of the `k` training latents nearest to `z` (m, d), nearest first: exactly
         those of all the distances, at a sixth of their cost (0.3 against 2 ms for a sketch's
-        latents, 1 thread: the shipped 5,300 x 2,048 table is 43 MB to read per query). Every row's distance has a lower bound that needs only 64
-        numbers of it: the distance within the principal directions, plus the difference of the
-        lengths of the rest (`_index`). The true distances of the rows lowest by that bound,
-        128 at first (sketches' latents need 31 at the median, 103 at most), settle it once
-        the k-th nearest of them is no farther than the next row's bound."""
+        latents on 1 thread; the shipped 5,300 x 2,048 table is 43 MB to read per query).
+        Every row's distance has a lower bound that needs only 64 numbers of it: the distance
+        within the principal directions, plus the difference of the lengths of the rest
+        (`_index`). The true distances of the rows lowest by that bound, 128 at first
+        (sketches' latents need 31 at the median, 103 at most), settle it once the k-th
+        nearest of them is no farther than the next row's bound."""
         table, squares, basis, seen, seen_squares, unseen = self._index
         x = z.flatten().float()
         q, x_square = x @ basis, (x ** 2).sum()
