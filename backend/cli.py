@@ -551,8 +551,8 @@ def parser() -> argparse.ArgumentParser:
                      help="auto (default): the multi-class network, then the chair network for a chair")
     inf.add_argument("--res", type=int, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
     inf.add_argument("--faces", type=int, default=8000,
-                     help="decimate to this many faces; 0 keeps the full marching-cubes mesh, which is always "
-                          "watertight (decimation can pinch a few edges)")
+                     help="decimate to this many faces (the mesh stays watertight); 0 keeps the full "
+                          "marching-cubes mesh")
     inf.add_argument("--refine", help="comma-separated part ids to regenerate from the others")
     inf.add_argument("--preview", help="PNG of the shape, completed parts (presence < 0.01) in orange")
     inf.add_argument("--weights", default=str(WEIGHTS))

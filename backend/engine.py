@@ -143,7 +143,8 @@ class Engine:
 
     def _shape(self, z: torch.Tensor, presence: np.ndarray, sketch: np.ndarray | None = None,
                cancelled: Callable[[], bool] | None = None, category: str | None = None) -> Shape:
-        mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget, cancelled=cancelled)
+        mesh = self.live_mesher.mesh(z, self.config.resolution, max_faces=self.config.face_budget,
+                                     cancelled=cancelled, closed=False)
         if len(mesh.faces) == 0:
             raise ValueError("the shape decoded to nothing; add strokes or undo")
         return Shape(z, presence.astype(F), mesh, sketch, category)

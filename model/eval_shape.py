@@ -11,7 +11,8 @@
   face centroids), against dense evaluation, and of the same mesh the way the app meshes
   live (bfloat16 where the CPU has it, LIVE_COARSEST and LIVE_BAND, parts from the grid);
 - decimation: Chamfer distance between the decimated (8k faces) and the full mesh; and
-  between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses).
+  between the coarse-to-fine full mesh and the dense one (what coarse-to-fine misses); the
+  share of decimated meshes that are watertight, as exported and as the live mesher leaves them.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from .data.surface import nearest_part, sample_shape, shape_mesh, surface_sample
 from .hardware import bfloat16_is_fast
 from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher
 from .shape_space import ShapeSpace
+from .watertight import is_closed
 
 HELDOUT_SEED = 900_000  # far beyond any training seed range
 NOISE = 0.2             # the latent noise of the noisy train IoU
@@ -122,15 +124,17 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 g = space.gaussians(z)
                 near |= (g.mahalanobis(x)[0, :, part] < 4.0).numpy()
             local.append(float(near.mean()))
-        exact, live, dense, decim, coarse = [], [], [], [], []
+        exact, live, dense, decim, coarse, closed, live_closed = [], [], [], [], [], [], []
         for _ in range(timings):
             z = pool[rng.integers(len(pool))]
             t = time.perf_counter()
             small = space.mesher.mesh(z, 129, max_faces=8000)
             exact.append(time.perf_counter() - t)
             t = time.perf_counter()
-            live_mesher.mesh(z, 129, max_faces=8000)
+            fast = live_mesher.mesh(z, 129, max_faces=8000, closed=False)
             live.append(time.perf_counter() - t)
+            closed.append(is_closed(small.faces))
+            live_closed.append(is_closed(fast.faces))
             t = time.perf_counter()
             full_dense = space.mesher.mesh(z, 129, max_faces=None, dense=True)
             dense.append(time.perf_counter() - t)
@@ -144,6 +148,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
             "mesh_p50_ms": 1000 * median(exact), "live_p50_ms": 1000 * median(live),
             "dense_p50_ms": 1000 * median(dense), "speedup": median(dense) / median(exact),
             "decimation_cd": mean(decim), "coarse_to_fine_cd": mean(coarse),
+            "watertight": mean(closed), "live_watertight": mean(live_closed),
             # of the training shapes' inside voxels of each part label, the share the decoder leaves out
             "missed_by_label": {str(label): missed[label] / count for label, count in sorted(inside.items())},
         }
@@ -153,12 +158,14 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
 
 def markdown(results: dict[str, dict[str, float]]) -> str:
     head = (f"| category | train IoU | train IoU, latent noise {NOISE} | held-out IoU (inverted) | part locality "
-            "| mesh p50 (ms) | fast mesh p50 (ms) | dense p50 (ms) | speed-up | decimation CD | coarse-to-fine CD |")
-    lines = [head, "|" + "---|" * 11]
+            "| mesh p50 (ms) | fast mesh p50 (ms) | dense p50 (ms) | speed-up | decimation CD | coarse-to-fine CD "
+            "| watertight, decimated (live) |")
+    lines = [head, "|" + "---|" * 12]
     for c, r in results.items():
         lines.append(f"| {c} | {r['train_iou']:.3f} | {r['noisy_train_iou']:.3f} | {r['heldout_iou']:.3f} | {r['locality']:.3f} | "
                      f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
-                     f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} |")
+                     f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} | "
+                     f"{r['watertight']:.2f} ({r['live_watertight']:.2f}) |")
     return "\n".join(lines)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points, upsample
+from .watertight import decimate_closed
 
 F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
@@ -231,9 +232,11 @@ class LatentMesher:
         return self._query(self._prepare(z, present), np.ascontiguousarray(points, F), False)
 
     def mesh(self, z: torch.Tensor, res: int = 129, present=None, max_faces: int | None = 8000,
-             dense: bool = False, cancelled: Callable[[], bool] | None = None) -> Mesh:
+             dense: bool = False, cancelled: Callable[[], bool] | None = None, closed: bool = True) -> Mesh:
         """Mesh of the part latents z (m, d) at res^3 effective resolution; parts where
-        `present` (m,) is false are left out. Face part ids index the m slots. `cancelled()`
+        `present` (m,) is false are left out. Face part ids index the m slots. The mesh is
+        watertight, also decimated, unless `closed` is false: then decimation may leave a few
+        pinched edges (a view does not mind, and it saves `decimate_closed`'s work). `cancelled()`
         is asked before each batch of points and before the surface is extracted; when it
         says true, `Cancelled` is raised."""
         def check():
@@ -261,7 +264,7 @@ class LatentMesher:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(-field)  # field_mesh expects negative inside
         if max_faces is not None and len(faces) > max_faces:
-            verts, faces = decimate(verts, faces, max_faces, DECIMATION_AGG)
+            verts, faces = (decimate_closed if closed else decimate)(verts, faces, max_faces, DECIMATION_AGG)
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the
         # decoder was asked there already); the decoder is asked at the centroids otherwise
         centroids = verts[faces].mean(1).astype(F)

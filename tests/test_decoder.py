@@ -10,6 +10,7 @@ from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, g
 from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
 from model.data.surface import BOX, grid_points
 from model.slots import assign_slots, slot_moments
+from model.watertight import split_shared_edges, is_closed, split_pinches
 
 TINY = ShapeDecoderConfig(parts=4, latent=16, width=32, heads=2, frequencies=3, hidden=32, hidden_layers=2)
 
@@ -220,6 +221,48 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
         assert len(data) > 100
     with pytest.raises(ValueError, match="unknown mesh format"):
         export_mesh(small, tmp_path / "out.fbx")
+
+
+def _touching_boxes(*bounds) -> trimesh.Trimesh:
+    """Boxes as one mesh, the vertices they share merged (as decimation leaves them)."""
+    boxes = [trimesh.creation.box(bounds=b) for b in bounds]
+    return trimesh.Trimesh(np.vstack([b.vertices for b in boxes]),
+                           np.vstack([b.faces + 8 * i for i, b in enumerate(boxes)]))
+
+
+def _reloaded_stl(verts, faces) -> trimesh.Trimesh:
+    """What a reader of STL sees: vertices merged by position."""
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    return trimesh.load(trimesh.util.wrap_as_stream(mesh.export(file_type="stl")), file_type="stl")
+
+
+def test_sheets_that_touch_along_an_edge_or_at_a_vertex_come_apart_watertight():
+    for bounds in ([[1, 1, 0], [2, 2, 1]], [[1, 1, 1], [2, 2, 2]]):   # an edge shared, a corner shared
+        touching = _touching_boxes([[0, 0, 0], [1, 1, 1]], bounds)
+        assert len(touching.vertices) < 16                          # the boxes share vertices
+        verts, faces = split_pinches(touching.vertices.astype(np.float32), touching.faces.astype(np.int32))
+        assert is_closed(faces) and len(faces) == 24
+        mesh = _reloaded_stl(verts, faces)
+        assert mesh.is_watertight and len(mesh.split(only_watertight=True)) == 2
+        assert abs(mesh.volume - 2.0) < 1e-3
+    # where the sheets cannot be parted at the ends, the shared edge is split in the middle
+    edge = _touching_boxes([[0, 0, 0], [1, 1, 1]], [[1, 1, 0], [2, 2, 1]])
+    verts, faces = split_shared_edges(edge.vertices.astype(np.float32), edge.faces.astype(np.int32))
+    assert is_closed(faces) and len(faces) == 24 + 4 and len(verts) == 14 + 2
+    assert abs(trimesh.Trimesh(verts, faces, process=False).volume - 2.0) < 1e-3
+
+
+def test_a_fin_goes_and_a_closed_mesh_stays_as_it_is():
+    box = trimesh.creation.box()
+    verts, faces = box.vertices.astype(np.float32), box.faces.astype(np.int32)
+    fin = np.array([[0, 1, 8], [0, 8, 1]], np.int32)   # a face and its reverse, on an edge of the box
+    out_verts, out_faces = split_pinches(np.vstack([verts, [[-0.5, -0.5, -1.0]]]).astype(np.float32),
+                                         np.vstack([faces, fin]))
+    assert is_closed(out_faces) and np.array_equal(out_faces, faces)
+    _, out_faces = split_pinches(verts, np.vstack([faces, faces[:1], faces[:1, ::-1]]))   # a face twice, its reverse once
+    assert is_closed(out_faces) and sorted(map(tuple, out_faces)) == sorted(map(tuple, faces))
+    same_verts, same_faces = split_pinches(verts, faces)
+    assert same_verts is verts and np.array_equal(same_faces, faces)
 
 
 def test_slot_assignment_fills_every_slot_in_label_order():

@@ -163,7 +163,8 @@ def test_cli_infer_rejects_bad_input(tmp_path, weights):
 @pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent / "sketches").glob("*.png")))
 def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     """tests/sketches/: line drawings whose strokes a developer wrote by hand (not the
-    corpus generator's renders) give a closed, non-empty mesh and a preview."""
+    corpus generator's renders) give a closed, non-empty mesh and a preview, closed also when
+    decimated hard."""
     import trimesh
 
     sketch = Path(__file__).parent / "sketches" / f"{name}.png"
@@ -174,8 +175,8 @@ def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     assert cv2.imread(str(tmp_path / "out.png")).shape == (512, 512, 3)
     assert main(["infer", str(sketch), "-o", str(tmp_path / "small.stl"), "--res", "65", "--faces", "1000",
                  "--weights", str(weights)]) == 0
-    small = trimesh.load(tmp_path / "small.stl", force="mesh")
-    assert 0 < len(small.faces) <= 1000 < len(full.faces)
+    small = trimesh.load(tmp_path / "small.stl", force="mesh")   # STL: vertices merged by position
+    assert 0 < len(small.faces) <= 1000 < len(full.faces) and small.is_watertight
 
 
 def test_another_sketch_network_can_stand_in_for_the_shipped_one(tmp_path, weights):

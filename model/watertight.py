@@ -1,0 +1,173 @@
+"""Decimated meshes made watertight again.
+
+Quadric decimation (`decimate`) collapses edges without regard to the topology, so where it
+closes a thin gap (between a chair's seat and a stretcher under it, across a thin leg) it
+leaves fins and sheets that touch along an edge or at a vertex: still closed, but not
+manifold, which trimesh and 3D printers read as "not watertight". `split_pinches` parts them;
+`decimate_closed` is the decimation the mesher uses for shapes that leave the app.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .data.surface import F, decimate
+
+
+# how far `split_pinches` moves a pinch's copies apart: a hundredth of the 129-grid's step
+PINCH_GAP = 1e-4
+
+
+def decimate_closed(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: float = 7.0,
+                    tries: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """`decimate`, then `split_pinches`, so that a closed mesh stays watertight. Where sheets
+    touch all around both ends of an edge, splitting cannot part them; such a mesh is decimated
+    again, to 5 % fewer faces each time (its pinches fall elsewhere), and the last try is kept
+    whatever it is."""
+    for i in range(tries):
+        small, triangles = split_pinches(*decimate(verts, faces, int(max_faces * 0.95 ** i), agg))
+        if is_closed(triangles):
+            break
+    return small, triangles
+
+
+def is_closed(faces: np.ndarray) -> bool:
+    """Whether every edge of the mesh has exactly two faces (trimesh's "watertight")."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64), axis=1)
+    _, counts = np.unique(edges[:, 0] * (int(faces.max(initial=0)) + 1) + edges[:, 1], return_counts=True)
+    return bool(len(faces)) and bool((counts == 2).all())
+
+
+def split_pinches(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A closed mesh whose sheets touch, made manifold so that it is watertight. Where quadric
+    decimation closes a thin gap it leaves fins (a face and its reverse, which enclose nothing)
+    and sheets that share an edge (four faces on it) or a vertex. The fins go. Around a shared
+    edge, each face is paired with its neighbour across the solid (`_pairs_across_solid`), as
+    the two faces of an ordinary edge are; the corners that paired faces join at each end make
+    one vertex, so each sheet gets its own copies of the shared vertices. Where the sheets
+    still meet all round both ends of an edge (a thin neck squeezed to a line), each pair of
+    faces gets a vertex of its own in the middle of the edge instead (`split_shared_edges`).
+    New vertices move PINCH_GAP into their own solid (against their normal), so that a reader
+    that merges vertices by position, as STL's must, keeps them apart. The faces keep their
+    order; an edge's split adds faces at the end."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = faces[_without_fins(faces)]
+    corners = np.arange(3 * len(faces))
+    start, end = corners, corners.reshape(-1, 3)[:, [1, 2, 0]].reshape(-1)   # a face's edges, corner to corner
+    vertex = faces.reshape(-1)
+    one, two = _edge_pairs(verts, faces)
+    same = vertex[one] == vertex[two]                          # the faces run the edge the same way
+    rows = np.r_[start[one], end[one]]
+    cols = np.r_[np.where(same, start[two], end[two]), np.where(same, end[two], start[two])]
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(len(corners),) * 2)
+    count, label = connected_components(graph, directed=False)
+    if count == len(np.unique(vertex)):
+        return split_shared_edges(verts, faces)               # every vertex is one fan already
+    owner = np.zeros(count, np.int64)
+    owner[label] = vertex                                      # the vertex each new vertex copies
+    out = verts[owner].astype(np.float64)
+    shared = np.bincount(owner, minlength=len(verts))[owner] > 1
+    normal = np.zeros((count, 3))
+    np.add.at(normal, label, np.repeat(_face_normals(verts, faces), 3, axis=0))
+    out[shared] -= PINCH_GAP * _unit(normal[shared])
+    return split_shared_edges(out.astype(F), label.reshape(-1, 3).astype(np.int32))
+
+
+def _edge_runs(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every face edge (row 3 x face + its first corner) sorted by the edge it lies on, and the
+    start of each edge's run in that order (with the end appended)."""
+    vertex = faces.reshape(-1).astype(np.int64)
+    other = faces[:, [1, 2, 0]].reshape(-1).astype(np.int64)
+    key = np.minimum(vertex, other) * (int(faces.max(initial=0)) + 1) + np.maximum(vertex, other)
+    order = np.argsort(key, kind="stable")
+    return order, np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1], True])
+
+
+def _edge_pairs(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The face edges that meet as the two sides of one edge: those of the edges of two faces,
+    and the pairs across the solid of the edges of more."""
+    order, runs = _edge_runs(faces)
+    twos = runs[:-1][np.diff(runs) == 2]
+    pairs = [np.stack([order[twos], order[twos + 1]], 1)]
+    pairs += [_pairs_across_solid(verts, faces, order[first:stop])
+              for first, stop in zip(runs[:-1], runs[1:]) if stop - first > 2]   # rare: a loop will do
+    pairs = np.concatenate(pairs)
+    return pairs[:, 0], pairs[:, 1]
+
+
+def split_shared_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each edge of more than two faces split in the middle, with a vertex of its own for each
+    pair of faces across the solid: a face (p, q, c) on the edge pq becomes (p, m, c), in its
+    row, and (m, q, c), appended."""
+    order, runs = _edge_runs(faces)
+    if (np.diff(runs) <= 2).all():
+        return verts, faces
+    verts, faces, added, touched = list(verts), faces.copy(), [], set()
+    for first, stop in zip(runs[:-1], runs[1:]):
+        edge = order[first:stop]
+        if stop - first <= 2 or touched & set(edge // 3):   # a face on two such edges: the first only
+            continue
+        touched |= set(edge // 3)
+        for pair in _pairs_across_solid(np.asarray(verts), faces, edge):
+            face, corner = pair // 3, pair % 3
+            tri = faces[face]
+            p, q = tri[0, corner[0]], tri[0, (corner[0] + 1) % 3]
+            normal = _face_normals(np.asarray(verts), tri).sum(0)
+            verts.append((np.asarray(verts[p]) + verts[q]) / 2 - PINCH_GAP * _unit(normal))
+            m = len(verts) - 1
+            for f, c in zip(face, corner):
+                row = np.roll(faces[f], -c)                    # (p, q, c) or (q, p, c), as the face runs
+                faces[f] = [row[0], m, row[2]]
+                added.append([m, row[1], row[2]])
+    return np.asarray(verts, F), np.concatenate([faces, np.asarray(added, np.int32).reshape(-1, 3)])
+
+
+def _face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = verts[faces].astype(np.float64)
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _pairs_across_solid(verts: np.ndarray, faces: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(k/2, 2) of `edges` (face edge rows, 3 x face + its first corner) that all lie on one
+    edge of 2k faces: each face and the next around the edge, where the wedge between them is
+    inside the solid (the faces' normals point out of it). Empty where the faces do not
+    alternate in and out, as a closed, consistently oriented surface's must."""
+    face, first = edges // 3, edges % 3
+    tri = verts[faces[face]].astype(np.float64)                # (n, 3 corners, 3)
+    n = len(edges)
+    p = tri[np.arange(n), first][0]                            # the edge, as the first face runs it
+    axis = tri[np.arange(n), (first + 1) % 3][0] - p
+    axis /= max(np.linalg.norm(axis), 1e-12)
+    out = tri[np.arange(n), (first + 2) % 3] - p               # each face's third corner, off the edge
+    out -= np.outer(out @ axis, axis)
+    u = out[0] / max(np.linalg.norm(out[0]), 1e-12)
+    order = np.argsort(np.arctan2(out @ np.cross(axis, u), out @ u))
+    normal = _face_normals(verts, faces[face])
+    inside_after = np.einsum("ij,ij->i", normal, np.cross(axis, out))[order] < 0   # the wedge turning on is solid
+    if n % 2 or not (inside_after[::2].all() and not inside_after[1::2].any()
+                     or inside_after[1::2].all() and not inside_after[::2].any()):
+        return np.zeros((0, 2), np.int64)
+    order = np.roll(order, -int(not inside_after[0]))          # start at a face with solid after it
+    return edges[order].reshape(-1, 2)
+
+
+def _without_fins(faces: np.ndarray) -> np.ndarray:
+    """The rows of `faces` left when each face and a reverse of it (the same three vertices,
+    the other way round) go together, as many pairs as there are."""
+    n = np.int64(faces.max(initial=0)) + 1
+    lowest = np.argmin(faces, axis=1)
+    rolled = np.take_along_axis(faces, (lowest[:, None] + np.arange(3)) % 3, axis=1).astype(np.int64)   # lowest id first
+    turn = (rolled[:, 1] < rolled[:, 2]).astype(np.int64)    # which way round
+    key = (rolled[:, 0] * n + rolled[:, 1:].min(1)) * n + rolled[:, 1:].max(1)
+    kind, opposite = 2 * key + turn, 2 * key + 1 - turn
+    kinds, counts = np.unique(kind, return_counts=True)
+    rank = np.empty(len(faces), np.int64)                    # each face's place among its kind
+    rank[np.argsort(kind, kind="stable")] = np.arange(len(faces)) - np.repeat(np.cumsum(counts) - counts, counts)
+    at = np.minimum(np.searchsorted(kinds, opposite), len(kinds) - 1)
+    reverses = np.where(kinds[at] == opposite, counts[at], 0)
+    return np.flatnonzero(rank >= reverses)
