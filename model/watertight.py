@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .data.surface import F, decimate
+from .data.surface import F, Mesh, decimate
 
 
 # how far `split_pinches` moves a pinch's copies apart: a hundredth of the 129-grid's step
@@ -32,9 +32,7 @@ def decimate_closed(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: f
 
 def is_closed(faces: np.ndarray) -> bool:
     """Whether every edge of the mesh has exactly two faces (trimesh's "watertight")."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64), axis=1)
-    _, counts = np.unique(edges[:, 0] * (int(faces.max(initial=0)) + 1) + edges[:, 1], return_counts=True)
-    return bool(len(faces)) and bool((counts == 2).all())
+    return bool(len(faces)) and bool((np.diff(_edge_runs(faces)[1]) == 2).all())
 
 
 def split_pinches(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,12 +64,10 @@ def split_pinches(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
         return split_shared_edges(verts, faces)               # every vertex is one fan already
     owner = np.zeros(count, np.int64)
     owner[label] = vertex                                      # the vertex each new vertex copies
-    out = verts[owner].astype(np.float64)
+    split = Mesh(verts[owner], label.reshape(-1, 3).astype(np.int32), np.zeros(len(faces), np.int16))
     shared = np.bincount(owner, minlength=len(verts))[owner] > 1
-    normal = np.zeros((count, 3))
-    np.add.at(normal, label, np.repeat(_face_normals(verts, faces), 3, axis=0))
-    out[shared] -= PINCH_GAP * _unit(normal[shared])
-    return split_shared_edges(out.astype(F), label.reshape(-1, 3).astype(np.int32))
+    split.vertices[shared] -= PINCH_GAP * split.vertex_normals()[shared]
+    return split_shared_edges(split.vertices, split.faces)
 
 
 def _edge_runs(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,24 +99,27 @@ def split_shared_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     order, runs = _edge_runs(faces)
     if (np.diff(runs) <= 2).all():
         return verts, faces
-    verts, faces, added, touched = list(verts), faces.copy(), [], set()
+    # the faces a split touches are not looked at again, so every edge and pair below has the
+    # vertices it had in `faces`
+    faces, middles, added, touched = faces.copy(), [], [], set()
     for first, stop in zip(runs[:-1], runs[1:]):
         edge = order[first:stop]
         if stop - first <= 2 or touched & set(edge // 3):   # a face on two such edges: the first only
             continue
         touched |= set(edge // 3)
-        for pair in _pairs_across_solid(np.asarray(verts), faces, edge):
+        for pair in _pairs_across_solid(verts, faces, edge):
             face, corner = pair // 3, pair % 3
             tri = faces[face]
             p, q = tri[0, corner[0]], tri[0, (corner[0] + 1) % 3]
-            normal = _face_normals(np.asarray(verts), tri).sum(0)
-            verts.append((np.asarray(verts[p]) + verts[q]) / 2 - PINCH_GAP * _unit(normal))
-            m = len(verts) - 1
+            normal = _face_normals(verts, tri).sum(0)
+            middles.append((verts[p].astype(np.float64) + verts[q]) / 2 - PINCH_GAP * _unit(normal))
+            m = len(verts) + len(middles) - 1
             for f, c in zip(face, corner):
                 row = np.roll(faces[f], -c)                    # (p, q, c) or (q, p, c), as the face runs
                 faces[f] = [row[0], m, row[2]]
                 added.append([m, row[1], row[2]])
-    return np.asarray(verts, F), np.concatenate([faces, np.asarray(added, np.int32).reshape(-1, 3)])
+    return (np.concatenate([verts, np.asarray(middles, F).reshape(-1, 3)]).astype(F),
+            np.concatenate([faces, np.asarray(added, np.int32).reshape(-1, 3)]))
 
 
 def _face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
