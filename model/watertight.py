@@ -21,11 +21,11 @@ def decimate_closed(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: f
                     tries: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """`decimate`, then `split_pinches`, so that a closed mesh stays watertight. Where sheets
     touch all around both ends of an edge, splitting cannot part them; such a mesh is decimated
-    again, to 5 % fewer faces each time (its pinches fall elsewhere), and the last try is kept
-    whatever it is."""
+    again, to 5 % fewer faces each time (its pinches fall elsewhere); so is one that the
+    splits took past `max_faces`. The last try is kept whatever it is."""
     for i in range(tries):
         small, triangles = split_pinches(*decimate(verts, faces, int(max_faces * 0.95 ** i), agg))
-        if is_closed(triangles):
+        if is_closed(triangles) and len(triangles) <= max_faces:
             break
     return small, triangles
 
@@ -95,16 +95,26 @@ def _edge_pairs(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nd
 def split_shared_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each edge of more than two faces split in the middle, with a vertex of its own for each
     pair of faces across the solid: a face (p, q, c) on the edge pq becomes (p, m, c), in its
-    row, and (m, q, c), appended."""
-    order, runs = _edge_runs(faces)
-    if (np.diff(runs) <= 2).all():
-        return verts, faces
-    # the faces a split touches are not looked at again, so every edge and pair below has the
-    # vertices it had in `faces`
+    row, and (m, q, c), appended. A face on two such edges is split at one per pass, and the
+    passes go on while they split something."""
+    while True:
+        order, runs = _edge_runs(faces)
+        if (np.diff(runs) <= 2).all():
+            return verts, faces
+        split = _split_once(verts, faces, order, runs)
+        if split is None:
+            return verts, faces
+        verts, faces = split
+
+
+def _split_once(verts, faces, order, runs) -> tuple[np.ndarray, np.ndarray] | None:
+    """One pass of `split_shared_edges`; None when it split nothing."""
+    # the faces a split touches are not looked at again in the pass, so every edge and pair
+    # below has the vertices it had in `faces`
     faces, middles, added, touched = faces.copy(), [], [], set()
     for first, stop in zip(runs[:-1], runs[1:]):
         edge = order[first:stop]
-        if stop - first <= 2 or touched & set(edge // 3):   # a face on two such edges: the first only
+        if stop - first <= 2 or touched & set(edge // 3):   # a face on two such edges: the next pass
             continue
         touched |= set(edge // 3)
         for pair in _pairs_across_solid(verts, faces, edge):
@@ -118,8 +128,10 @@ def split_shared_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
                 row = np.roll(faces[f], -c)                    # (p, q, c) or (q, p, c), as the face runs
                 faces[f] = [row[0], m, row[2]]
                 added.append([m, row[1], row[2]])
+    if not added:
+        return None
     return (np.concatenate([verts, np.asarray(middles, F).reshape(-1, 3)]).astype(F),
-            np.concatenate([faces, np.asarray(added, np.int32).reshape(-1, 3)]))
+            np.concatenate([faces, np.asarray(added, np.int32)]))
 
 
 def _face_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
