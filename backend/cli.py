@@ -11,6 +11,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval sketch        the sketch network on held-out shapes, with baselines
     sens eval parts         presence scores on partial sketches, refinement of masked parts
     sens eval drawn         sketches not made by the generator: is the shape of the drawn category?
+    sens average NET NET... the mean of networks of one config (one network, as cheap to run)
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
@@ -342,6 +343,18 @@ def _serve(args) -> int:
     return 0
 
 
+def _average(args) -> int:
+    from model.weights import average_weights, save_weights
+
+    try:
+        tensors, meta = average_weights([Path(p) for p in args.networks])
+    except (FileNotFoundError, ValueError) as error:
+        raise SystemExit(f"sens average: {error}") from None
+    save_weights(tensors, meta, Path(args.out))
+    print(f"{args.out}.safetensors: the mean of {len(args.networks)} networks")
+    return 0
+
+
 def _topology(args) -> int:
     import signal
     import threading
@@ -536,6 +549,10 @@ def parser() -> argparse.ArgumentParser:
     esl.add_argument("--corpora", default="data/chair,data/lamp,data/airplane")
     esl.set_defaults(run=_eval_slots)
 
+    avg = top.add_parser("average", help="the mean, tensor by tensor, of networks of one config")
+    avg.add_argument("networks", nargs="+", help="weights paths without the suffix (runs/x/sketch_net)")
+    avg.add_argument("-o", "--out", required=True, help="path of the mean network, without the suffix")
+    avg.set_defaults(run=_average)
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
     inv.add_argument("mesh")
     inv.add_argument("-o", "--output", required=True, help="latent.safetensors")

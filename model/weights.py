@@ -38,6 +38,21 @@ def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
     return tensors, json.loads(path.with_suffix(".json").read_text())
 
 
+def average_weights(paths: list[Path]) -> tuple[dict[str, torch.Tensor], dict]:
+    """The mean, tensor by tensor, of networks with the same tensors (the ends of one training
+    chain, say): one network of the same config, so no cost at inference. The config is the
+    first network's, with the sources listed under "averaged"."""
+    if len(paths) < 2:
+        raise ValueError("averaging needs at least two networks")
+    loaded = [load_weights(p) for p in paths]
+    first, meta = loaded[0]
+    for path, (tensors, _) in zip(paths[1:], loaded[1:]):
+        if {k: v.shape for k, v in tensors.items()} != {k: v.shape for k, v in first.items()}:
+            raise ValueError(f"{path} does not have the tensors of {paths[0]}: only networks of one config can be averaged")
+    mean = {k: torch.stack([t[k] for t, _ in loaded]).mean(0) if v.is_floating_point() else v for k, v in first.items()}
+    return mean, {**meta, "averaged": [str(p) for p in paths]}
+
+
 def optimizer_tensors(optimizer: torch.optim.Optimizer, prefix: str) -> dict[str, torch.Tensor]:
     """The optimizer's per-parameter state as named tensors (step counts included)."""
     out = {}

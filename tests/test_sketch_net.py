@@ -120,3 +120,30 @@ def test_a_grown_network_starts_as_the_trained_one_and_its_new_layers_learn():
     with pytest.raises(ValueError, match="do not match"):
         broken = {k: v for k, v in trained.state_dict().items() if not k.startswith("to_latent")}
         SketchNet(small).load_grown(broken, small)
+
+
+def test_sens_average_writes_the_mean_network_and_refuses_networks_of_other_configs(tmp_path):
+    from dataclasses import asdict
+
+    from backend.cli import main
+    from model.pipeline import load_sketch_net
+    from model.weights import load_weights, save_weights
+
+    nets = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        nets.append(SketchNet(TINY))
+        save_weights(nets[-1].state_dict(), {"net": asdict(TINY)}, tmp_path / f"net{seed}")
+    assert main(["average", str(tmp_path / "net0"), str(tmp_path / "net1"), "-o", str(tmp_path / "mean")]) == 0
+    mean = load_sketch_net(tmp_path / "mean")          # loads as any sketch network of its config
+    ours, a, b = mean.state_dict(), nets[0].state_dict(), nets[1].state_dict()
+    for name in a:
+        assert torch.allclose(ours[name], (a[name].half().float() + b[name].half().float()) / 2, atol=1e-3), name
+    assert load_weights(tmp_path / "mean")[1]["averaged"] == [str(tmp_path / "net0"), str(tmp_path / "net1")]
+
+    save_weights(SketchNet(replace(TINY, width=16)).state_dict(), {"net": asdict(replace(TINY, width=16))}, tmp_path / "narrow")
+    with pytest.raises(SystemExit, match="one config"):
+        main(["average", str(tmp_path / "net0"), str(tmp_path / "narrow"), "-o", str(tmp_path / "bad")])
+    with pytest.raises(SystemExit, match="no weights"):
+        main(["average", str(tmp_path / "net0"), str(tmp_path / "missing"), "-o", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad.safetensors").exists()
