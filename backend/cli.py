@@ -553,6 +553,7 @@ def parser() -> argparse.ArgumentParser:
     avg.add_argument("networks", nargs="+", help="weights paths without the suffix (runs/x/sketch_net)")
     avg.add_argument("-o", "--out", required=True, help="path of the mean network, without the suffix")
     avg.set_defaults(run=_average)
+
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
     inv.add_argument("mesh")
     inv.add_argument("-o", "--output", required=True, help="latent.safetensors")
