@@ -86,8 +86,7 @@ def _edge_pairs(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nd
     order, runs = _edge_runs(faces)
     twos = runs[:-1][np.diff(runs) == 2]
     pairs = [np.stack([order[twos], order[twos + 1]], 1)]
-    pairs += [_pairs_across_solid(verts, faces, order[first:stop])
-              for first, stop in zip(runs[:-1], runs[1:]) if stop - first > 2]   # rare: a loop will do
+    pairs += [_pairs_across_solid(verts, faces, edge) for edge in _shared_edges(order, runs)]   # rare: a loop will do
     pairs = np.concatenate(pairs)
     return pairs[:, 0], pairs[:, 1]
 
@@ -97,24 +96,24 @@ def split_shared_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     pair of faces across the solid: a face (p, q, c) on the edge pq becomes (p, m, c), in its
     row, and (m, q, c), appended. A face on two such edges is split at one per pass, and the
     passes go on while they split something."""
-    while True:
-        order, runs = _edge_runs(faces)
-        if (np.diff(runs) <= 2).all():
-            return verts, faces
-        split = _split_once(verts, faces, order, runs)
-        if split is None:
-            return verts, faces
+    while (split := _split_once(verts, faces)) is not None:
         verts, faces = split
+    return verts, faces
 
 
-def _split_once(verts, faces, order, runs) -> tuple[np.ndarray, np.ndarray] | None:
+def _shared_edges(order: np.ndarray, runs: np.ndarray) -> list[np.ndarray]:
+    """The face edge rows of each edge of more than two faces, from `_edge_runs`."""
+    return [order[runs[i]:runs[i + 1]] for i in np.flatnonzero(np.diff(runs) > 2)]
+
+
+def _split_once(verts, faces) -> tuple[np.ndarray, np.ndarray] | None:
     """One pass of `split_shared_edges`; None when it split nothing."""
     # the faces a split touches are not looked at again in the pass, so every edge and pair
     # below has the vertices it had in `faces`
+    shared = _shared_edges(*_edge_runs(faces))
     faces, middles, added, touched = faces.copy(), [], [], set()
-    for first, stop in zip(runs[:-1], runs[1:]):
-        edge = order[first:stop]
-        if stop - first <= 2 or touched & set(edge // 3):   # a face on two such edges: the next pass
+    for edge in shared:
+        if touched & set(edge // 3):                      # a face on two such edges: the next pass
             continue
         touched |= set(edge // 3)
         for pair in _pairs_across_solid(verts, faces, edge):
