@@ -11,8 +11,9 @@ import torch
 
 from backend import cli
 from backend.cli import main
+from model.data import sketch as S
 from model.data.sketch import draw_strokes
-from model.pipeline import COMPLETION, MODELS, Result, SketchPipeline, preview, sketch_input
+from model.pipeline import COMPLETION, MODELS, Result, SketchPipeline, ink, preview, sketch_input
 from model.shape_space import WEIGHTS, Latents, ShapeSpace
 from model.sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
 from model.weights import save_weights
@@ -196,6 +197,40 @@ def test_a_sketch_on_gray_paper_reads_like_one_on_white():
     assert torch.equal(sketch_input(white), sketch_input(np.stack([white] * 3, -1)))   # white paper is left alone
     with pytest.raises(ValueError, match="dark"):
         sketch_input(np.full((100, 100), 30, np.uint8))
+
+
+def lit(image: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """A page photographed under `light` (H, W), 1 where it is brightest, with sensor noise."""
+    noise = np.random.default_rng(0).normal(0, 3, image.shape)
+    return (image.astype(F) * 0.95 * light + noise).clip(0, 255).astype(np.uint8)
+
+
+def test_a_sketch_lit_unevenly_reads_like_one_on_white():
+    white = chair_drawing((420, 420))
+    y, x = np.mgrid[-1:1:420j, -1:1:420j]
+    lights = {"darker corners": 1 - 0.3 * (x ** 2 + y ** 2), "light from the left": 1 - 0.25 * (x + 1),
+              "a soft shadow": 1 - 0.45 * np.exp(-((x - 0.5) ** 2 + (y + 0.3) ** 2) / 0.15)}
+    for name, light in lights.items():
+        photo = lit(white, light)
+        assert (photo < 200).mean() > 0.05, name                   # as it is, much of the page reads as ink
+        assert (sketch_input(photo) - sketch_input(white)).abs().mean() < 0.02, name   # framed a pixel apart at most
+
+
+def test_a_filled_region_stays_ink_on_unevenly_lit_paper():
+    page = chair_drawing((420, 420))
+    page[260:330, 120:300] = 60                                     # shading between the legs
+    y, x = np.mgrid[-1:1:420j, -1:1:420j]
+    levelled = S.level_paper(lit(page, 1 - 0.3 * (x ** 2 + y ** 2)))
+    assert (levelled[270:320, 130:290] < 100).all()                 # the fill is not taken for shadow
+    paper = np.r_[levelled[:30], levelled[-30:]]                      # above the back, below the legs
+    assert (paper > 200).all() and paper.mean() > 245                # reads as paper, not ink
+
+
+def test_a_faint_pencil_line_drawing_reads_like_one_in_ink():
+    pen = chair_drawing()
+    pencil = (255 - (255 - pen.astype(F)) * 0.4).astype(np.uint8)   # the darkest stroke is 153
+    as_drawn = (ink(S.normalize(pencil)) - ink(S.normalize(pen))).abs().mean()
+    assert (sketch_input(pencil) - sketch_input(pen)).abs().mean() < 0.1 * as_drawn
 
 
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):

@@ -79,17 +79,22 @@ def stroke_width(ink: np.ndarray) -> float:
     return float(np.count_nonzero(mask)) / max(length, 1)
 
 
-def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
-    """A grayscale sketch whose strokes would be thinner than THIN_STROKE once normalized to
-    size x size, with every stroke grown to about STROKE there (each pixel takes the darkest
-    ink around it, so a stroke keeps its own darkness); any other sketch as it is."""
-    ink = image < 200
+def normalized_stroke_width(ink: np.ndarray, size: int = SIZE) -> tuple[float, float]:
+    """(mean stroke width once the sketch is normalized to size x size, that scale) of a
+    bool ink mask; raises on a blank page."""
     box = ink_box(ink)
     x0, y0 = max(int(box.x0), 0), max(int(box.y0), 0)
     # the window holds all the ink, so the width is the page's; a smaller image to thin is faster
     crop = ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1]
     scale = size / box.side
-    width = stroke_width(crop) * scale
+    return stroke_width(crop) * scale, scale
+
+
+def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
+    """A grayscale sketch whose strokes would be thinner than THIN_STROKE once normalized to
+    size x size, with every stroke grown to about STROKE there (each pixel takes the darkest
+    ink around it, so a stroke keeps its own darkness); any other sketch as it is."""
+    width, scale = normalized_stroke_width(image < 200, size)
     grow = int(round((STROKE - width) / scale))
     if width >= THIN_STROKE or grow < 1:
         return image
@@ -103,21 +108,95 @@ def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     with SketchTrainConfig.reframe does it to the augmented corpus sketches it names (the partial
     ones, or every one), whose partial sketches otherwise keep their full sketch's window.
     Raises on a blank page."""
-    return normalize(even_strokes(level_paper(to_gray(image)), size), size=size)
+    return normalize(even_strokes(darken_faint_ink(level_paper(to_gray(image)), size), size), size=size)
 
 
 def level_paper(image: np.ndarray) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
-    paper reads like the corpus's white page, each stroke as dark against it as it was
-    against the paper. The paper is the page's 95th percentile of brightness (ink never
-    covers nearly all of it); its grain, within 10 % of it, turns white too. White paper
-    comes back as it is. A dark page is an error."""
-    paper = float(np.percentile(image, 95))
-    if paper < 64:
+    paper, or lit unevenly (a phone's shadow, darker corners), reads like the corpus's white
+    page, each stroke as dark against it as it was against the paper under it. The paper's
+    grain, within 10 % of it, turns white too. White paper comes back as it is. A dark page
+    is an error."""
+    paper = paper_level(image)
+    if np.median(paper) < 64:
         raise ValueError("the page is dark: draw dark strokes on light paper")
-    if paper >= 250:
+    if np.min(paper) >= 250:
         return image
     return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
+
+
+PAPER_TILES = 16   # the page's brightness is measured on a PAPER_TILES x PAPER_TILES grid of tiles
+# a page with white paper (1 % of a tile at 250 or more) under this share of its tiles is white:
+# the corpus's sketches have it under 45 % or more (shaded renders, which fill tiles; line
+# styles 95 % or more), so they, like every page the app draws, come through as they are
+WHITE_TILES = 0.25
+
+
+def paper_level(image: np.ndarray) -> float | np.ndarray:
+    """The paper's brightness under every pixel of a grayscale page: one level (a float) for an
+    evenly lit page, else (H, W) float.
+
+    A tile's paper is its 90th percentile (strokes cover less of a tile than that). A page white
+    (1 % of a tile at 250 or more) under WHITE_TILES of its tiles or more is white paper (the corpus, the
+    app, a scan): 255. Otherwise the paper is what light reaches from the brightest tile through
+    neighbours that are at most 15 % darker each (a vignette, a soft shadow, light from one
+    side); a tile behind a sharper step is filled with ink (a shaded or filled region) and takes
+    the paper around it. The tiles' levels are interpolated between tile centres. A page whose
+    paper varies by under 10 % is evenly lit: its 95th percentile, as for gray or tinted paper."""
+    h, w = image.shape
+    ty, tx = min(PAPER_TILES, h), min(PAPER_TILES, w)
+    tiles = image[:h // ty * ty, :w // tx * tx].reshape(ty, h // ty, tx, w // tx).swapaxes(1, 2).reshape(ty, tx, -1)
+    if ((tiles >= 250).mean(-1) >= 0.01).mean() >= WHITE_TILES:
+        return 255.0
+    levels = np.percentile(tiles, 90, axis=-1).astype(F)
+    lit = np.zeros(levels.shape, bool)
+    todo = [np.unravel_index(levels.argmax(), levels.shape)]
+    lit[todo[0]] = True
+    while todo:
+        i, j = todo.pop()
+        for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            if 0 <= a < ty and 0 <= b < tx and not lit[a, b] and levels[a, b] >= 0.85 * levels[i, j]:
+                lit[a, b] = True
+                todo.append((a, b))
+    grid = levels if lit.all() else cv2.inpaint(levels.round().astype(np.uint8), (~lit).astype(np.uint8), 2,
+                                                    cv2.INPAINT_TELEA).astype(F)
+    if grid.min() >= 0.9 * grid.max():
+        return float(np.percentile(image, 95))
+    rows = _between_centres(grid, w)                     # (ty, w)
+    return np.clip(_between_centres(rows.T, h).T, 1.0, 255.0)
+
+
+def _between_centres(values: np.ndarray, n: int) -> np.ndarray:
+    """(..., k) values at the centres of k equal tiles of n pixels -> (..., n) at every pixel,
+    linear between centres and carried on past the outer ones (light keeps falling off there)."""
+    k = values.shape[-1]
+    if k == 1:
+        return np.repeat(values, n, -1)
+    x = (np.arange(n) + 0.5) * k / n - 0.5             # each pixel in tile-centre units
+    i = np.clip(np.floor(x).astype(int), 0, k - 2)
+    t = (x - i).astype(F)
+    return values[..., i] * (1 - t) + values[..., i + 1] * t
+
+
+# lines whose darkest ink (the 5th percentile of what is darker than the paper) is lighter than
+# this are darkened until it is black: a pencil drawing reaches the network as dark as the
+# corpus's lines. The corpus's own sketches lie below it (outline, stick, abstract and partial
+# at 0, freehand up to 98), but for shaded renders (up to 147), whose strokes are fills, not lines
+FAINT_INK = 100
+
+
+def darken_faint_ink(image: np.ndarray, size: int = SIZE) -> np.ndarray:
+    """A line drawing in faint strokes (pencil, a light pen) on white, with its ink stretched
+    so that the darkest stroke is black and the paper stays white; any other sketch as it is
+    (strokes wider than 2 STROKE once normalized to size x size are fills, as in shading)."""
+    ink = image < 230
+    # the darkest 5 % of the ink at FAINT_INK or darker, counted (a sort costs the app's every sketch)
+    if np.count_nonzero(image <= FAINT_INK) >= 0.05 * np.count_nonzero(ink):
+        return image
+    if normalized_stroke_width(ink, size)[0] > 2 * STROKE:
+        return image
+    darkest = float(np.percentile(image[ink], 5))
+    return np.clip(255.0 - (255.0 - image.astype(F)) * (255.0 / (255.0 - darkest)), 0, 255).astype(np.uint8)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
