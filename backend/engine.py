@@ -25,6 +25,7 @@ from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
 F = np.float32
+MAX_TRACED_PIXELS = 40 * 10 ** 6   # a photo of a drawing: 40 megapixels is a big phone's
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +90,31 @@ class View:
         y0, x0 = (side - height) // 2, (side - width) // 2
         crop = np.s_[y0:y0 + height, x0:x0 + width]
         return Render(r.depth[crop], r.normal[crop], r.part[crop], r.camera)
+
+
+def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size: int = 384,
+                width: float = 3.0) -> tuple[list[np.ndarray], float]:
+    """A drawing on paper (the bytes of a PNG, JPEG or WebP photo or scan) as polylines in
+    canvas pixels: framed as `sens infer` frames it (paper levelled, faint ink darkened,
+    thin lines grown, cropped to the ink; S.prepare) in a square of `size` pixels, thinned
+    and traced (S.vectorize), and that square centred in the canvas; drawn `width` wide
+    (the pen's default). The `max_strokes` longest strokes are kept (a noisy photo leaves
+    specks)."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError("the image could not be read: send a PNG, JPEG or WebP file")
+    if image.shape[0] * image.shape[1] > MAX_TRACED_PIXELS:
+        raise ValueError(f"the image has {image.shape[1]} x {image.shape[0]} pixels; at most "
+                         f"{MAX_TRACED_PIXELS // 10 ** 6} million are traced")
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    lines = S.vectorize(S.prepare(image, size))
+    lines = sorted(lines, key=lambda pts: -np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())[:max_strokes]
+    if not lines:
+        raise ValueError("no strokes were found in the image: draw dark lines on light paper")
+    side = min(canvas)
+    offset = np.array([(canvas[0] - side) / 2, (canvas[1] - side) / 2], F)
+    return [(pts.astype(F) + 0.5) * (side / size) + offset for pts in lines], width
 
 
 def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:

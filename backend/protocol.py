@@ -8,6 +8,8 @@ JSON header, zero padding to a multiple of 4 bytes, then the arrays the header d
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import re
@@ -199,11 +201,31 @@ def _select(m, limits):
     return out
 
 
-def _outline(m, limits):
+def _mode(m) -> str:
     mode = m.get("mode", "replace")
     if mode not in ("replace", "add"):
         raise ProtocolError("bad_field", "mode must be replace or add")
-    return {"view": _view(m.get("view")), "canvas": _size(m.get("canvas"), "canvas"), "mode": mode}
+    return mode
+
+
+def _outline(m, limits):
+    return {"view": _view(m.get("view")), "canvas": _size(m.get("canvas"), "canvas"), "mode": _mode(m)}
+
+
+IMAGE_MAGIC = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff")   # PNG, JPEG (WebP: RIFF....WEBP)
+
+
+def _trace(m, limits):
+    data = m.get("image")
+    if not isinstance(data, str) or not data:
+        raise ProtocolError("bad_field", "image must be a PNG, JPEG or WebP file in base64")
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except (binascii.Error, ValueError):
+        raise ProtocolError("bad_field", "image is not valid base64") from None
+    if not (raw.startswith(IMAGE_MAGIC) or (raw[:4] == b"RIFF" and raw[8:12] == b"WEBP")):
+        raise ProtocolError("bad_field", "image must be a PNG, JPEG or WebP file")
+    return {"image": raw, "canvas": _size(m.get("canvas"), "canvas"), "mode": _mode(m)}
 
 
 def _export(m, limits):
@@ -273,6 +295,7 @@ OPERATIONS = {
     "refine": (set(), _nothing),
     "replace": (set(), _nothing),
     "outline": ({"view", "canvas", "mode"}, _outline),
+    "trace": ({"image", "canvas", "mode"}, _trace),
     "export": ({"format"}, _export),
     "cursor": ({"x", "y"}, _cursor),
     "task": ({"task", "action"}, _task),

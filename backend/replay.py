@@ -1,7 +1,8 @@
 """Rebuild a session from its recorded events, at the end or at any event.
 
-The log holds the inputs (strokes, erasures, undo, redo, selections, outlines) and, for each
-generation and model edit, the part latents and mesh that came out; applying the events in
+The log holds the inputs (strokes, erasures, undo, redo, selections, outlines, traced
+images) and, for each generation and model edit, the part latents and mesh that came out;
+applying the events in
 order to a fresh `Session` gives back the exact state of then: the same strokes, the same
 history, the same part latents bit for bit. The server uses it to restore sessions after a
 restart; the study tools use it to scrub through a participant's session.
@@ -53,9 +54,9 @@ def apply(session: Session, event: Event) -> None:
         session.end_stroke(d["id"], _points(d["points"]))
     elif kind == "erase":
         session.erase(d["ids"], [{**p, "points": _points(p["points"])} for p in d["pieces"]])
-    elif kind == "outline":
+    elif kind in ("outline", "trace"):
         strokes = [Stroke(s["id"], _points(s["points"]), s["width"]) for s in d["strokes"]]
-        session.add_strokes(strokes, d["mode"] == "replace")
+        session.add_strokes(strokes, d["mode"] == "replace", new_drawing=kind == "trace")
     elif kind in ("undo", "redo", "clear"):
         getattr(session, kind)()
     elif kind == "live":

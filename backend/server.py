@@ -31,7 +31,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from model.meshing import Cancelled
 
 from . import protocol as P
-from .engine import Engine, EngineConfig, Shape, Stroke, View
+from .engine import Engine, EngineConfig, Shape, Stroke, View, trace_image
 from .metrics import Metrics
 from .recording import Store
 from .replay import replay, shape_arrays
@@ -444,6 +444,29 @@ class Hub:
         await self.record(session, conn.participant, "outline",
                           {**jsonable(args), "strokes": [s.as_json(precise=True) for s in strokes]})
         self.publish(session)
+        return {"strokes": len(strokes), "width": width}
+
+    async def op_trace(self, conn, session, args):
+        """A drawing on paper, photographed or scanned, as ordinary strokes on the canvas (one
+        undo step); the image is kept with the event, so the record holds what was imported."""
+        room = session.limits.strokes - (0 if args["mode"] == "replace" else len(session.doc.strokes))
+        if room < 1:
+            raise SessionError("too_many_strokes", f"a sketch holds at most {session.limits.strokes} strokes")
+        try:
+            lines, width = await self.compute(trace_image, args["image"], args["canvas"], room)
+        except ValueError as exc:
+            raise SessionError("bad_image", str(exc)) from None
+        stamp = f"i{session.revision}"
+        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
+                   for i, pts in enumerate(lines)]
+        session.add_strokes(strokes, args["mode"] == "replace", new_drawing=True)
+        await self.record(session, conn.participant, "trace",
+                          {"canvas": jsonable(args["canvas"]), "mode": args["mode"],
+                           "strokes": [s.as_json(precise=True) for s in strokes]},
+                          {"image": np.frombuffer(args["image"], np.uint8)})
+        self.publish(session)
+        if session.live:
+            self.want_generation(session)
         return {"strokes": len(strokes), "width": width}
 
     async def op_save(self, conn, session, args):

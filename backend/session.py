@@ -138,12 +138,13 @@ class Session:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
         self._commit(replace(self.doc, strokes=kept + tuple(new), fresh=False))
 
-    def add_strokes(self, strokes: list[Stroke], replace_all: bool) -> None:
-        """Strokes from the server (an outline), one undo step; the shape stays as it is."""
+    def add_strokes(self, strokes: list[Stroke], replace_all: bool, new_drawing: bool = False) -> None:
+        """Strokes from the server, one undo step: the shape's outline (the shape stays, as the
+        strokes show it) or, with `new_drawing`, a traced image (the shape is to follow them)."""
         kept = () if replace_all else self.doc.strokes
         if len(kept) + len(strokes) > self.limits.strokes:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
-        self._commit(replace(self.doc, strokes=kept + tuple(strokes)))
+        self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=self.doc.fresh and not new_drawing))
 
     def clear(self) -> None:
         if not self.doc.strokes and self.doc.shape is None:

@@ -36,7 +36,7 @@ SUS_ITEMS = (
 )
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "select", "refine", "replace", "outline",
-            "export")
+            "trace", "export")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS studies (id TEXT PRIMARY KEY, name TEXT NOT NULL, admin TEXT NOT NULL,
@@ -281,7 +281,8 @@ class Studies:
         return buffer.getvalue().encode()
 
     def export_zip(self, study: str, export_mesh) -> bytes:
-        """JSON, both CSVs, and per participant the sketch (PNG) and mesh (OBJ) of every shape event."""
+        """JSON, both CSVs, and per participant the sketch (PNG) and mesh (OBJ) of every shape event
+        and every image imported onto the canvas."""
         import cv2
 
         from .replay import SHAPE_EVENTS, shape_of
@@ -293,6 +294,10 @@ class Studies:
             z.writestr("scores.csv", self.export_csv(study, "scores"))
             for p in self.participants(study):
                 for e in self.store.events(p["session"]):
+                    if e.kind == "trace":   # the drawing the participant imported, as sent
+                        image = bytes(e.arrays["image"])
+                        kind = "png" if image.startswith(b"\x89PNG") else "jpg" if image.startswith(b"\xff\xd8") else "webp"
+                        z.writestr(f"{p['label']}/{e.id:06d}_imported.{kind}", image)
                     if e.kind not in SHAPE_EVENTS:
                         continue
                     shape = shape_of(e.arrays)

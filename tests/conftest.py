@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from backend.topology import free_port
@@ -49,3 +52,15 @@ def server(tmp_path_factory):
     config = ServerConfig(database=str(tmp_path_factory.mktemp("db") / "sens.db"))
     with RunningServer(create_app(config), free_port()) as running:
         yield running
+
+
+@pytest.fixture(scope="session")
+def photographed():
+    """name -> tests/sketches/NAME.png as a phone would photograph it (darker corners, noise),
+    JPEG bytes."""
+    def photo(name: str) -> bytes:
+        page = cv2.imread(str(Path(__file__).parent / "sketches" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
+        y, x = np.mgrid[-1:1:page.shape[0] * 1j, -1:1:page.shape[1] * 1j]
+        light = page * 0.92 * (1 - 0.3 * (x ** 2 + y ** 2)) + np.random.default_rng(0).normal(0, 3, page.shape)
+        return cv2.imencode(".jpg", light.clip(0, 255).astype(np.uint8))[1].tobytes()
+    return photo

@@ -209,6 +209,18 @@ def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
     assert page.evaluate("window.sens.conn.session") == session
 
 
+def test_importing_a_photographed_drawing(page, tmp_path, photographed):
+    (tmp_path / "photo.jpg").write_bytes(photographed("chair_armchair"))
+    page.set_input_files("#import-file", str(tmp_path / "photo.jpg"))
+    # its lines land on the canvas as strokes, and (live) the shape follows
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size >= 2 && window.sens.stats.meshes > 0",
+                           timeout=60_000)
+    assert page.evaluate("window.sens.viewer.frame.header.category") == "chair"
+    page.screenshot(path=str(OUT / "imported.png"))
+    page.click("#undo")
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 0", timeout=20_000)
+
+
 def test_a_study_in_the_browser(browser, server):
     """A researcher creates a study, a participant does the tasks and the questionnaires,
     and the researcher's report shows the scores."""

@@ -1,6 +1,7 @@
 """The protocol's schemas and frames, and the session's history, without a server or a model."""
 from __future__ import annotations
 
+import base64
 import json
 
 import numpy as np
@@ -59,6 +60,20 @@ def fake_shape(parts) -> Shape:
     n = len(parts)
     mesh = Mesh(np.zeros((3, 3), np.float32), np.zeros((n, 3), np.int32), np.array(parts, np.int16))
     return Shape(torch.randn(16, 8), np.ones(16, np.float32), mesh)
+
+
+def test_a_traced_image_must_be_a_png_jpeg_or_webp_in_base64():
+    canvas = {"width": 500, "height": 400}
+    png = base64.b64encode(b"\x89PNG\r\n\x1a\n" + b"\0" * 20).decode()
+    op, _, args = parse({"op": "trace", "image": png, "canvas": canvas})
+    assert op == "trace" and args["image"].startswith(b"\x89PNG") and args["mode"] == "replace"
+    assert parse({"op": "trace", "image": base64.b64encode(b"RIFF0000WEBPVP8 ").decode(), "canvas": canvas})[2]["image"]
+    for image, reason in [("not base64!", "base64"), (base64.b64encode(b"GIF89a....").decode(), "PNG, JPEG or WebP"),
+                          ("", "base64"), (7, "base64")]:
+        with pytest.raises(P.ProtocolError, match=reason):
+            parse({"op": "trace", "image": image, "canvas": canvas})
+    with pytest.raises(P.ProtocolError, match="mode"):
+        parse({"op": "trace", "image": png, "canvas": canvas, "mode": "merge"})
 
 
 def test_history_covers_strokes_and_model_edits():

@@ -2,16 +2,24 @@
 from __future__ import annotations
 
 import asyncio
+import base64
 import io
 import json
 import urllib.request
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
 
 from backend.client import Client, ServerError
+from backend.engine import trace_image
+from backend.recording import Store
+from backend.replay import replay
 from model.data.build import drawn_strokes
+
+SKETCHES = Path(__file__).parent / "sketches"
 
 VIEW = {"eye": [1.6, 1.1, 2.2], "target": [0, 0, 0], "fov": 40, "aspect": 1.25}
 
@@ -121,6 +129,44 @@ def test_outline_puts_strokes_on_the_canvas_and_undo_takes_them_back(server):
     run(main())
 
 
+def length(lines) -> float:
+    return sum(float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) for pts in lines)
+
+
+def test_a_photographed_drawing_becomes_strokes_a_shape_and_a_record(server, photographed):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            session = hub_session(server, c)
+            reply = await c.request("trace", image=base64.b64encode(photographed("chair_front")).decode(), canvas={"width": 500, "height": 400})
+            strokes = session.doc.strokes
+            assert reply["strokes"] == len(strokes) >= 2 and reply["width"] > 0
+            clean, _ = trace_image((SKETCHES / "chair_front.png").read_bytes(), (500, 400), 400)
+            assert abs(length([s.points[:, :2] for s in strokes]) / length(clean) - 1) < 0.05   # the photo's lines, no more
+            pts = np.concatenate([s.points for s in strokes])
+            assert pts[:, 0].min() >= 50 and pts[:, 0].max() <= 450 and pts[:, 1].min() >= 0 and pts[:, 1].max() <= 400
+            assert pts[:, 1].max() - pts[:, 1].min() > 300            # the chair fills the canvas's height
+            _, header, *_ = await c.next_mesh(revision=reply["revision"])   # live: the shape follows
+            assert header["category"] == "chair"
+            for image, code in [(base64.b64encode(b"\x89PNG\r\n\x1a\nbroken").decode(), "bad_image"),
+                                (base64.b64encode(cv2.imencode(".png", np.full((64, 64), 255, np.uint8))[1]).decode(), "bad_image")]:
+                with pytest.raises(ServerError, match=code):
+                    await c.request("trace", image=image, canvas={"width": 500, "height": 400})
+            assert session.doc.strokes == strokes                      # the refused images changed nothing
+            await c.request("undo")
+            assert session.doc.strokes == ()
+            return c.state["session"], strokes
+
+    token, strokes = run(main())
+    hub = server.app.state.hub
+    hub.recorder.submit(lambda: None).result()
+    events = Store(hub.config.database).events(token)
+    traced = next(e for e in events if e.kind == "trace")
+    assert cv2.imdecode(traced.arrays["image"], cv2.IMREAD_GRAYSCALE).shape == (512, 512)   # the image is kept
+    again = replay(token, [e for e in events if e.id <= traced.id])
+    assert [s.id for s in again.doc.strokes] == [s.id for s in strokes]
+    assert all(np.array_equal(a.points, b.points) for a, b in zip(again.doc.strokes, strokes))
+
+
 def test_lasso_selects_visible_parts_and_exports_parse(server):
     async def main():
         async with Client.connect(server.ws) as c:
@@ -168,6 +214,7 @@ BAD = [
     ({"op": "generate"}, "blank_sketch"),
     ({"op": "live", "on": "yes"}, "bad_field"),
     ({"op": "refine", "extra": 1}, "unknown_field"),
+    ({"op": "trace", "image": "a photo", "canvas": {"width": 100, "height": 100}}, "bad_field"),
 ]
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import base64
 import csv
 import io
 import json
@@ -46,7 +47,7 @@ def call(server, path, body=None, admin=None, raw=False):
     return data if raw else json.loads(data)
 
 
-def test_a_study_end_to_end(server):
+def test_a_study_end_to_end(server, photographed):
     created = call(server, "/api/studies", {"name": "Pilot", "tasks": [
         {"title": "Free design", "instructions": "Use every feature once."},
         {"title": "Target", "reference": "data:image/png;base64,iVBORw0KGgo="}]})
@@ -66,6 +67,8 @@ def test_a_study_end_to_end(server):
             _, header, *_ = await c.next_mesh(revision=c.state["revision"])
             await c.request("select", parts=header["parts"][:1])
             await c.request("refine")
+            await c.request("trace", image=base64.b64encode(photographed("chair_side")).decode(),
+                            canvas={"width": 500, "height": 400}, mode="add")
             await c.request("task", task="t1", action="end")
     asyncio.run(asyncio.wait_for(work(), 120))
 
@@ -78,6 +81,7 @@ def test_a_study_end_to_end(server):
     report = call(server, f"/api/studies/{study}/report", admin=admin)
     assert report["sus_per_participant"] == {"Ann": 82.5}
     assert report["feature_use"]["refine"] == 1 and report["feature_use"]["stroke.end"] == 4
+    assert report["feature_use"]["trace"] == 1
     assert report["task_seconds"]["Free design"]["n"] == 1 and report["task_seconds"]["Free design"]["mean"] > 0
     assert report["sus_per_question"][0]["mean"] == 4
 
@@ -91,6 +95,8 @@ def test_a_study_end_to_end(server):
     names = bundle.namelist()
     assert {"study.json", "events.csv", "scores.csv"} <= set(names)
     assert any(n.endswith("_refine.obj") for n in names) and any(n.endswith("_sketch.png") for n in names)
+    imported = [n for n in names if n.endswith("_imported.jpg")]
+    assert len(imported) == 1 and bundle.read(imported[0]) == photographed("chair_side")
 
     # replay: the session at the refinement event, then at its very start
     listed = call(server, f"/api/studies/{study}/sessions/{info['session']}/events", admin=admin)

@@ -212,6 +212,38 @@ function modelOp(op, fields = {}) {
   return request(op, fields).catch(() => {}).finally(() => { $("spinner").hidden = true; });
 }
 
+// An image goes to the server as base64 in one text frame, which holds at most 256 KB: a
+// photo is scaled down (and sent as JPEG if PNG is too big) until it fits, paper white
+// under any transparency.
+const IMAGE_CHARS = 240 * 1024;
+
+async function imageForTracing(file) {
+  const bitmap = await createImageBitmap(file);
+  for (const side of [1600, 1200, 900, 640]) {
+    const scale = Math.min(1, side / Math.max(bitmap.width, bitmap.height));
+    const page = document.createElement("canvas");
+    page.width = Math.max(1, Math.round(bitmap.width * scale));
+    page.height = Math.max(1, Math.round(bitmap.height * scale));
+    const ctx = page.getContext("2d");
+    ctx.fillStyle = "#fff";
+    ctx.fillRect(0, 0, page.width, page.height);
+    ctx.drawImage(bitmap, 0, 0, page.width, page.height);
+    for (const [type, quality] of [["image/png"], ["image/jpeg", 0.92], ["image/jpeg", 0.8]]) {
+      const url = page.toDataURL(type, quality);
+      const data = url.slice(url.indexOf(",") + 1);
+      if (data.length <= IMAGE_CHARS) return data;
+    }
+  }
+  throw new Error("the image is too detailed to send");
+}
+
+async function importImage(file) {
+  if (!file || !/^image\/(png|jpeg|webp)$/.test(file.type)) { say("Import takes a PNG, JPEG or WebP image.", true); return; }
+  let image;
+  try { image = await imageForTracing(file); } catch (err) { say(`Could not read ${file.name}: ${err.message}`, true); return; }
+  await modelOp("trace", { image, canvas: pad.size, mode: "replace" });   // live: the shape follows
+}
+
 const actions = {
   pen: () => setTool("pen"),
   eraser: () => setTool("eraser"),
@@ -230,6 +262,7 @@ const actions = {
   refine: () => modelOp("refine"),
   replace: () => modelOp("replace"),
   outline: () => modelOp("outline", { view: viewer.view(), canvas: pad.size, mode: "replace" }),
+  import: () => $("import-file").click(),
   export: async () => {
     try {
       const reply = await request("export", { format: $("export-format").value });
@@ -278,9 +311,16 @@ viewer.addEventListener("select", ({ detail }) => {
 
 for (const [id, action] of [["tool-pen", "pen"], ["tool-eraser", "eraser"], ["tool-select", "select"], ["undo", "undo"],
   ["redo", "redo"], ["clear", "clear"], ["generate", "generate"], ["refine", "refine"], ["replace", "replace"],
-  ["outline", "outline"], ["export", "export"], ["share", "share"], ["save", "save"], ["take", "take"]]) {
+  ["outline", "outline"], ["import", "import"], ["export", "export"], ["share", "share"], ["save", "save"], ["take", "take"]]) {
   $(id).addEventListener("click", actions[action]);
 }
+$("import-file").addEventListener("change", () => {
+  const file = $("import-file").files[0];
+  $("import-file").value = "";   // the same file again is a new import
+  if (file) importImage(file);
+});
+$("sketch").addEventListener("dragover", (e) => { e.preventDefault(); });
+$("sketch").addEventListener("drop", (e) => { e.preventDefault(); importImage(e.dataTransfer.files[0]); });
 $("live").addEventListener("change", actions.live);
 $("part-colours").addEventListener("change", actions.partColours);
 $("width").addEventListener("input", () => { pad.width = +$("width").value; });
@@ -293,7 +333,7 @@ $("name").addEventListener("change", () => {
 });
 
 const KEYS = { p: "pen", e: "eraser", s: "select", g: "generate", r: "refine", d: "replace", o: "outline", x: "export", n: "clear",
-  t: "take" };
+  t: "take", i: "import" };
 $("take-from-link").addEventListener("click", (e) => {
   const link = $("take-link").value.trim();
   const token = new URLSearchParams(link.split("#")[1] || "").get("s") || link;
@@ -322,6 +362,7 @@ function refresh() {
   $("refine").disabled = !online || !selected;
   $("replace").disabled = !online || !selected;
   $("outline").disabled = !online || !shape;
+  $("import").disabled = !online;
   $("export").disabled = !online || !shape;
   $("save").disabled = !online || !shape;
   $("take").disabled = !online || !selected;
