@@ -197,6 +197,7 @@ def test_a_sketch_on_gray_paper_reads_like_one_on_white():
     assert torch.equal(sketch_input(white), sketch_input(np.stack([white] * 3, -1)))   # white paper is left alone
     with pytest.raises(ValueError, match="dark"):
         sketch_input(np.full((100, 100), 30, np.uint8))
+    assert torch.equal(sketch_input(255 - white), sketch_input(white))   # light lines on a dark page
 
 
 def lit(image: np.ndarray, light: np.ndarray) -> np.ndarray:

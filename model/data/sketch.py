@@ -115,11 +115,14 @@ def level_paper(image: np.ndarray) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
     paper, or lit unevenly (a phone's shadow, darker corners), reads like the corpus's white
     page, each stroke as dark against it as it was against the paper under it. The paper's
-    grain, within 10 % of it, turns white too. White paper comes back as it is. A dark page
-    is an error."""
+    grain, within 10 % of it, turns white too. White paper comes back as it is. Light strokes
+    on a dark page (a blackboard, a drawing exported inverted) are turned dark on light; a
+    dark page without them is an error."""
     paper = paper_level(image)
     if np.median(paper) < 64:
-        raise ValueError("the page is dark: draw dark strokes on light paper")
+        if np.percentile(image, 99.5) < 128:
+            raise ValueError("the page is dark: draw dark strokes on light paper")
+        return level_paper(255 - image)
     if np.min(paper) >= 250:
         return image
     return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
