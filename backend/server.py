@@ -130,6 +130,13 @@ class Connection:
                 await self.ws.send_text(frame)
 
 
+def _server_strokes(stamp: str, lines: list[np.ndarray], width: float) -> list[Stroke]:
+    """Polylines (K, 2) in canvas pixels that the server drew (an outline, a traced image) as
+    strokes at mid pressure, with ids that name their revision."""
+    return [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
+            for i, pts in enumerate(lines)]
+
+
 def jsonable(value):
     """Checked message arguments -> JSON values (arrays become lists of exact float32 values)."""
     if isinstance(value, np.ndarray):
@@ -437,9 +444,7 @@ class Hub:
     async def op_outline(self, conn, session, args):
         shape = session.require_shape()
         lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
-        stamp = f"o{session.revision}"
-        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
-                   for i, pts in enumerate(lines)]
+        strokes = _server_strokes(f"o{session.revision}", lines, width)
         session.add_strokes(strokes, args["mode"] == "replace")
         await self.record(session, conn.participant, "outline",
                           {**jsonable(args), "strokes": [s.as_json(precise=True) for s in strokes]})
@@ -456,9 +461,7 @@ class Hub:
             lines, width = await self.compute(trace_image, args["image"], args["canvas"], room)
         except ValueError as exc:
             raise SessionError("bad_image", str(exc)) from None
-        stamp = f"i{session.revision}"
-        strokes = [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
-                   for i, pts in enumerate(lines)]
+        strokes = _server_strokes(f"i{session.revision}", lines, width)
         session.add_strokes(strokes, args["mode"] == "replace", new_drawing=True)
         await self.record(session, conn.participant, "trace",
                           {"canvas": jsonable(args["canvas"]), "mode": args["mode"],
