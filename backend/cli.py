@@ -201,6 +201,18 @@ def _eval_drawn(args) -> int:
     return 0
 
 
+def _eval_paper(args) -> int:
+    from model.eval_sketch import evaluate_paper, paper_markdown
+
+    pipe, flags = _eval_pipeline(args)
+    rows = evaluate_paper(pipe, Path(args.folder))
+    if not rows:
+        raise SystemExit(f"sens eval paper: no .png sketch in {args.folder}")
+    print(f"command: sens eval paper {flags} --folder {args.folder}")
+    print(paper_markdown(rows))
+    return 0
+
+
 def _eval_parts(args) -> int:
     from model.eval_parts import evaluate_presence, evaluate_refinement, markdown
 
@@ -529,6 +541,13 @@ def parser() -> argparse.ArgumentParser:
     ed.add_argument("--folder", default="tests/sketches", help="<category>_*.png sketches")
     ed.add_argument("--gallery", help="PNG: sketch, output, the 4 nearest training shapes")
     ed.set_defaults(run=_eval_drawn)
+
+    ea = evaluate.add_parser("paper", help="the same drawings as photos, scans, in pencil: how far their shapes move")
+    ea.add_argument("--model", default="auto", choices=MODELS)
+    ea.add_argument("--weights", default=str(WEIGHTS))
+    ea.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+    ea.add_argument("--folder", default="tests/sketches", help="the clean drawings (*.png)")
+    ea.set_defaults(run=_eval_paper)
 
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
     ep.add_argument("--model", default="multi", choices=MODELS)

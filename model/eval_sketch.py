@@ -230,6 +230,73 @@ def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = No
     return rows
 
 
+def lit(page: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """A page photographed under `light` (H, W; 1 where it is brightest), with sensor noise."""
+    noise = np.random.default_rng(0).normal(0, 3, page.shape)
+    return (page.astype(np.float32) * 0.95 * light + noise).clip(0, 255).astype(np.uint8)
+
+
+def _light(page: np.ndarray, falloff) -> np.ndarray:
+    y, x = np.mgrid[-1:1:page.shape[0] * 1j, -1:1:page.shape[1] * 1j]
+    return lit(page, falloff(x, y))
+
+
+def _framed(page: np.ndarray) -> np.ndarray:
+    out, (h, w) = page.copy(), page.shape
+    inset, width = max(2, w // 100), max(1, w // 150)
+    cv2.rectangle(out, (inset, inset), (w - 1 - inset, h - 1 - inset), 0, width)
+    return out
+
+
+# a drawing on paper as it may reach `sens infer` or the studio's Import (uint8 gray page -> page)
+PAPER = {
+    "pencil (darkest stroke 153)": lambda p: (255 - (255 - p.astype(np.float32)) * 0.4).astype(np.uint8),
+    "darker corners (40 % of the light)": lambda p: _light(p, lambda x, y: 1 - 0.3 * (x ** 2 + y ** 2)),
+    "light from one side (50 %)": lambda p: _light(p, lambda x, y: 1 - 0.25 * (x + 1)),
+    "a soft shadow (55 %)": lambda p: _light(p, lambda x, y: 1 - 0.45 * np.exp(-((x - 0.5) ** 2 + (y + 0.3) ** 2) / 0.15)),
+    "a frame round the page": _framed,
+    "light lines on black": lambda p: 255 - p,
+    "JPEG at quality 40": lambda p: cv2.imdecode(cv2.imencode(".jpg", p, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], cv2.IMREAD_GRAYSCALE),
+    "4x the pixels": lambda p: cv2.resize(p, (p.shape[1] * 4, p.shape[0] * 4), interpolation=cv2.INTER_CUBIC),
+}
+
+
+def evaluate_paper(pipe: SketchPipeline, folder: Path, res: int = 40, log=print) -> list[dict]:
+    """How much a drawing's shape moves when the same drawing comes as a photo, a scan or in
+    pencil (PAPER): per condition and sketch (`folder`/*.png), the IoU at res^3 between the
+    shapes of the clean and the altered drawing, and the mean difference of the network's
+    inputs (ink 0 to 1). 1.0 and 0: the condition changes nothing. A drawing that `infer`
+    refuses counts IoU 0."""
+    points = voxel_centres(res)
+    rows = []
+    for path in sorted(Path(folder).glob("*.png")):
+        page = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        clean_input = S.prepare(page).astype(np.float32)
+        clean = pipe.space.occupancy(pipe.infer(page).z, points) > 0
+        for condition, alter in PAPER.items():
+            altered = alter(page)
+            try:
+                shape = pipe.space.occupancy(pipe.infer(altered).z, points) > 0
+            except ValueError:             # refused (a dark page, say): no shape at all
+                rows.append({"sketch": path.name, "condition": condition, "iou": 0.0, "input": float("nan")})
+                continue
+            rows.append({"sketch": path.name, "condition": condition, "iou": iou(shape, clean),
+                         "input": float(np.abs(S.prepare(altered).astype(np.float32) - clean_input).mean() / 255)})
+        log(f"{path.name}: done")
+    return rows
+
+
+def paper_markdown(rows: list[dict]) -> str:
+    lines = ["| condition | shape IoU to the clean drawing's, mean | lowest | network input difference, mean | refused |",
+             "|---|---|---|---|---|"]
+    for condition in dict.fromkeys(r["condition"] for r in rows):
+        of = [r for r in rows if r["condition"] == condition]
+        inputs = [r["input"] for r in of if not np.isnan(r["input"])]
+        lines.append(f"| {condition} | {np.mean([r['iou'] for r in of]):.3f} | {min(r['iou'] for r in of):.3f} | "
+                     + (f"{np.mean(inputs):.4f}" if inputs else "") + f" | {len(of) - len(inputs)} of {len(of)} |")
+    return "\n".join(lines)
+
+
 def write_gallery(space, rows, path: Path) -> None:
     """One row per example: sketch, output, the top-4 nearest training shapes."""
     def shaded(mesh: Mesh) -> np.ndarray:

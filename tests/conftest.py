@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 
 from backend.topology import free_port
@@ -56,11 +55,11 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def photographed():
-    """name -> tests/sketches/NAME.png as a phone would photograph it (darker corners, noise),
-    JPEG bytes."""
+    """name -> tests/sketches/NAME.png as a phone would photograph it (darker corners, sensor
+    noise), JPEG bytes."""
+    from model.eval_sketch import PAPER
+
     def photo(name: str) -> bytes:
         page = cv2.imread(str(Path(__file__).parent / "sketches" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
-        y, x = np.mgrid[-1:1:page.shape[0] * 1j, -1:1:page.shape[1] * 1j]
-        light = page * 0.92 * (1 - 0.3 * (x ** 2 + y ** 2)) + np.random.default_rng(0).normal(0, 3, page.shape)
-        return cv2.imencode(".jpg", light.clip(0, 255).astype(np.uint8))[1].tobytes()
+        return cv2.imencode(".jpg", PAPER["darker corners (40 % of the light)"](page))[1].tobytes()
     return photo

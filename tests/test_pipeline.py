@@ -13,6 +13,7 @@ from backend import cli
 from backend.cli import main
 from model.data import sketch as S
 from model.data.sketch import draw_strokes
+from model.eval_sketch import PAPER, lit
 from model.pipeline import COMPLETION, MODELS, Result, SketchPipeline, ink, preview, sketch_input
 from model.shape_space import WEIGHTS, Latents, ShapeSpace
 from model.sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
@@ -197,22 +198,13 @@ def test_a_sketch_on_gray_paper_reads_like_one_on_white():
     assert torch.equal(sketch_input(white), sketch_input(np.stack([white] * 3, -1)))   # white paper is left alone
     with pytest.raises(ValueError, match="dark"):
         sketch_input(np.full((100, 100), 30, np.uint8))
-    assert torch.equal(sketch_input(255 - white), sketch_input(white))   # light lines on a dark page
-
-
-def lit(image: np.ndarray, light: np.ndarray) -> np.ndarray:
-    """A page photographed under `light` (H, W), 1 where it is brightest, with sensor noise."""
-    noise = np.random.default_rng(0).normal(0, 3, image.shape)
-    return (image.astype(F) * 0.95 * light + noise).clip(0, 255).astype(np.uint8)
+    assert torch.equal(sketch_input(PAPER["light lines on black"](white)), sketch_input(white))
 
 
 def test_a_sketch_lit_unevenly_reads_like_one_on_white():
     white = chair_drawing((420, 420))
-    y, x = np.mgrid[-1:1:420j, -1:1:420j]
-    lights = {"darker corners": 1 - 0.3 * (x ** 2 + y ** 2), "light from the left": 1 - 0.25 * (x + 1),
-              "a soft shadow": 1 - 0.45 * np.exp(-((x - 0.5) ** 2 + (y + 0.3) ** 2) / 0.15)}
-    for name, light in lights.items():
-        photo = lit(white, light)
+    for name in ["darker corners (40 % of the light)", "light from one side (50 %)", "a soft shadow (55 %)"]:
+        photo = PAPER[name](white)
         assert (photo < 200).mean() > 0.05, name                   # as it is, much of the page reads as ink
         assert (sketch_input(photo) - sketch_input(white)).abs().mean() < 0.02, name   # framed a pixel apart at most
 
@@ -227,11 +219,32 @@ def test_a_filled_region_stays_ink_on_unevenly_lit_paper():
     assert (paper > 200).all() and paper.mean() > 245                # reads as paper, not ink
 
 
+def test_a_frame_around_the_page_is_not_part_of_the_sketch():
+    drawing = chair_drawing((420, 420))
+    framed = PAPER["a frame round the page"](drawing)
+    assert (framed < 128).sum() > (drawing < 128).sum() + 4 * 400
+    assert (sketch_input(framed) - sketch_input(drawing)).abs().mean() < 0.002
+    crossed = drawing.copy()                                        # strokes from edge to edge are no frame
+    cv2.line(crossed, (0, 300), (419, 300), 0, 3)
+    cv2.line(crossed, (210, 0), (210, 419), 0, 3)
+    assert S.drop_frame(crossed) is crossed
+
+
 def test_a_faint_pencil_line_drawing_reads_like_one_in_ink():
     pen = chair_drawing()
-    pencil = (255 - (255 - pen.astype(F)) * 0.4).astype(np.uint8)   # the darkest stroke is 153
+    pencil = PAPER["pencil (darkest stroke 153)"](pen)
     as_drawn = (ink(S.normalize(pencil)) - ink(S.normalize(pen))).abs().mean()
     assert (sketch_input(pencil) - sketch_input(pen)).abs().mean() < 0.1 * as_drawn
+
+
+def test_sens_eval_paper_scores_each_condition_against_the_clean_drawing(tmp_path, weights, capsys):
+    cv2.imwrite(str(tmp_path / "chair_a.png"), chair_drawing())
+    assert main(["eval", "paper", "--folder", str(tmp_path), "--weights", str(weights)]) == 0
+    table = capsys.readouterr().out
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "condition" not in line]
+    assert len(rows) == len(PAPER)
+    light = next(r for r in rows if r.startswith("| light lines on black"))
+    assert light.split(" | ")[1:5] == ["1.000", "1.000", "0.0000", "0 of 1 |"]   # exactly the drawing again
 
 
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):

@@ -180,15 +180,15 @@ def test_thin_lines_are_grown_to_the_corpus_width_and_other_sketches_kept(chair_
         assert S.even_strokes(drawn[style]) is drawn[style]
 
 
-def test_the_corpus_styles_pass_the_paper_and_faint_ink_steps_as_they_are(chair_view):
-    """Inference levels unevenly lit paper and darkens faint pencil; what the corpus draws (on
+def test_the_corpus_styles_pass_the_paper_frame_and_faint_ink_steps_as_they_are(chair_view):
+    """Inference levels unevenly lit paper, drops frames and darkens faint pencil; what the corpus draws (on
     white, in dark ink, or shaded) must reach the network as the network was trained on it."""
     from model.data.build import sketch_view
 
     mesh, r = chair_view
     styles = [*S.STYLES, *S.LATER_STYLES]
     for style, image, _ in sketch_view(mesh, r.camera, styles, mesh.face_part.max() + 1, np.random.default_rng(0), 256):
-        assert S.level_paper(image) is image and S.darken_faint_ink(image) is image, style
+        assert S.level_paper(image) is image and S.drop_frame(image) is image and S.darken_faint_ink(image) is image, style
 
 
 def test_the_stroke_width_of_lines_and_of_a_filled_shape():

@@ -108,7 +108,7 @@ def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     with SketchTrainConfig.reframe does it to the augmented corpus sketches it names (the partial
     ones, or every one), whose partial sketches otherwise keep their full sketch's window.
     Raises on a blank page."""
-    return normalize(even_strokes(darken_faint_ink(level_paper(to_gray(image)), size), size), size=size)
+    return normalize(even_strokes(darken_faint_ink(drop_frame(level_paper(to_gray(image))), size), size), size=size)
 
 
 def level_paper(image: np.ndarray) -> np.ndarray:
@@ -119,19 +119,19 @@ def level_paper(image: np.ndarray) -> np.ndarray:
     on a dark page (a blackboard, a drawing exported inverted) are turned dark on light; a
     dark page without them is an error."""
     paper = paper_level(image)
-    if np.median(paper) < 64:
+    if np.min(paper) >= 250:
+        return image
+    if min(np.median(paper), np.median(image)) < 64:   # the paper, or most of the page, is dark
         if np.percentile(image, 99.5) < 128:
             raise ValueError("the page is dark: draw dark strokes on light paper")
         return level_paper(255 - image)
-    if np.min(paper) >= 250:
-        return image
     return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
 
 
 PAPER_TILES = 16   # the page's brightness is measured on a PAPER_TILES x PAPER_TILES grid of tiles
-# a page with white paper (1 % of a tile at 250 or more) under this share of its tiles is white:
-# the corpus's sketches have it under 45 % or more (shaded renders, which fill tiles; line
-# styles 95 % or more), so they, like every page the app draws, come through as they are
+# a page with white paper (half a tile at 250 or more) under this share of its tiles is white:
+# the corpus's sketches have it under 35 % or more (shaded renders, which fill tiles; line
+# styles 77 % or more), so they, like every page the app draws, come through as they are
 WHITE_TILES = 0.25
 
 
@@ -140,7 +140,7 @@ def paper_level(image: np.ndarray) -> float | np.ndarray:
     evenly lit page, else (H, W) float.
 
     A tile's paper is its 90th percentile (strokes cover less of a tile than that). A page white
-    (1 % of a tile at 250 or more) under WHITE_TILES of its tiles or more is white paper (the corpus, the
+    (half a tile at 250 or more) under WHITE_TILES of its tiles or more is white paper (the corpus, the
     app, a scan): 255. Otherwise the paper is what light reaches from the brightest tile through
     neighbours that are at most 15 % darker each (a vignette, a soft shadow, light from one
     side); a tile behind a sharper step is filled with ink (a shaded or filled region) and takes
@@ -149,7 +149,7 @@ def paper_level(image: np.ndarray) -> float | np.ndarray:
     h, w = image.shape
     ty, tx = min(PAPER_TILES, h), min(PAPER_TILES, w)
     tiles = image[:h // ty * ty, :w // tx * tx].reshape(ty, h // ty, tx, w // tx).swapaxes(1, 2).reshape(ty, tx, -1)
-    if ((tiles >= 250).mean(-1) >= 0.01).mean() >= WHITE_TILES:
+    if ((tiles >= 250).mean(-1) >= 0.5).mean() >= WHITE_TILES:
         return 255.0
     levels = np.percentile(tiles, 90, axis=-1).astype(F)
     lit = np.zeros(levels.shape, bool)
@@ -179,6 +179,31 @@ def _between_centres(values: np.ndarray, n: int) -> np.ndarray:
     i = np.clip(np.floor(x).astype(int), 0, k - 2)
     t = (x - i).astype(F)
     return values[..., i] * (1 - t) + values[..., i + 1] * t
+
+
+def drop_frame(image: np.ndarray) -> np.ndarray:
+    """A sketch drawn in a frame (a border line around the page, as scans and exported
+    drawings may have) without it: a connected stroke that spans 90 % of the page both ways
+    with nearly all its ink (90 %) within 3 % of the page from its own edges. A page whose
+    ink keeps away from any of its edges (every page the app draws, every corpus sketch) has
+    no frame to look for."""
+    ink = image < 200
+    h, w = ink.shape
+    mh, mw = max(1, h // 20), max(1, w // 20)
+    if not (ink[:mh].any() and ink[-mh:].any() and ink[:, :mw].any() and ink[:, -mw:].any()):
+        return image
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(ink.astype(np.uint8), connectivity=8)
+    band = max(2, round(0.03 * max(h, w)))
+    out = image
+    for i in range(1, count):
+        x, y, bw, bh, area = stats[i]
+        if bw < 0.9 * w or bh < 0.9 * h:
+            continue
+        inner = np.count_nonzero(labels[y + band:y + bh - band, x + band:x + bw - band] == i)
+        if inner <= 0.1 * area:
+            out = out.copy() if out is image else out
+            out[labels == i] = 255
+    return out
 
 
 # lines whose darkest ink (the 5th percentile of what is darker than the paper) is lighter than
