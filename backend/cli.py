@@ -283,14 +283,13 @@ def _invert(args) -> int:
 def _infer(args) -> int:
     import cv2
 
+    from model.data import sketch as S
     from model.meshing import export_mesh
     from model.pipeline import SketchPipeline, preview
 
-    image = cv2.imread(str(args.sketch), cv2.IMREAD_UNCHANGED) if Path(args.sketch).is_file() else None
+    image = S.decode_image(Path(args.sketch).read_bytes()) if Path(args.sketch).is_file() else None
     if image is None:
         raise SystemExit(f"sens infer: {args.sketch} is not a readable image")
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     pipe = SketchPipeline.load(args.model, Path(args.weights))
     try:
         result = pipe.infer(image)

@@ -100,14 +100,12 @@ def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size
     and traced (S.vectorize), and that square centred in the canvas; drawn `width` wide
     (the pen's default). The `max_strokes` longest strokes are kept (a noisy photo leaves
     specks)."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    image = S.decode_image(data)
     if image is None:
         raise ValueError("the image could not be read: send a PNG, JPEG or WebP file")
     if image.shape[0] * image.shape[1] > MAX_TRACED_PIXELS:
         raise ValueError(f"the image has {image.shape[1]} x {image.shape[0]} pixels; at most "
                          f"{MAX_TRACED_PIXELS // 10 ** 6} million are traced")
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     lines = S.vectorize(S.prepare(image, size))
     lines = sorted(lines, key=lambda pts: -np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())[:max_strokes]
     if not lines:

@@ -267,21 +267,22 @@ def evaluate_paper(pipe: SketchPipeline, folder: Path, res: int = 40, log=print)
     shapes of the clean and the altered drawing, and the mean difference of the network's
     inputs (ink 0 to 1). 1.0 and 0: the condition changes nothing. A drawing that `infer`
     refuses counts IoU 0."""
-    points = voxel_centres(res)
+    points, size = voxel_centres(res), pipe.sketch_net.config.image
+    # each page framed once, as `infer` frames it, then taken as it is
+    shape_of = lambda framed: pipe.space.occupancy(pipe.infer(framed, reframe=False).z, points) > 0
     rows = []
     for path in sorted(Path(folder).glob("*.png")):
         page = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        clean_input = S.prepare(page).astype(np.float32)
-        clean = pipe.space.occupancy(pipe.infer(page).z, points) > 0
+        clean_input = S.prepare(page, size)
+        clean = shape_of(clean_input)
         for condition, alter in PAPER.items():
-            altered = alter(page)
             try:
-                shape = pipe.space.occupancy(pipe.infer(altered).z, points) > 0
+                framed = S.prepare(alter(page), size)
             except ValueError:             # refused (a dark page, say): no shape at all
                 rows.append({"sketch": path.name, "condition": condition, "iou": 0.0, "input": float("nan")})
                 continue
-            rows.append({"sketch": path.name, "condition": condition, "iou": iou(shape, clean),
-                         "input": float(np.abs(S.prepare(altered).astype(np.float32) - clean_input).mean() / 255)})
+            rows.append({"sketch": path.name, "condition": condition, "iou": iou(shape_of(framed), clean),
+                         "input": float(np.abs(framed.astype(np.float32) - clean_input).mean() / 255)})
         log(f"{path.name}: done")
     return rows
 

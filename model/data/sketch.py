@@ -111,20 +111,20 @@ def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     return normalize(even_strokes(darken_faint_ink(drop_frame(level_paper(to_gray(image))), size), size), size=size)
 
 
-def level_paper(image: np.ndarray) -> np.ndarray:
+def level_paper(image: np.ndarray, inverted: bool = False) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
     paper, or lit unevenly (a phone's shadow, darker corners), reads like the corpus's white
     page, each stroke as dark against it as it was against the paper under it. The paper's
     grain, within 10 % of it, turns white too. White paper comes back as it is. Light strokes
     on a dark page (a blackboard, a drawing exported inverted) are turned dark on light; a
-    dark page without them is an error."""
+    dark page without them is an error (`inverted`: the page is already the inverse of one)."""
     paper = paper_level(image)
     if np.min(paper) >= 250:
         return image
     if min(np.median(paper), np.median(image)) < 64:   # the paper, or most of the page, is dark
-        if np.percentile(image, 99.5) < 128:
+        if inverted or np.percentile(image, 99.5) < 128:
             raise ValueError("the page is dark: draw dark strokes on light paper")
-        return level_paper(255 - image)
+        return level_paper(255 - image, inverted=True)
     return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
 
 
@@ -225,6 +225,15 @@ def darken_faint_ink(image: np.ndarray, size: int = SIZE) -> np.ndarray:
         return image
     darkest = float(np.percentile(image[ink], 5))
     return np.clip(255.0 - (255.0 - image.astype(F)) * (255.0 / (255.0 - darkest)), 0, 255).astype(np.uint8)
+
+
+def decode_image(data: bytes) -> np.ndarray | None:
+    """The bytes of an image file (PNG, JPEG, WebP...) -> gray, RGB or RGBA as stored, in any
+    bit depth (what `to_gray` takes); None if they are not an image OpenCV reads."""
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is not None and image.ndim == 3:   # OpenCV's channel order is BGR(A)
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return image
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
