@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -178,13 +179,14 @@ def _eval_sketch(args) -> int:
     try:
         results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
                                   args.points, Path(args.gallery) if args.gallery else None, first_seed,
-                                  view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only)
+                                  view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only, alter=args.alter)
     except ValueError as exc:   # options that do not go together
         raise SystemExit(f"sens eval sketch: {exc}")
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else "")
-          + (" --iou-only" if args.iou_only else f" --corpora {args.corpora}"))
+          + (" --iou-only" if args.iou_only else f" --corpora {args.corpora}")
+          + (f" --alter {shlex.quote(args.alter)}" if args.alter else ""))
     print(markdown(results))
     return 0
 
@@ -531,6 +533,8 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--iou-only", action="store_true",
                     help="the network's IoU alone: no CD, EMD, F-score, baselines or novelty (a tenth of the time "
                          "per sketch, to compare two networks on more shapes)")
+    es.add_argument("--alter", help="a condition of `sens eval paper` (its table's first column, quoted) that every "
+                                    "test sketch goes through first: the same sketches as photos, scans, resized files")
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")

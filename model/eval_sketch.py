@@ -97,14 +97,18 @@ class PixelRetrieval:
 
 def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shapes: int = 10, views: int = 2,
                     points: int = 100_000, gallery: Path | None = None, first_seed: int = HELDOUT_SEED,
-                    view: AddedView | None = None, iou_only: bool = False, log=print) -> dict:
+                    view: AddedView | None = None, iou_only: bool = False, alter: str | None = None, log=print) -> dict:
     """`iou_only`: the network's IoU alone, without meshes, baselines or novelty, a tenth of
     the time per sketch, to compare two networks on more shapes.
     `first_seed` 0 scores training shapes (the corpus's seeds and views, other random sketch
     draws) instead: against the held-out figures, it tells underfitting from overfitting. There
     retrieval finds the shape's own sketches and novelty is near 0, by construction.
     `view`: each shape is sketched from `views` cameras of that added view, in its styles,
-    instead of the corpus's views in every style."""
+    instead of the corpus's views in every style.
+    `alter`: a PAPER condition every test sketch goes through first (the same shapes as a
+    photo, a scan, a resized file)."""
+    if alter is not None and alter not in PAPER:
+        raise ValueError(f"no condition {alter!r}: one of {', '.join(PAPER)}")
     if iou_only and gallery is not None:
         raise ValueError("a gallery shows the nearest training shapes, which iou_only does not look for")
     space = pipe.space
@@ -128,6 +132,8 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             for camera in cameras:
                 for style, image, _ in sketch_view(mesh, camera, FULL_STYLES if view is None else list(view.styles),
                                                    len(shape.parts), vrng, 256):
+                    if alter is not None:
+                        image = PAPER[alter](image)
                     result = pipe.infer(image)
                     z = result.z
                     routed = {} if result.category is None else {"routed": float(result.category == category)}
@@ -258,6 +264,8 @@ PAPER = {
     "light lines on black": lambda p: 255 - p,
     "JPEG at quality 40": lambda p: cv2.imdecode(cv2.imencode(".jpg", p, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], cv2.IMREAD_GRAYSCALE),
     "4x the pixels": lambda p: cv2.resize(p, (p.shape[1] * 4, p.shape[0] * 4), interpolation=cv2.INTER_CUBIC),
+    "a quarter of the pixels": lambda p: cv2.resize(p, (p.shape[1] // 2, p.shape[0] // 2), interpolation=cv2.INTER_AREA),
+    "out of focus (blur sigma 2 px)": lambda p: cv2.GaussianBlur(p, (0, 0), 2.0),
 }
 
 

@@ -72,6 +72,10 @@ class SketchTrainConfig:
     # every sketch (cost thin line drawings 0.02-0.05 IoU: docs/eval_sketch.md, "Session 17"),
     # False the corpus's framing, where a partial sketch keeps its full sketch's window
     reframe: bool | str = False
+    # the chance that a training sketch also goes through S.camera_artefacts (resampled,
+    # blurred, JPEG) and the ink steps of inference: drawings that come as photos, scans or
+    # resized files then reach the network as they will at inference (S.augment's `degrade`)
+    degrade: float = 0.0
     # "presence": train only the presence branch and MLP of `init` (net.presence_layers adds
     # the branch) on L_cls; every other weight is frozen, so the part latents stay bit for bit
     # what `init` predicts and no shape figure needs measuring again
@@ -95,6 +99,8 @@ class SketchTrainConfig:
             raise ValueError("decoder_lr trains the decoder that scores the latents: give decoder, and train all")
         if self.trained == "presence" and not self.init:
             raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
+        if not 0.0 <= self.degrade <= 1.0:
+            raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -145,14 +151,15 @@ class SketchSet:
         return {"partial": {"flip": 0.0}, "shaded": {"bold": 0.0}}.get(self.styles[i], {})
 
     def batch(self, index: torch.Tensor, rng: np.random.Generator, augment: bool = True,
-              reframe: bool | str = False) -> dict:
-        """Sketches `index`, augmented, framed as SketchTrainConfig.reframe says, with their targets."""
+              reframe: bool | str = False, degrade: float = 0.0) -> dict:
+        """Sketches `index`, augmented (`degrade` as SketchTrainConfig.degrade says), framed as
+        SketchTrainConfig.reframe says, with their targets."""
         check_reframe(reframe)
         images = []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
             if augment:
-                image = S.augment(image, rng, **self.augmentation(i))
+                image = S.augment(image, rng, degrade=degrade, **self.augmentation(i))
             if reframe is True or (reframe == "partial" and self.partial[i]):
                 image = S.prepare(image, len(image))
             images.append(ink(image))
@@ -266,7 +273,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         if not run.set_lr(step, schedule):
             break
         index = draw_batch(data.partial, config.batch, config.partial_share, generator)
-        batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe).items()}
+        batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe, degrade=config.degrade).items()}
         with bfloat16_step(device, config.bfloat16):
             z, presence = model(batch["sketch"])
         z, presence = z.float(), presence.float()

@@ -272,6 +272,13 @@ def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weig
     assert "| chair | outline | sens |  |  | " in table and f"over {len(FULL_STYLES) - 1} styles" in table
     with pytest.raises(ValueError, match="gallery"):   # before any work, not after the whole run
         evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], gallery=Path("g.png"), iou_only=True)
+    # `alter`: the same sketches through a condition of `sens eval paper` first
+    quick = lambda alter: evaluate_sketch(SketchPipeline.load("multi", weights), [], ["chair"], shapes=1, views=1,
+                                          iou_only=True, alter=alter, log=lambda _: None)
+    assert quick("light lines on black") == results       # inverted, then inverted back: the same inputs
+    assert quick("out of focus (blur sigma 2 px)") != results
+    with pytest.raises(ValueError, match="no condition"):
+        quick("underwater")
 
 
 def test_the_nearest_training_shapes_are_found_through_a_coarse_shortlist():

@@ -263,6 +263,34 @@ def test_augmentation_keeps_the_sketch():
     np.testing.assert_array_equal(flipped, image[:, ::-1])
 
 
+def test_camera_artefacts_soften_a_drawing_and_the_ink_steps_bring_its_lines_back():
+    image = S.normalize(S.draw_strokes([np.array([[20, 20], [200, 220]], F), np.array([[40, 200], [220, 60]], F)],
+                                       (256, 256), [2.0, 2.0]))
+    ink = image < 128
+    blurred = [S.camera_artefacts(image, np.random.default_rng(seed)) for seed in range(8)]
+    assert all(b.shape == image.shape and b.dtype == np.uint8 for b in blurred)
+    # every draw changes the page (at least one step always runs) and keeps the drawing where it was
+    assert all(np.abs(b.astype(int) - image).mean() > 0.1 for b in blurred)
+    assert all((b[ink] < 200).mean() > 0.9 and (b[~cv2.dilate(ink.astype(np.uint8), np.ones((9, 9))).astype(bool)] > 200).mean() > 0.99
+               for b in blurred)
+    # each step on its own: a tenth of the pixels, a wide blur, JPEG at 20
+    low = S.camera_artefacts(image, np.random.default_rng(0), scale=(0.1, 0.1), blur=(3, 3), quality=(20, 20))
+    assert low.min() > 0 and np.abs(low.astype(int) - image).mean() > 1
+    # augment's `degrade` then runs the ink steps of inference: a faint drawing comes back dark
+    pencil = (255 - (255 - image.astype(F)) * 0.4).astype(np.uint8)
+    keep = dict(perspective=0, flip=0, width=(0, 0), bold=0.0)
+    np.testing.assert_array_equal(S.augment(pencil, np.random.default_rng(1), **keep), pencil)
+    for seed in range(4):
+        assert S.camera_artefacts(pencil, np.random.default_rng(seed)).min() > 120
+        degraded = S.augment(pencil, np.random.default_rng(seed), degrade=1.0, **keep)
+        assert np.percentile(degraded[degraded < 230], 5) < 40
+    # and with no `degrade` the random stream is what it was, so earlier configs train as before
+    rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
+    S.augment(image, rng_a)
+    S.augment(image, rng_b, degrade=0.0)
+    assert rng_a.random() == rng_b.random()
+
+
 def test_bold_augmentation_draws_with_a_thicker_pen():
     image = S.normalize(S.draw_strokes([np.array([[20, 20], [200, 220]], F)], (256, 256), [2.0]))
 

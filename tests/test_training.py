@@ -267,9 +267,10 @@ def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(t
     asked = []
     augment = S.augment
     monkeypatch.setattr(S, "augment", lambda image, rng, **options: asked.append(options) or augment(image, rng, **options))
-    data.batch(torch.arange(6), np.random.default_rng(0))
-    # outlines: the defaults (a chance of a flip and of a marker); partial: no flip; shaded: no marker
-    assert asked == [{"flip": 0.0} if style == "partial" else {"bold": 0.0} if style == "shaded" else {}
+    data.batch(torch.arange(6), np.random.default_rng(0), degrade=0.25)
+    # outlines: the defaults (a chance of a flip and of a marker); partial: no flip; shaded: no
+    # marker; every style the camera's artefacts at the chance asked
+    assert asked == [{"degrade": 0.25, **({"flip": 0.0} if style == "partial" else {"bold": 0.0} if style == "shaded" else {})}
                      for style in data.styles]
     asked.clear()
     data.batch(torch.arange(6), np.random.default_rng(0), augment=False)
@@ -303,6 +304,8 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
         data.batch(torch.arange(len(data)), rng, augment=False, reframe="full")
     with pytest.raises(ValueError, match="reframe"):
         SketchTrainConfig.from_dict({"reframe": "full"})
+    with pytest.raises(ValueError, match="degrade"):
+        SketchTrainConfig.from_dict({"degrade": 1.5})
 
 
 def test_the_sketches_of_an_added_view_train_only_where_the_config_names_it(tmp_path):

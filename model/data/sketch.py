@@ -568,11 +568,14 @@ def _break(pts: np.ndarray, rng) -> list[np.ndarray]:
 # ---------------------------------------------------------------- augmentation
 
 def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.08, flip: float = 0.5,
-            width: tuple[int, int] = (-1, 1), bold: float = 0.3, bold_radius: tuple[int, int] = (1, 3)) -> np.ndarray:
+            width: tuple[int, int] = (-1, 1), bold: float = 0.3, bold_radius: tuple[int, int] = (1, 3),
+            degrade: float = 0.0) -> np.ndarray:
     """Training-time augmentation of a normalized sketch: random perspective warp,
     horizontal flip, stroke width change. The ink is eroded or dilated by up to one pixel,
     or, with chance `bold`, thickened by a disc of radius `bold_radius` pixels: a marker or
-    a thick pen, whose lines are about 2 to 6 px wider than the corpus's 1-5 px."""
+    a thick pen, whose lines are about 2 to 6 px wider than the corpus's 1-5 px. With chance
+    `degrade` the sketch then goes through `camera_artefacts` and the ink steps of `prepare`,
+    as a photographed or rescaled drawing reaches the network."""
     h, w = image.shape
     src = np.array([[0, 0], [w, 0], [w, h], [0, h]], F)
     dst = (src + rng.uniform(-perspective, perspective, (4, 2)) * [w, h]).astype(F)
@@ -589,7 +592,32 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
             out = cv2.erode(out, np.ones((2, 2), np.uint8))
         elif k < 0:
             out = cv2.dilate(out, np.ones((2, 2), np.uint8))
+    if degrade and rng.random() < degrade:
+        out = even_strokes(darken_faint_ink(camera_artefacts(out, rng)))
     return np.ascontiguousarray(out)
+
+
+def camera_artefacts(image: np.ndarray, rng: np.random.Generator, scale: tuple[float, float] = (0.3, 0.8),
+                     blur: tuple[float, float] = (0.4, 1.5), quality: tuple[int, int] = (20, 85)) -> np.ndarray:
+    """What a camera, a scanner or a resize does to a drawing, at random: the page taken at
+    `scale` of its pixels per side and brought back (bilinear or bicubic), blurred by a
+    Gaussian of sigma `blur` px, stored as JPEG at `quality`. Each step happens with chance
+    1/2, and at least one does."""
+    steps = rng.random(3) < 0.5
+    if not steps.any():
+        steps[rng.integers(3)] = True
+    h, w = image.shape
+    out = image
+    if steps[0]:
+        s = rng.uniform(*scale)
+        small = cv2.resize(out, (max(int(w * s), 1), max(int(h * s), 1)), interpolation=cv2.INTER_AREA)
+        out = cv2.resize(small, (w, h), interpolation=(cv2.INTER_LINEAR, cv2.INTER_CUBIC)[int(rng.integers(2))])
+    if steps[1]:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(*blur))
+    if steps[2]:
+        q = int(rng.integers(quality[0], quality[1] + 1))
+        out = cv2.imdecode(cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])[1], cv2.IMREAD_GRAYSCALE)
+    return out
 
 
 def vectorize(image: np.ndarray, min_length: int = 6, tolerance: float = 0.8) -> list[np.ndarray]:
