@@ -284,6 +284,12 @@ def test_camera_artefacts_soften_a_drawing_and_the_ink_steps_bring_its_lines_bac
         assert S.camera_artefacts(pencil, np.random.default_rng(seed)).min() > 120
         degraded = S.augment(pencil, np.random.default_rng(seed), degrade=1.0, **keep)
         assert np.percentile(degraded[degraded < 230], 5) < 40
+    # a few faint dots that blur away entirely stay as they were (there is no ink left to frame)
+    dots = np.full((256, 256), 255, np.uint8)
+    dots[100, 100] = dots[150, 60] = 190
+    for seed in range(16):
+        out = S.augment(dots, np.random.default_rng(seed), degrade=1.0, **keep)
+        assert out.shape == dots.shape and out.min() < 255
     # and with no `degrade` the random stream is what it was, so earlier configs train as before
     rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
     S.augment(image, rng_a)

@@ -593,7 +593,9 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
         elif k < 0:
             out = cv2.dilate(out, np.ones((2, 2), np.uint8))
     if degrade and rng.random() < degrade:
-        out = even_strokes(darken_faint_ink(camera_artefacts(out, rng)))
+        degraded = darken_faint_ink(camera_artefacts(out, rng))
+        if np.count_nonzero(degraded < 200):   # a few faint dots can blur away: then the sketch stays as it was
+            out = even_strokes(degraded)
     return np.ascontiguousarray(out)
 
 
