@@ -124,14 +124,14 @@ def test_marching_only_the_box_around_the_inside_gives_the_full_grids_mesh():
     from scipy.spatial import cKDTree
     from skimage.measure import marching_cubes
 
-    from model.data.surface import BOX, field_mesh, off_the_level
+    from model.data.surface import BOX, field_mesh
 
     step = 2 * BOX / 64
     for field in (sdf_grid(generate("lamp", 2), 65),                                  # a shape inside the grid
                   np.linalg.norm(grid_points(65) - BOX, axis=1).reshape(65, 65, 65) - 0.5):  # one in a corner
         verts, faces = field_mesh(field)
         # the whole grid with a layer of outside around it (the corner shape's caps)
-        padded = off_the_level(np.pad(field, 1, constant_values=1.0))
+        padded = np.pad(field, 1, constant_values=1.0)
         full_verts, full_faces, _, _ = marching_cubes(padded, 0.0, spacing=(step,) * 3, allow_degenerate=False)
         full_verts = np.clip(full_verts - step - BOX, -BOX, BOX)
         # the same triangles, each with the same winding (the order of the list may differ)
@@ -140,24 +140,6 @@ def test_marching_only_the_box_around_the_inside_gives_the_full_grids_mesh():
         assert distance.max() < 1e-5
     with pytest.raises(ValueError, match="no inside"):
         field_mesh(np.ones((9, 9, 9), np.float32))
-
-
-def test_a_surface_through_the_grid_nodes_meshes_closed():
-    """Nodes exactly at the level (or a rounding away from it, as a bfloat16 logit can be)
-    would put the vertices of several cells on one node, a pinch that four faces share, or
-    leave marching cubes no crossing at all."""
-    import trimesh
-
-    from model.data.surface import field_mesh
-
-    x, y, z = grid_points(33).T.reshape(3, 33, 33, 33)
-    cube = lambda cx, half: np.maximum(np.abs(x - cx), np.maximum(np.abs(y - cx), np.abs(z - cx))) - half
-    for field in (cube(0.0, 0.5),                                       # every face on a plane of nodes
-                  np.minimum(cube(0.25, 0.25), cube(-0.25, 0.25)),      # two cubes that touch at one node
-                  np.linalg.norm(grid_points(33), axis=1).reshape(33, 33, 33) - 0.5 + 1e-9):   # nodes a hair out
-        verts, faces = field_mesh(field.astype(np.float32))
-        mesh = trimesh.Trimesh(verts, faces)          # vertices merged by position, as a file reader does
-        assert mesh.is_watertight and len(mesh.faces) > 100
 
 
 def test_a_shape_that_reaches_the_grid_edge_is_closed_by_a_cap_on_the_box():

@@ -97,20 +97,6 @@ def sdf_grid(shape: Shape, res: int = 129) -> np.ndarray:
     return refine_field(lambda p: shape.sdf(p, cull=0.25), res)
 
 
-LEVEL_NUDGE = 1e-5
-
-
-def off_the_level(field: np.ndarray, level: float = 0.0) -> np.ndarray:
-    """`field` (in place) with every node within LEVEL_NUDGE of the level held that far from
-    it, on its own side (at the level counts as outside, as `field_mesh`'s inside does). A node
-    at the level, or a rounding from it (a bfloat16 logit), puts a vertex on the node for each
-    cell edge around it: merged by position, as a file reader does, they pinch into an edge
-    that four faces share, and a surface along a plane of nodes leaves no crossing at all."""
-    near = np.abs(field - level) < LEVEL_NUDGE
-    field[near] = level + np.where(field[near] < level, -LEVEL_NUDGE, LEVEL_NUDGE)
-    return field
-
-
 def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Marching cubes on a field sampled on the [-BOX, BOX]^3 grid -> (vertices, faces).
 
@@ -131,8 +117,7 @@ def field_mesh(field: np.ndarray, level: float = 0.0) -> tuple[np.ndarray, np.nd
     # a layer of outside beyond the grid's edge, where the block reaches it
     pad = [(int(b.start == 0), int(b.stop == res)) for b in box]
     block = np.pad(field[tuple(box)], pad, constant_values=level + 1.0)
-    verts, faces, _, _ = marching_cubes(off_the_level(block, level), level, spacing=(step, step, step),
-                                        allow_degenerate=False)
+    verts, faces, _, _ = marching_cubes(block, level, spacing=(step, step, step), allow_degenerate=False)
     verts = verts + step * np.array([b.start - p[0] for b, p in zip(box, pad)]) - BOX
     return np.clip(verts, -BOX, BOX).astype(F), faces.astype(np.int32)   # the caps onto the box's faces
 
