@@ -262,7 +262,7 @@ PAPER = {
     "a soft shadow (55 %)": lambda p: _light(p, lambda x, y: 1 - 0.45 * np.exp(-((x - 0.5) ** 2 + (y + 0.3) ** 2) / 0.15)),
     "a frame round the page": _framed,
     "light lines on black": lambda p: 255 - p,
-    "JPEG at quality 40": lambda p: cv2.imdecode(cv2.imencode(".jpg", p, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], cv2.IMREAD_GRAYSCALE),
+    "JPEG at quality 40": lambda p: S.jpeg(p, 40),
     "4x the pixels": lambda p: cv2.resize(p, (p.shape[1] * 4, p.shape[0] * 4), interpolation=cv2.INTER_CUBIC),
     "a quarter of the pixels": lambda p: cv2.resize(p, (p.shape[1] // 2, p.shape[0] // 2), interpolation=cv2.INTER_AREA),
     "out of focus (blur sigma 2 px)": lambda p: cv2.GaussianBlur(p, (0, 0), 2.0),

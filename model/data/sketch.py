@@ -617,9 +617,13 @@ def camera_artefacts(image: np.ndarray, rng: np.random.Generator, scale: tuple[f
     if steps[1]:
         out = cv2.GaussianBlur(out, (0, 0), rng.uniform(*blur))
     if steps[2]:
-        q = int(rng.integers(quality[0], quality[1] + 1))
-        out = cv2.imdecode(cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])[1], cv2.IMREAD_GRAYSCALE)
+        out = jpeg(out, int(rng.integers(quality[0], quality[1] + 1)))
     return out
+
+
+def jpeg(image: np.ndarray, quality: int) -> np.ndarray:
+    """A grayscale page stored as JPEG at `quality` and read back."""
+    return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_GRAYSCALE)
 
 
 def vectorize(image: np.ndarray, min_length: int = 6, tolerance: float = 0.8) -> list[np.ndarray]:
