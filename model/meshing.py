@@ -21,6 +21,19 @@ from .watertight import decimate_closed
 
 F = np.float32
 FAR = 20.0  # logit given to nodes far from the surface (only their sign matters)
+LEVEL_NUDGE = 1e-5
+
+
+def off_the_level(field: np.ndarray) -> np.ndarray:
+    """`field` (in place) with every node within LEVEL_NUDGE of the level 0 held that far from
+    it, on its own side (at the level counts as outside, as `field_mesh`'s inside does). A
+    logit at the level, or a rounding from it (bfloat16), puts a vertex on the node for each
+    cell edge around it: merged by position, as a file reader does, they pinch into an edge
+    that four faces share. Only the network's field is nudged: a generated shape's SDF meshes
+    as it always has, so the corpus and its renders do not change."""
+    near = np.abs(field) < LEVEL_NUDGE
+    field[near] = np.where(field[near] < 0, -LEVEL_NUDGE, LEVEL_NUDGE)
+    return field
 
 
 def pad_rows(a: np.ndarray, multiple: int, value: float = 0.0) -> np.ndarray:
@@ -262,7 +275,7 @@ class LatentMesher:
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
-        verts, faces = field_mesh(-field)  # field_mesh expects negative inside
+        verts, faces = field_mesh(off_the_level(-field))  # field_mesh expects negative inside
         if max_faces is not None and len(faces) > max_faces:
             verts, faces = (decimate_closed if closed else decimate)(verts, faces, max_faces, DECIMATION_AGG)
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the

@@ -7,8 +7,8 @@ import torch
 import trimesh
 
 from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, grow_octaves, orthonormal
-from model.meshing import Cancelled, LatentMesher, export_mesh, refine_occupancy
-from model.data.surface import BOX, grid_points
+from model.meshing import Cancelled, LatentMesher, export_mesh, off_the_level, refine_occupancy
+from model.data.surface import BOX, field_mesh, grid_points
 from model.slots import assign_slots, slot_moments
 from model.watertight import split_shared_edges, is_closed, split_pinches
 
@@ -234,6 +234,23 @@ def _reloaded_stl(verts, faces) -> trimesh.Trimesh:
     """What a reader of STL sees: vertices merged by position."""
     mesh = trimesh.Trimesh(verts, faces, process=False)
     return trimesh.load(trimesh.util.wrap_as_stream(mesh.export(file_type="stl")), file_type="stl")
+
+
+def test_a_field_at_the_level_on_grid_nodes_meshes_closed_once_nudged():
+    """Logits exactly at the level on nodes (or a bfloat16 rounding to it) put several cells'
+    vertices on one node; a file reader merges them into a pinch, or marching cubes finds no
+    crossing along a plane of nodes. The network's field is nudged off the level first."""
+    x, y, z = grid_points(33).T.reshape(3, 33, 33, 33)
+    cube = lambda c, half: np.maximum(np.abs(x - c), np.maximum(np.abs(y - c), np.abs(z - c))) - half
+    for field in (cube(0.0, 0.5),                                        # every face on a plane of nodes
+                  np.minimum(cube(0.25, 0.25), cube(-0.25, 0.25)),       # two cubes that touch at one node
+                  np.linalg.norm(grid_points(33), axis=1).reshape(33, 33, 33) - 0.5 + 1e-9):   # nodes a hair out
+        nudged = off_the_level(field.astype(np.float32))
+        assert (np.abs(nudged) >= 1e-5).all()
+        assert np.array_equal(nudged < 0, field < 0)                    # nothing changes side
+        verts, faces = field_mesh(nudged)
+        mesh = trimesh.Trimesh(verts, faces)                             # merged by position, as a reader does
+        assert mesh.is_watertight and len(mesh.faces) > 100
 
 
 def test_sheets_that_touch_along_an_edge_or_at_a_vertex_come_apart_watertight():
