@@ -191,6 +191,23 @@ def test_the_corpus_styles_pass_the_paper_frame_and_faint_ink_steps_as_they_are(
         assert S.level_paper(image) is image and S.drop_frame(image) is image and S.darken_faint_ink(image) is image, style
 
 
+def test_bold_light_lines_on_a_dark_page_are_read_dark_on_light():
+    """Marker-wide white lines on black whiten many tiles, as white paper does; the page is
+    dark to its edges, so it is a dark page all the same. A black drawing that fills most of
+    a white page keeps its white paper."""
+    page = np.full((256, 256), 255, np.uint8)
+    for a, b in [((60, 30), (70, 140)), ((70, 140), (200, 140)), ((70, 140), (70, 230)), ((200, 140), (200, 230)),
+                 ((60, 30), (190, 40)), ((190, 40), (200, 140)), ((90, 160), (90, 230)), ((180, 160), (180, 230))]:
+        cv2.line(page, a, b, 0, 11)                              # a chair in 11-pixel marker lines
+    inverted = 255 - page
+    assert S.paper_level(inverted) == 255.0                      # its tiles alone read white paper
+    assert np.array_equal(S.level_paper(inverted), page)
+    assert np.array_equal(S.prepare(inverted), S.prepare(page))
+    filled = np.full((256, 256), 255, np.uint8)
+    filled[30:226, 30:226] = 0                                   # most of the page, white round it
+    assert np.median(filled) == 0 and S.level_paper(filled) is filled
+
+
 def test_the_stroke_width_of_lines_and_of_a_filled_shape():
     page = np.full((200, 200), 255, np.uint8)
     cv2.line(page, (20, 100), (180, 100), 0, 5)

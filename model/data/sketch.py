@@ -119,13 +119,22 @@ def level_paper(image: np.ndarray, inverted: bool = False) -> np.ndarray:
     on a dark page (a blackboard, a drawing exported inverted) are turned dark on light; a
     dark page without them is an error (`inverted`: the page is already the inverse of one)."""
     paper = paper_level(image)
-    if np.min(paper) >= 250:
+    dark = min(np.median(paper), np.median(image)) < 64   # the paper, or most of the page, is dark
+    # white paper, also under a drawing that fills most of the page; but a page dark to its
+    # edges is a dark one, however many tiles its bold light lines whiten
+    if np.min(paper) >= 250 and not (dark and np.median(page_edge(image)) < 64):
         return image
-    if min(np.median(paper), np.median(image)) < 64:   # the paper, or most of the page, is dark
+    if dark:
         if inverted or np.percentile(image, 99.5) < 128:
             raise ValueError("the page is dark: draw dark strokes on light paper")
         return level_paper(255 - image, inverted=True)
     return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
+
+
+def page_edge(image: np.ndarray) -> np.ndarray:
+    """The pixels of a page's outer 2 % on each side, where the paper shows round a drawing."""
+    m = max(1, min(image.shape[:2]) // 50)
+    return np.concatenate([image[:m].ravel(), image[-m:].ravel(), image[m:-m, :m].ravel(), image[m:-m, -m:].ravel()])
 
 
 PAPER_TILES = 16   # the page's brightness is measured on a PAPER_TILES x PAPER_TILES grid of tiles
