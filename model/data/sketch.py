@@ -119,16 +119,17 @@ def level_paper(image: np.ndarray, inverted: bool = False) -> np.ndarray:
     on a dark page (a blackboard, a drawing exported inverted) are turned dark on light; a
     dark page without them is an error (`inverted`: the page is already the inverse of one)."""
     paper = paper_level(image)
-    dark = min(np.median(paper), np.median(image)) < 64   # the paper, or most of the page, is dark
-    # white paper, also under a drawing that fills most of the page; but a page dark to its
-    # edges is a dark one, however many tiles its bold light lines whiten
-    if np.min(paper) >= 250 and not (dark and np.median(page_edge(image)) < 64):
-        return image
-    if dark:
-        if inverted or np.percentile(image, 99.5) < 128:
-            raise ValueError("the page is dark: draw dark strokes on light paper")
-        return level_paper(255 - image, inverted=True)
-    return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
+    if np.min(paper) >= 250:
+        # white paper, also under a drawing that fills most of the page; but a page dark to
+        # its edges and mostly dark is a dark one, however many tiles bold light lines whiten
+        # (the edge first: it is a fiftieth of the page, and the app's every sketch comes here)
+        if np.median(page_edge(image)) >= 64 or np.median(image) >= 64:
+            return image
+    elif min(np.median(paper), np.median(image)) >= 64:   # the paper, and most of the page, light
+        return np.clip(image.astype(F) * (255.0 / (0.9 * paper)), 0, 255).astype(np.uint8)
+    if inverted or np.percentile(image, 99.5) < 128:
+        raise ValueError("the page is dark: draw dark strokes on light paper")
+    return level_paper(255 - image, inverted=True)
 
 
 def page_edge(image: np.ndarray) -> np.ndarray:
