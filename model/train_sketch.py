@@ -51,6 +51,12 @@ class SketchTrainConfig:
     # every latent number alike, the decoder knows which ones move the surface
     decoder: str | None = None
     occupancy_weight: float = 1.0
+    # with `decoder`: the weight of 1 - soft IoU (sigmoid occupancy against the truth, on the
+    # uniform half of the samples, so that it weighs the volume as the IoU at 64^3 does). The
+    # cross-entropy's best answer where a sketch leaves the shape uncertain is a weak field that
+    # hedges; the IoU's is to commit: its expected value rises with a point's occupancy while
+    # the chance that the point is inside exceeds IoU / (1 + IoU), and falls otherwise
+    iou_weight: float = 0.0
     # with `decoder`: its part fields train too, at this learning rate (0: frozen), on the
     # occupancy of the predicted latents and, with the same weight, of the table's latents of
     # the same shapes (which keeps the table decoding as before). The Gaussian head stays
@@ -179,6 +185,15 @@ def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, ge
     return torch.cat([pool[torch.randint(0, len(pool), (n,), generator=generator)] for pool, n in zip(pools, counts) if n])
 
 
+def soft_iou(logits: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """(B,) IoU of each shape's occupancy probabilities sigmoid(logits) (B, N) against
+    `inside` (B, N) in {0, 1}: sum(p t) / sum(p + t - p t), 1 where both are empty."""
+    p = torch.sigmoid(logits)
+    both = (p * inside).sum(-1)
+    either = (p + inside).sum(-1) - both
+    return torch.where(either > 0, both / either.clamp_min(1e-6), torch.ones_like(both))
+
+
 class OccupancyScore:
     """A shape decoder and the training shapes' occupancy samples: binary cross-entropy of the
     occupancy that predicted latents decode to. The decoder is frozen, or with `fields` its part
@@ -201,15 +216,22 @@ class OccupancyScore:
         self.points, self.device, self.bfloat16 = points, device, bfloat16
 
     def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator,
-                 table: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-        """The cross-entropy of latents z (B, m, d) of training rows `rows`; with `table`
-        (their table latents) also that of the table latents at the same points."""
+                 table: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Loss terms of latents z (B, m, d) of training rows `rows`: "occupancy", the
+        cross-entropy, and "soft_iou", 1 - soft IoU on the uniform samples (`soft_iou`); with
+        `table` (their table latents) also "table_occupancy", the table latents' cross-entropy
+        at the same points."""
         index = self.shape_of_row[rows.cpu()]
         samples = self.shapes.batch(index, self.points, 1, generator)
         x, inside = samples["x"].to(self.device), samples["inside"].to(self.device)
-        score = lambda latents: nn.functional.binary_cross_entropy_with_logits(self.decoder(latents, x)[0], inside)
+        uniform = self.points - self.points // 2   # ShapeSet.batch: the uniform samples come first
         with bfloat16_step(self.device, self.bfloat16):
-            return score(z) if table is None else (score(z), score(table))
+            logits = self.decoder(z, x)[0].float()
+            terms = {"occupancy": nn.functional.binary_cross_entropy_with_logits(logits, inside),
+                     "soft_iou": 1 - soft_iou(logits[:, :uniform], inside[:, :uniform]).mean()}
+            if table is not None:
+                terms["table_occupancy"] = nn.functional.binary_cross_entropy_with_logits(self.decoder(table, x)[0].float(), inside)
+        return terms
 
     def export(self, out: Path, trained_with: dict) -> None:
         """The decoder as shape weights in `out`/shape_decoder (the encoder and config of the
@@ -284,13 +306,11 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         if score is not None:
             full = ~batch["partial"]
             if not full.any():
-                terms["occupancy"] = z.new_zeros(())
-            elif config.decoder_lr:
-                terms["occupancy"], terms["table_occupancy"] = score(z[full], batch["row"][full], generator, batch["z"][full])
-                terms["loss"] = terms["loss"] + config.occupancy_weight * terms["table_occupancy"]
+                terms["occupancy"] = terms["soft_iou"] = z.new_zeros(())
             else:
-                terms["occupancy"] = score(z[full], batch["row"][full], generator)
-            terms["loss"] = terms["loss"] + config.occupancy_weight * terms["occupancy"]
+                terms.update(score(z[full], batch["row"][full], generator, batch["z"][full] if config.decoder_lr else None))
+                terms["loss"] = (terms["loss"] + config.occupancy_weight * (terms["occupancy"] + terms.get("table_occupancy", 0.0))
+                                 + config.iou_weight * terms["soft_iou"])
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
         terms["loss"].backward()

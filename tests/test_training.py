@@ -16,7 +16,7 @@ from model.decoder import ShapeDecoderConfig
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeModel, ShapeTrainConfig, start_from, train_shape
-from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, train_sketch
+from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, soft_iou, train_sketch
 from model.weights import load_weights, save_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
@@ -198,10 +198,20 @@ def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
     net = SketchNetConfig(image=256, patch=32, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=16, latent=16)
     last = train_sketch(SketchTrainConfig(latents=str(shape / "latents"), corpora=[str(corpus)], out=str(tmp_path / "sketch"),
                                           net=net, decoder=str(shape / "shape_decoder"), points=64, steps=3, batch=4,
-                                          warmup=1, threads=1), progress=False)
-    assert last["occupancy"] > 0 and last["loss"] > last["latent"] + last["cls"]
+                                          warmup=1, threads=1, occupancy_weight=2.0, iou_weight=3.0), progress=False)
+    assert last["occupancy"] > 0 and 0 < last["soft_iou"] < 1
+    assert last["loss"] == pytest.approx(last["latent"] + last["cls"] + 2 * last["occupancy"] + 3 * last["soft_iou"], rel=1e-5)
     assert (tmp_path / "sketch" / "sketch_net.safetensors").exists()
     assert not (tmp_path / "sketch" / "shape_decoder.safetensors").exists()   # the decoder was frozen
+
+
+def test_soft_iou_against_hand_computed_values():
+    # probabilities 0.5 and 0.25 against truth 1 and 0: both 0.5, either 1 + 0.25
+    logits = torch.log(torch.tensor([[1.0, 1 / 3], [1.0, 1 / 3], [-1e9, -1e9]]))
+    inside = torch.tensor([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    assert soft_iou(logits, inside) == pytest.approx(torch.tensor([0.5 / 1.25, 0.0, 1.0]), abs=1e-6)
+    confident = torch.tensor([[20.0, -20.0]])   # a sure, right answer scores 1
+    assert float(soft_iou(confident, torch.tensor([[1.0, 0.0]]))) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_a_decoder_trained_with_the_sketch_network_keeps_its_gaussians_and_table(corpus, tmp_path):
