@@ -141,7 +141,7 @@ def _train_refine(args) -> int:
 
 
 def _eval_shape(args) -> int:
-    from model.eval_shape import evaluate_shape, markdown, missed_markdown
+    from model.eval_shape import evaluate_shape, markdown, missed_markdown, stages_markdown
     from model.shape_space import ShapeSpace
 
     space = ShapeSpace.load(Path(args.weights))
@@ -150,6 +150,9 @@ def _eval_shape(args) -> int:
           f"--heldout {args.heldout} --invert-steps {args.invert_steps} --swaps {args.swaps} --timings {args.timings}")
     print(markdown(results))
     print()
+    if args.timings:
+        print(stages_markdown(results))
+        print()
     print(missed_markdown(results))
     return 0
 

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
 from .hardware import bfloat16_is_fast
-from .meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher
+from .meshing import LIVE_BAND, LIVE_COARSEST, MESH_STAGES, LatentMesher
 from .shape_space import ShapeSpace
 from .watertight import is_closed
 
@@ -125,11 +125,14 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
                 near |= (g.mahalanobis(x)[0, :, part] < 4.0).numpy()
             local.append(float(near.mean()))
         exact, live, dense, decim, coarse, closed, live_closed = [], [], [], [], [], [], []
+        stages = {stage: [] for stage in MESH_STAGES}
         for _ in range(timings):
             z = pool[rng.integers(len(pool))]
             t = time.perf_counter()
             small = space.mesher.mesh(z, 129, max_faces=8000)
             exact.append(time.perf_counter() - t)
+            for stage, seconds in space.mesher.stages.items():
+                stages[stage].append(seconds)
             t = time.perf_counter()
             fast = live_mesher.mesh(z, 129, max_faces=8000, closed=False)
             live.append(time.perf_counter() - t)
@@ -146,6 +149,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
             "train_iou": mean(train_iou), "noisy_train_iou": mean(noisy_iou), "heldout_iou": mean(held_iou),
             "locality": mean(local),
             "mesh_p50_ms": 1000 * median(exact), "live_p50_ms": 1000 * median(live),
+            "mesh_stages_p50_ms": {stage: 1000 * median(v) for stage, v in stages.items()},
             "dense_p50_ms": 1000 * median(dense), "speedup": median(dense) / median(exact),
             "decimation_cd": mean(decim), "coarse_to_fine_cd": mean(coarse),
             "watertight": mean(closed), "live_watertight": mean(live_closed),
@@ -166,6 +170,15 @@ def markdown(results: dict[str, dict[str, float]]) -> str:
                      f"{r['mesh_p50_ms']:.0f} | {r['live_p50_ms']:.0f} | {r['dense_p50_ms']:.0f} | {r['speedup']:.1f}x | "
                      f"{r['decimation_cd']:.2e} | {r['coarse_to_fine_cd']:.2e} | "
                      f"{r['watertight']:.2f} ({r['live_watertight']:.2f}) |")
+    return "\n".join(lines)
+
+
+def stages_markdown(results: dict[str, dict]) -> str:
+    """Where an export mesh's time goes, per category: each stage's p50."""
+    lines = ["| category | export mesh p50 (ms) | " + " | ".join(f"{stage} p50" for stage in MESH_STAGES) + " |",
+             "|" + "---|" * (len(MESH_STAGES) + 2)]
+    for c, r in results.items():
+        lines.append(f"| {c} | {r['mesh_p50_ms']:.0f} | " + " | ".join(f"{r['mesh_stages_p50_ms'][stage]:.0f}" for stage in MESH_STAGES) + " |")
     return "\n".join(lines)
 
 

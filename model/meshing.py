@@ -10,6 +10,7 @@ decimation.
 from __future__ import annotations
 
 import copy
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -205,6 +206,8 @@ class LatentMesher:
                  band: float | Sequence[float] = EXACT_BAND, coarsest: int = EXACT_COARSEST):
         self.band, self.coarsest = band, coarsest
         self.points_asked = 0   # by every call so far (a measure of meshing work)
+        self.network_seconds = 0.0   # spent in the network by every call so far
+        self.stages: dict[str, float] = {}   # seconds per stage of the last mesh (MESH_STAGES)
         self.grid_parts = grid_parts
         self.decoder = decoder.eval()
         # the network that answers the points: the decoder, or a bfloat16 copy of it taken now
@@ -225,6 +228,7 @@ class LatentMesher:
         `check()` runs before each chunk (it may raise to stop the job)."""
         film, g, present = state
         self.points_asked += len(points)
+        started = time.perf_counter()
         logits, parts = [], []
         for i in range(0, len(points), self.chunk):
             if check is not None:
@@ -238,6 +242,7 @@ class LatentMesher:
             else:
                 logits.append(out[0, :n].float().numpy())
         logits = np.concatenate(logits) if logits else np.zeros(0, F)
+        self.network_seconds += time.perf_counter() - started
         return (logits, np.concatenate(parts) if parts else np.zeros(0, np.int64)) if with_parts else logits
 
     def occupancy(self, z: torch.Tensor, points: np.ndarray, present=None) -> np.ndarray:
@@ -256,6 +261,7 @@ class LatentMesher:
             if cancelled is not None and cancelled():
                 raise Cancelled
 
+        clock = _StageClock(self)
         state = self._prepare(z, present)
         # with grid_parts, the part of each finest-grid node evaluated (-1: not evaluated)
         node_part = np.full((res,) * 3, -1, np.int16) if self.grid_parts else None
@@ -272,12 +278,15 @@ class LatentMesher:
             field = near(grid_points(res)).reshape(res, res, res)
         else:
             field = refine_occupancy(lambda p: self._query(state, p, False, check), res, self.coarsest, near, self.band)
+        clock.lap("field")
         check()
         if field.max() <= 0 or field.min() >= 0:
             return Mesh(np.zeros((0, 3), F), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
         verts, faces = field_mesh(off_the_level(-field))  # field_mesh expects negative inside
+        clock.lap("marching cubes")
         if max_faces is not None and len(faces) > max_faces:
             verts, faces = (decimate_closed if closed else decimate)(verts, faces, max_faces, DECIMATION_AGG)
+        clock.lap("decimation")
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the
         # decoder was asked there already); the decoder is asked at the centroids otherwise
         centroids = verts[faces].mean(1).astype(F)
@@ -289,7 +298,29 @@ class LatentMesher:
         missing = part < 0
         if missing.any():
             part[missing] = self._query(state, np.ascontiguousarray(centroids[missing]), True)[1]
+        clock.lap("part labels")
         return Mesh(verts, faces, part.astype(np.int16))
+
+
+# the stages of LatentMesher.mesh, as its `stages` names them: the field (surface following and
+# the network's points), the network's share of everything, marching cubes, decimation (with
+# the watertight repair), and each face's part
+MESH_STAGES = ("field", "network", "marching cubes", "decimation", "part labels")
+
+
+class _StageClock:
+    """Fills `mesher.stages` as one mesh goes: the seconds since the last lap, per stage,
+    and the seconds the network took since the mesh began."""
+
+    def __init__(self, mesher: LatentMesher):
+        self.mesher, self.last, self.network = mesher, time.perf_counter(), mesher.network_seconds
+        mesher.stages = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.mesher.stages[stage] = now - self.last
+        self.mesher.stages["network"] = self.mesher.network_seconds - self.network
+        self.last = now
 
 
 # ---------------------------------------------------------------- export

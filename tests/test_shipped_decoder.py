@@ -1,5 +1,7 @@
 """The shipped shape decoder (weights/shape_decoder.*) decodes real shapes, and the
 operations the app relies on behave."""
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -54,6 +56,23 @@ def test_the_bfloat16_mesher_keeps_the_float32_field(space):
     assert ((rough > 0) != (exact > 0)).mean() < 2e-3
     mesh = fast.mesh(z, 65)
     assert 0 < len(mesh.faces) <= 8000 and mesh.face_part.min() >= 0
+
+
+def test_a_mesh_says_where_its_time_went(space):
+    from model.meshing import MESH_STAGES
+
+    z = space.latents.of("chair")[0]
+    started = time.perf_counter()
+    mesh = space.mesher.mesh(z, 65, max_faces=2000)
+    took = time.perf_counter() - started
+    stages = space.mesher.stages
+    assert len(mesh.faces) and set(stages) == set(MESH_STAGES)
+    assert all(seconds > 0 for seconds in stages.values())
+    # the network runs inside the field and the part labels; the stages but the network add up
+    assert stages["network"] < stages["field"] + stages["part labels"]
+    assert sum(v for k, v in stages.items() if k != "network") <= took
+    space.mesher.mesh(z, 65, max_faces=None, dense=True)   # no decimation, every node asked
+    assert space.mesher.stages["decimation"] < stages["decimation"] and space.mesher.stages["field"] > stages["field"]
 
 
 def test_leaving_parts_out_removes_their_surface(space):
