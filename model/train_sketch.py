@@ -195,8 +195,8 @@ def soft_iou(logits: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
 
 
 class OccupancyScore:
-    """A shape decoder and the training shapes' occupancy samples: binary cross-entropy of the
-    occupancy that predicted latents decode to. The decoder is frozen, or with `fields` its part
+    """A shape decoder and the training shapes' occupancy samples: binary cross-entropy and
+    soft IoU of the occupancy that predicted latents decode to. The decoder is frozen, or with `fields` its part
     fields train (SketchTrainConfig.decoder_lr)."""
 
     def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False,
