@@ -67,7 +67,8 @@ class ShapeSet:
 
     def batch(self, index: torch.Tensor, points: int, surface: int, generator: torch.Generator) -> dict:
         """Training batch for shapes `index` (B,): `points` occupancy samples per shape, half
-        near the surface and half uniform, and `surface` labelled surface points."""
+        near the surface and half uniform ("uniform" (points,) marks the uniform ones), and
+        `surface` labelled surface points."""
         B = len(index)
         half = points // 2
 
@@ -80,7 +81,7 @@ class ShapeSet:
         x = torch.cat([self.uniform_points[rows, ju], self.near_points[rows, jn]], 1).float()
         sdf = torch.cat([self.uniform_sdf[rows, ju], self.near_sdf[rows, jn]], 1).float()
         return {
-            "index": index, "x": x, "inside": (sdf < 0).float(),
+            "index": index, "x": x, "inside": (sdf < 0).float(), "uniform": torch.arange(points) < points - half,
             "surface": self.surface_points[rows, js].float(), "surface_slot": self.surface_slot[rows, js],
             "slot_mean": self.slot_mean[index], "slot_cov": self.slot_cov[index], "slot_share": self.slot_share[index],
             "labelled": self.labelled[index],

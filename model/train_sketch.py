@@ -196,8 +196,8 @@ def soft_iou(logits: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
 
 class OccupancyScore:
     """A shape decoder and the training shapes' occupancy samples: binary cross-entropy and
-    soft IoU of the occupancy that predicted latents decode to. The decoder is frozen, or with `fields` its part
-    fields train (SketchTrainConfig.decoder_lr)."""
+    soft IoU of the occupancy that predicted latents decode to. The decoder is frozen, or with
+    `fields` its part fields train (SketchTrainConfig.decoder_lr)."""
 
     def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False,
                  fields: bool = False):
@@ -223,12 +223,11 @@ class OccupancyScore:
         at the same points."""
         index = self.shape_of_row[rows.cpu()]
         samples = self.shapes.batch(index, self.points, 1, generator)
-        x, inside = samples["x"].to(self.device), samples["inside"].to(self.device)
-        uniform = self.points - self.points // 2   # ShapeSet.batch: the uniform samples come first
+        x, inside, uniform = (samples[k].to(self.device) for k in ("x", "inside", "uniform"))
         with bfloat16_step(self.device, self.bfloat16):
             logits = self.decoder(z, x)[0].float()
             terms = {"occupancy": nn.functional.binary_cross_entropy_with_logits(logits, inside),
-                     "soft_iou": 1 - soft_iou(logits[:, :uniform], inside[:, :uniform]).mean()}
+                     "soft_iou": 1 - soft_iou(logits[:, uniform], inside[:, uniform]).mean()}
             if table is not None:
                 terms["table_occupancy"] = nn.functional.binary_cross_entropy_with_logits(self.decoder(table, x)[0].float(), inside)
         return terms

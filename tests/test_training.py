@@ -205,6 +205,18 @@ def test_sketch_training_scored_by_a_decoder(corpus, tmp_path):
     assert not (tmp_path / "sketch" / "shape_decoder.safetensors").exists()   # the decoder was frozen
 
 
+def test_a_shape_batch_marks_its_uniform_samples(corpus):
+    from model.shape_set import ShapeSet
+
+    shapes = ShapeSet.load([corpus], 16)
+    batch = shapes.batch(torch.tensor([0, 1]), 11, 1, torch.Generator().manual_seed(0))
+    assert batch["uniform"].tolist() == [True] * 6 + [False] * 5
+    for row in range(2):   # the marked samples are drawn from the shape's uniform ones, the rest are not
+        uniform = {tuple(p) for p in shapes.uniform_points[row].float().tolist()}
+        marked = [tuple(p) in uniform for p in batch["x"][row].tolist()]
+        assert marked == batch["uniform"].tolist()
+
+
 def test_soft_iou_against_hand_computed_values():
     # probabilities 0.5 and 0.25 against truth 1 and 0: both 0.5, either 1 + 0.25
     logits = torch.log(torch.tensor([[1.0, 1 / 3], [1.0, 1 / 3], [-1e9, -1e9]]))
