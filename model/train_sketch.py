@@ -69,6 +69,10 @@ class SketchTrainConfig:
     # 1 in 5), and the weight of a full sketch in the presence loss against a partial one's 1
     partial_share: float | None = None
     full_presence: float = 1.0
+    # how often a style's sketches are drawn against another's, by name (1 for a style not
+    # named; None: every sketch alike): {"outline": 2} draws outlines twice as often as each
+    # other style, within the partial share if one is set
+    style_weights: dict[str, float] | None = None
     # L_cls's weight in the loss (the paper's 1); with the occupancy term at 10 the presence
     # loss is about 1 % of the total at 1, and the shipped network was trained at 10
     presence_weight: float = 1.0
@@ -105,6 +109,9 @@ class SketchTrainConfig:
             raise ValueError("decoder_lr trains the decoder that scores the latents: give decoder, and train all")
         if self.trained == "presence" and not self.init:
             raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
+        for style, weight in (self.style_weights or {}).items():
+            if style not in S.STYLES or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
+                raise ValueError(f"style_weights wants known styles ({', '.join(S.STYLES)}) with positive weights, got {style!r}: {weight!r}")
         if not 0.0 <= self.degrade <= 1.0:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
 
@@ -173,16 +180,23 @@ class SketchSet:
                 "partial": self.partial[index], "row": self.rows[index]}
 
 
-def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, generator: torch.Generator) -> torch.Tensor:
+def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, generator: torch.Generator,
+               weights: torch.Tensor | None = None) -> torch.Tensor:
     """Sketch indices for a batch, given which sketches are partial: uniform, or with
-    `partial_share` of them partial sketches."""
+    `partial_share` of them partial sketches; with `weights` (one per sketch) in proportion to
+    them."""
+    def draw(pool: torch.Tensor, n: int) -> torch.Tensor:
+        if weights is None:
+            return pool[torch.randint(0, len(pool), (n,), generator=generator)]
+        return pool[torch.multinomial(weights[pool], n, replacement=True, generator=generator)]
+
     if partial_share is None:
-        return torch.randint(0, len(partial), (size,), generator=generator)
+        return draw(torch.arange(len(partial)), size)
     counts = (round(size * partial_share), size - round(size * partial_share))
     pools = (torch.nonzero(partial)[:, 0], torch.nonzero(~partial)[:, 0])
     if any(n and not len(pool) for pool, n in zip(pools, counts)):
         raise ValueError("partial_share asks for sketches of a kind these styles do not have")
-    return torch.cat([pool[torch.randint(0, len(pool), (n,), generator=generator)] for pool, n in zip(pools, counts) if n])
+    return torch.cat([draw(pool, n) for pool, n in zip(pools, counts) if n])
 
 
 def soft_iou(logits: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
@@ -286,6 +300,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(trained) if world > 1 else trained
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
+    weights = None if config.style_weights is None else torch.tensor([config.style_weights.get(s, 1.0) for s in data.styles])
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
@@ -293,7 +308,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     for step in bar:
         if not run.set_lr(step, schedule):
             break
-        index = draw_batch(data.partial, config.batch, config.partial_share, generator)
+        index = draw_batch(data.partial, config.batch, config.partial_share, generator, weights)
         batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe, degrade=config.degrade).items()}
         with bfloat16_step(device, config.bfloat16):
             z, presence = model(batch["sketch"])

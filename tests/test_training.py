@@ -277,6 +277,27 @@ def test_batches_draw_the_asked_share_of_partial_sketches():
         draw_batch(torch.zeros(50, dtype=torch.bool), 32, 0.5, generator)
 
 
+def test_batches_draw_styles_in_proportion_to_their_weights():
+    """Sketches 0-9 weigh 3, 10-39 weigh 1: a quarter of the 40 sketches, half the draws.
+    Within a partial share the weights apply to each pool alone (even sketches partial: 5 of
+    each pool's 20 weigh 3, half its draws again)."""
+    weights = torch.tensor([3.0] * 10 + [1.0] * 30)
+    generator = torch.Generator().manual_seed(0)
+    index = draw_batch(torch.zeros(40, dtype=torch.bool), 4000, None, generator, weights)
+    assert abs((index < 10).float().mean().item() - 0.5) < 0.04
+    partial = torch.arange(40) % 2 == 0
+    index = draw_batch(partial, 4000, 0.25, generator, weights)
+    assert partial[index].sum() == 1000
+    assert abs((index[partial[index]] < 10).float().mean().item() - 0.5) < 0.06
+    assert abs((index[~partial[index]] < 10).float().mean().item() - 0.5) < 0.04
+
+
+@pytest.mark.parametrize("style_weights", [{"outlines": 2.0}, {"outline": 0.0}, {"outline": float("nan")}, {"outline": "2"}])
+def test_a_config_with_bad_style_weights_is_refused(style_weights):
+    with pytest.raises(ValueError, match="style_weights"):
+        SketchTrainConfig(style_weights=style_weights)
+
+
 def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(tmp_path, monkeypatch):
     folder = tmp_path / "corpus"
     build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "shaded", "partial"),
