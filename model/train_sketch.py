@@ -109,9 +109,10 @@ class SketchTrainConfig:
             raise ValueError("decoder_lr trains the decoder that scores the latents: give decoder, and train all")
         if self.trained == "presence" and not self.init:
             raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
+        known = S.STYLES + S.LATER_STYLES   # a config may train on a later style (`styles`)
         for style, weight in (self.style_weights or {}).items():
-            if style not in S.STYLES or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
-                raise ValueError(f"style_weights wants known styles ({', '.join(S.STYLES)}) with positive weights, got {style!r}: {weight!r}")
+            if style not in known or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
+                raise ValueError(f"style_weights wants known styles ({', '.join(known)}) with positive weights, got {style!r}: {weight!r}")
         if not 0.0 <= self.degrade <= 1.0:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
 

@@ -298,6 +298,11 @@ def test_a_config_with_bad_style_weights_is_refused(style_weights):
         SketchTrainConfig(style_weights=style_weights)
 
 
+def test_a_later_style_may_be_weighted():
+    config = SketchTrainConfig(styles=["outline", "see_through"], style_weights={"see_through": 2.0})
+    assert config.style_weights == {"see_through": 2.0}
+
+
 def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(tmp_path, monkeypatch):
     folder = tmp_path / "corpus"
     build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "shaded", "partial"),
