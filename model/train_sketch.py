@@ -57,6 +57,10 @@ class SketchTrainConfig:
     # hedges; the IoU's is to commit: its expected value rises with a point's occupancy while
     # the chance that the point is inside exceeds IoU / (1 + IoU), and falls otherwise
     iou_weight: float = 0.0
+    # with `iou_weight`: the soft IoU scores sigmoid(iou_sharpness * logits), so above 1 it
+    # comes nearer the hard IoU at level 0, which asks only a point's side of the surface, and
+    # gives less for pushing logits that are already on the right side further out
+    iou_sharpness: float = 1.0
     # with `decoder`: its part fields train too, at this learning rate (0: frozen), on the
     # occupancy of the predicted latents and, with the same weight, of the table's latents of
     # the same shapes (which keeps the table decoding as before). The Gaussian head stays
@@ -113,6 +117,8 @@ class SketchTrainConfig:
         for style, weight in (self.style_weights or {}).items():
             if style not in known or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
                 raise ValueError(f"style_weights wants known styles ({', '.join(known)}) with positive weights, got {style!r}: {weight!r}")
+        if not 0 < self.iou_sharpness < float("inf"):
+            raise ValueError(f"iou_sharpness scales the logits of the soft IoU: a positive number, got {self.iou_sharpness}")
         if not 0.0 <= self.degrade <= 1.0:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
 
@@ -200,10 +206,10 @@ def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, ge
     return torch.cat([draw(pool, n) for pool, n in zip(pools, counts) if n])
 
 
-def soft_iou(logits: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
-    """(B,) IoU of each shape's occupancy probabilities sigmoid(logits) (B, N) against
-    `inside` (B, N) in {0, 1}: sum(p t) / sum(p + t - p t), 1 where both are empty."""
-    p = torch.sigmoid(logits)
+def soft_iou(logits: torch.Tensor, inside: torch.Tensor, sharpness: float = 1.0) -> torch.Tensor:
+    """(B,) IoU of each shape's occupancy probabilities sigmoid(sharpness * logits) (B, N)
+    against `inside` (B, N) in {0, 1}: sum(p t) / sum(p + t - p t), 1 where both are empty."""
+    p = torch.sigmoid(sharpness * logits)
     both = (p * inside).sum(-1)
     either = (p + inside).sum(-1) - both
     return torch.where(either > 0, both / either.clamp_min(1e-6), torch.ones_like(both))
@@ -215,7 +221,7 @@ class OccupancyScore:
     `fields` its part fields train (SketchTrainConfig.decoder_lr)."""
 
     def __init__(self, weights: Path, latents: Path, corpora: list[Path], points: int, device, bfloat16: bool = False,
-                 fields: bool = False):
+                 fields: bool = False, sharpness: float = 1.0):
         from .shape_set import ShapeSet
         from .shape_space import ShapeSpace
 
@@ -228,21 +234,21 @@ class OccupancyScore:
         self.shapes = ShapeSet.load(corpora, self.decoder.config.parts, ids=set(ids), layout=self.decoder.config.slot_layout)
         where = {sid: i for i, sid in enumerate(self.shapes.ids)}
         self.shape_of_row = torch.tensor([where.get(sid, -1) for sid in ids])
-        self.points, self.device, self.bfloat16 = points, device, bfloat16
+        self.points, self.device, self.bfloat16, self.sharpness = points, device, bfloat16, sharpness
 
     def __call__(self, z: torch.Tensor, rows: torch.Tensor, generator: torch.Generator,
                  table: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Loss terms of latents z (B, m, d) of training rows `rows`: "occupancy", the
-        cross-entropy, and "soft_iou", 1 - soft IoU on the uniform samples (`soft_iou`); with
-        `table` (their table latents) also "table_occupancy", the table latents' cross-entropy
-        at the same points."""
+        cross-entropy, and "soft_iou", 1 - soft IoU on the uniform samples (`soft_iou`, at the
+        score's sharpness); with `table` (their table latents) also "table_occupancy", the
+        table latents' cross-entropy at the same points."""
         index = self.shape_of_row[rows.cpu()]
         samples = self.shapes.batch(index, self.points, 1, generator)
         x, inside, uniform = (samples[k].to(self.device) for k in ("x", "inside", "uniform"))
         with bfloat16_step(self.device, self.bfloat16):
             logits = self.decoder(z, x)[0].float()
             terms = {"occupancy": nn.functional.binary_cross_entropy_with_logits(logits, inside),
-                     "soft_iou": 1 - soft_iou(logits[:, uniform], inside[:, uniform]).mean()}
+                     "soft_iou": 1 - soft_iou(logits[:, uniform], inside[:, uniform], self.sharpness).mean()}
             if table is not None:
                 terms["table_occupancy"] = nn.functional.binary_cross_entropy_with_logits(self.decoder(table, x)[0].float(), inside)
         return terms
@@ -289,7 +295,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         for p in net.presence_parameters():
             p.requires_grad_(True)
     score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
-                           device, config.bfloat16, fields=config.decoder_lr > 0) if config.decoder and not presence_only else None
+                           device, config.bfloat16, fields=config.decoder_lr > 0,
+                           sharpness=config.iou_sharpness) if config.decoder and not presence_only else None
     optimizers = {"opt": torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)}
     schedule = {"opt": config.lr}
     trained = net

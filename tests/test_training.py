@@ -224,6 +224,15 @@ def test_soft_iou_against_hand_computed_values():
     assert soft_iou(logits, inside) == pytest.approx(torch.tensor([0.5 / 1.25, 0.0, 1.0]), abs=1e-6)
     confident = torch.tensor([[20.0, -20.0]])   # a sure, right answer scores 1
     assert float(soft_iou(confident, torch.tensor([[1.0, 0.0]]))) == pytest.approx(1.0, abs=1e-6)
+    # sharpness 3 on logits log 3 and -log 3: probabilities 27/28 and 1/28
+    sharp = soft_iou(torch.log(torch.tensor([[3.0, 1 / 3]])), torch.tensor([[1.0, 0.0]]), sharpness=3.0)
+    assert float(sharp) == pytest.approx((27 / 28) / (1 + 1 / 28), abs=1e-6)
+
+
+@pytest.mark.parametrize("sharpness", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_config_with_a_bad_iou_sharpness_is_refused(sharpness):
+    with pytest.raises(ValueError, match="iou_sharpness"):
+        SketchTrainConfig(iou_sharpness=sharpness)
 
 
 def test_a_decoder_trained_with_the_sketch_network_keeps_its_gaussians_and_table(corpus, tmp_path):
