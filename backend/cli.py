@@ -223,12 +223,13 @@ def _eval_parts(args) -> int:
 
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
-    presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window)
+    presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window,
+                                 first=args.first_shape)
     refinement = (evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
                   if args.trials else {})
     print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}"
-          + (" --window" if args.window else ""))
+          + (" --window" if args.window else "") + (f" --first-shape {args.first_shape}" if args.first_shape else ""))
     print(markdown(presence, refinement))
     return 0
 
@@ -566,6 +567,8 @@ def parser() -> argparse.ArgumentParser:
     ep.add_argument("--invert-steps", type=int, default=100)
     ep.add_argument("--window", action="store_true",
                     help="partial sketches in their full sketch's window, as training sees them (default: framed as any input)")
+    ep.add_argument("--first-shape", type=int, default=0,
+                    help="presence on held-out shapes from this one on (default 0; refinement always starts at 0)")
     ep.set_defaults(run=_eval_parts)
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")

@@ -47,14 +47,17 @@ def parts_in_sight(framed, n_parts: int) -> np.ndarray:
 
 
 def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, reframe: bool = True,
-                      log=print) -> dict:
+                      first: int = 0, log=print) -> dict:
     """`reframe` False: each partial sketch goes to the network in its full sketch's window, as
-    the corpus trains it (True: framed as any input is, `SketchPipeline.infer`)."""
+    the corpus trains it (True: framed as any input is, `SketchPipeline.infer`). `first`: the
+    held-out shapes are `first` to `first + shapes - 1` (a second set to check a first one's finding)."""
+    if first < 0:
+        raise ValueError(f"held-out shapes are numbered from 0, got first {first}")
     out = {}
     for category in categories:
         right = total = seen_right = seen = 0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
-        for k in range(shapes):
+        for k in range(first, first + shapes):
             shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config)
             rng = np.random.default_rng(shape_rng(category, HELDOUT_SEED + k).integers(2 ** 63))
@@ -73,7 +76,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                         label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
                         dropped[label] += 1
                         dropped_right[label] += int(not guess[slot])
-            log(f"presence {category} {k + 1}/{shapes}")
+            log(f"presence {category} {k + 1 - first}/{shapes}")
         out[category] = {"accuracy": right / max(total, 1), "in_sight_accuracy": seen_right / max(seen, 1),
                          "in_sight_slots": seen,
                          "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,

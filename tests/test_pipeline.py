@@ -259,6 +259,14 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert sum(k for k, _ in by_label.values()) == round(chair["left_out_accuracy"] * dropped)
     assert "left-out slots right, by the label" in markdown(result, {})
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
+    # `first`: a later set of held-out shapes; the two sets' counts add up to the set of both
+    pipe = SketchPipeline.load("multi", weights)
+    later = evaluate_presence(pipe, ["chair"], shapes=1, views=1, first=1, log=lambda _: None)["chair"]
+    both = evaluate_presence(pipe, ["chair"], shapes=2, views=1, log=lambda _: None)["chair"]
+    right = lambda r: round(r["accuracy"] * r["slots"])
+    assert both["slots"] == 32 and right(both) == right(chair) + right(later)
+    with pytest.raises(ValueError, match="numbered from 0"):
+        evaluate_presence(pipe, ["chair"], shapes=1, first=-1, log=lambda _: None)
 
 
 def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weights):
