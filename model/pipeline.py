@@ -146,8 +146,9 @@ class SketchPipeline:
         if category in self._specialists:
             # the category's network gives the latents; a part counts as drawn only where both
             # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,
-            # seeds 0-9 and 10-19) the chair network alone scores 0.779 / 0.773, the
-            # multi-class one 0.808 / 0.815, the lower of the two 0.819 / 0.817
+            # chairs 0-9 and, with --first-shape 10, 10-19) the chair network alone scores
+            # 0.815 / 0.769, the multi-class one 0.808 / 0.815, the lower of the two 0.821 / 0.808
+            # (session 40)
             z, own = ahead[category].result() if ahead else self._specialists[category](x)
             logits = torch.minimum(logits, own)
         return Result(z[0], torch.sigmoid(logits[0]).numpy(), category)
