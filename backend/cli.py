@@ -223,8 +223,11 @@ def _eval_parts(args) -> int:
 
     pipe, flags = _eval_pipeline(args)
     categories = args.categories.split(",")
-    presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window,
-                                 first=args.first_shape)
+    try:
+        presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window,
+                                     first=args.first_shape)
+    except ValueError as exc:   # a --first-shape before the held-out shapes
+        raise SystemExit(f"sens eval parts: {exc}")
     refinement = (evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
                   if args.trials else {})
     print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "

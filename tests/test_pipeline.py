@@ -250,7 +250,8 @@ def test_sens_eval_paper_scores_each_condition_against_the_clean_drawing(tmp_pat
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     from model.eval_parts import evaluate_presence, markdown
 
-    result = evaluate_presence(SketchPipeline.load("multi", weights), ["chair"], shapes=1, views=1, log=lambda _: None)
+    pipe = SketchPipeline.load("multi", weights)
+    result = evaluate_presence(pipe, ["chair"], shapes=1, views=1, log=lambda _: None)
     chair = result["chair"]
     by_label = chair["left_out_by_label"]
     dropped = sum(n for _, n in by_label.values())
@@ -260,13 +261,14 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert "left-out slots right, by the label" in markdown(result, {})
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
     # `first`: a later set of held-out shapes; the two sets' counts add up to the set of both
-    pipe = SketchPipeline.load("multi", weights)
     later = evaluate_presence(pipe, ["chair"], shapes=1, views=1, first=1, log=lambda _: None)["chair"]
     both = evaluate_presence(pipe, ["chair"], shapes=2, views=1, log=lambda _: None)["chair"]
     right = lambda r: round(r["accuracy"] * r["slots"])
     assert both["slots"] == 32 and right(both) == right(chair) + right(later)
     with pytest.raises(ValueError, match="numbered from 0"):
         evaluate_presence(pipe, ["chair"], shapes=1, first=-1, log=lambda _: None)
+    with pytest.raises(SystemExit, match="sens eval parts: held-out shapes are numbered from 0"):
+        main(["eval", "parts", "--model", "multi", "--weights", str(weights), "--first-shape", "-1", "--trials", "0"])
 
 
 def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weights):
