@@ -64,6 +64,14 @@ class ShapeTrainConfig:
     # already been trained with the networks; its Gaussian head is the teacher's, frozen, so
     # every part keeps its frame and window, and the networks their meaning
     teacher: str | None = None
+    # with `teacher`: categories that learn the corpus's inside/outside after all (their corpus
+    # was rebuilt: session 41's thicker lamps, branch lamp-v5), while every other shape keeps the teacher's
+    # field, so that the networks trained through the teacher still see the shapes they knew
+    # (with `latent_noise`, only the teacher's shapes are shaken: around their latents the field
+    # stays the teacher's, where the networks' latents land, and the learning ones fit exactly)
+    learn: list[str] = field(default_factory=list)
+    # category -> how many times as often its shapes are drawn into a batch as the others
+    oversample: dict[str, float] = field(default_factory=dict)
     # shipped shape weights (e.g. "weights/shape_decoder") whose tensors of the same name and
     # size start this run (the Gaussian head, the encoder)
     init: str | None = None
@@ -73,6 +81,10 @@ class ShapeTrainConfig:
     def __post_init__(self):
         if self.teacher and (not self.latents or self.refit):
             raise ValueError("a teacher's field is learnt over its latent table: give latents, and no refit")
+        if self.learn and not self.teacher:
+            raise ValueError("categories learn the corpus instead of a teacher's field: give the teacher")
+        if any(w <= 0 for w in self.oversample.values()):
+            raise ValueError(f"oversampling factors must be positive, got {self.oversample}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "ShapeTrainConfig":
@@ -110,7 +122,10 @@ class ShapeModel(nn.Module):
             if self.refit:
                 return z + self.residual(batch["index"]).view_as(z)
             if self.noise and self.training:
-                z = z + self.noise * torch.rand(len(z), 1, 1, device=z.device) * torch.randn_like(z)
+                shake = self.noise * torch.rand(len(z), 1, 1, device=z.device)
+                if "shaken" in batch:   # (B,) bool: only these shapes are shaken
+                    shake = shake * batch["shaken"].view(-1, 1, 1)
+                z = z + shake * torch.randn_like(z)
             return z
         z = self.guess(batch)
         return z + self.residual(batch["index"]).view_as(z)
@@ -184,18 +199,24 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     ddp = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) \
         if world > 1 else model
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
+    taught = torch.tensor([c not in config.learn for c in shapes.categories])
+    draw = torch.tensor([config.oversample.get(c, 1.0) for c in shapes.categories])
     last, done = {}, run.start
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
                disable=not progress or rank != 0, desc="shape decoder")
     for step in bar:
         if not run.set_lr(step, schedule):
             break
-        index = torch.randint(0, len(shapes), (config.batch,), generator=generator)
+        index = torch.multinomial(draw, config.batch, replacement=True, generator=generator) if config.oversample \
+            else torch.randint(0, len(shapes), (config.batch,), generator=generator)
         batch = {k: v.to(device) for k, v in shapes.batch(index, config.points, config.surface, generator).items()}
+        if config.learn:
+            batch["shaken"] = taught[index].to(device)
         logits, g, z = ddp(batch)
         if teacher is not None:
             with torch.no_grad():
-                batch["inside"] = torch.sigmoid(teacher(z, batch["x"])[0])
+                batch["inside"] = torch.where(taught[index].to(device)[:, None], torch.sigmoid(teacher(z, batch["x"])[0]),
+                                              batch["inside"])
         terms = losses(logits, g, z, batch, config)
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)

@@ -13,6 +13,7 @@ import torch.nn.functional as Fn
 from model.data import sketch as S
 from model.data.build import CorpusConfig, build_corpus
 from model.decoder import ShapeDecoderConfig
+from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeModel, ShapeTrainConfig, start_from, train_shape
@@ -99,6 +100,8 @@ def test_latent_noise_shakes_the_table_in_training_only(corpus, tmp_path):
     shaken = model.latents(batch)
     assert not torch.equal(shaken, table) and (shaken - table).abs().max() < 0.5 * 6   # a draw of at most 6 sigma
     torch.testing.assert_close(model.eval().latents(batch), table)
+    one = model.train().latents(batch | {"shaken": torch.tensor([False, True])})   # only the second shape is shaken
+    assert torch.equal(one[0], table[0]) and not torch.equal(one[1], table[1])
     with pytest.raises(ValueError, match="fixed latent table"):
         ShapeModel(DECODER, shapes=2, noise=0.5)
     with pytest.raises(ValueError, match="fixed latent table"):
@@ -126,6 +129,35 @@ def test_a_narrower_decoder_learns_the_field_of_its_teacher_under_the_teachers_g
     assert gap["long"] < 0.5 * gap["short"]
     with pytest.raises(ValueError, match="latent table"):
         ShapeTrainConfig(teacher=str(teacher_dir / "shape_decoder"))
+
+
+def test_a_category_learns_its_rebuilt_corpus_while_the_others_keep_the_teachers_field(tmp_path):
+    corpus = tmp_path / "corpus"
+    build_corpus(corpus, CorpusConfig(counts={"chair": 1, "lamp": 1}, views=1, styles_per_view=1, uniform_samples=256,
+                                      near_samples=512, surface_samples=256), workers=1, progress=False)
+    teacher_dir = tmp_path / "teacher"
+    train_shape(shape_config(corpus, teacher_dir, steps=10), progress=False)
+    common = {"steps": 60, "lr": 3e-3, "latents": str(teacher_dir / "latents"), "init": str(teacher_dir / "shape_decoder")}
+    train_shape(shape_config(corpus, tmp_path / "kept", teacher=str(teacher_dir / "shape_decoder"), learn=["lamp"],
+                             oversample={"lamp": 3.0}, **common), progress=False)
+    train_shape(shape_config(corpus, tmp_path / "free", **common), progress=False)   # both learn the corpus
+    shapes = ShapeSet.load([corpus], DECODER.parts)
+    x, inside = shapes.uniform_points.float(), (shapes.uniform_sdf < 0).float()
+    teacher = ShapeSpace.load(teacher_dir / "shape_decoder")
+    z = teacher.latents.z
+    with torch.no_grad():
+        t = teacher.decoder(z, x)[0]
+        fields = {name: ShapeSpace.load(tmp_path / name / "shape_decoder").decoder(z, x)[0] for name in ("kept", "free")}
+    assert shapes.categories == ["chair", "lamp"]
+    assert torch.equal(ShapeSpace.load(tmp_path / "kept" / "shape_decoder").latents.z, z)   # the table is fixed
+    lamp_error = {name: float(Fn.binary_cross_entropy_with_logits(f[1], inside[1])) for name, f in fields.items()}
+    assert lamp_error["kept"] < 0.7 * float(Fn.binary_cross_entropy_with_logits(t[1], inside[1]))   # the lamp learnt its corpus
+    drift = {name: float((torch.sigmoid(f[0]) - torch.sigmoid(t[0])).abs().mean()) for name, f in fields.items()}
+    assert drift["kept"] < 0.5 * drift["free"], (drift, lamp_error)   # the chair kept the teacher's field
+    with pytest.raises(ValueError, match="give the teacher"):
+        ShapeTrainConfig(learn=["lamp"])
+    with pytest.raises(ValueError, match="positive"):
+        ShapeTrainConfig(oversample={"lamp": 0.0})
 
 
 def test_a_decoder_with_more_octaves_starts_from_one_with_fewer(corpus, tmp_path):
