@@ -207,8 +207,7 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
     for step in bar:
         if not run.set_lr(step, schedule):
             break
-        index = torch.multinomial(draw, config.batch, replacement=True, generator=generator) if config.oversample \
-            else torch.randint(0, len(shapes), (config.batch,), generator=generator)
+        index = batch_rows(len(shapes), config.batch, generator, draw if config.oversample else None)
         batch = {k: v.to(device) for k, v in shapes.batch(index, config.points, config.surface, generator).items()}
         if config.learn:
             batch["shaken"] = taught[index].to(device)
@@ -232,6 +231,13 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         run.checkpoint(done)
         export(model, shapes, config, out=Path(config.out))
     return last
+
+
+def batch_rows(shapes: int, batch: int, generator: torch.Generator, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The rows of a batch: drawn uniformly, or in proportion to `weights` (shapes,)."""
+    if weights is None:
+        return torch.randint(0, shapes, (batch,), generator=generator)
+    return torch.multinomial(weights, batch, replacement=True, generator=generator)
 
 
 def load_teacher(path: Path, student: ShapeDecoder) -> ShapeDecoder:

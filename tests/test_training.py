@@ -16,7 +16,7 @@ from model.decoder import ShapeDecoderConfig
 from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
-from model.train_shape import ShapeModel, ShapeTrainConfig, start_from, train_shape
+from model.train_shape import ShapeModel, ShapeTrainConfig, batch_rows, start_from, train_shape
 from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, soft_iou, train_sketch
 from model.weights import load_weights, save_weights
 
@@ -154,6 +154,8 @@ def test_a_category_learns_its_rebuilt_corpus_while_the_others_keep_the_teachers
     assert lamp_error["kept"] < 0.7 * float(Fn.binary_cross_entropy_with_logits(t[1], inside[1]))   # the lamp learnt its corpus
     drift = {name: float((torch.sigmoid(f[0]) - torch.sigmoid(t[0])).abs().mean()) for name, f in fields.items()}
     assert drift["kept"] < 0.5 * drift["free"], (drift, lamp_error)   # the chair kept the teacher's field
+    rows = batch_rows(2, 4000, torch.Generator().manual_seed(0), torch.tensor([1.0, 3.0]))
+    assert 0.72 < rows.float().mean() < 0.78                     # the lamp three times as often: 3 / 4 of the rows
     with pytest.raises(ValueError, match="give the teacher"):
         ShapeTrainConfig(learn=["lamp"])
     with pytest.raises(ValueError, match="positive"):
