@@ -200,22 +200,22 @@ def train_shape(config: ShapeTrainConfig, progress: bool = True, shapes: ShapeSe
         if world > 1 else model
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
     taught = torch.tensor([c not in config.learn for c in shapes.categories])
-    draw = torch.tensor([config.oversample.get(c, 1.0) for c in shapes.categories])
+    draw = torch.tensor([config.oversample.get(c, 1.0) for c in shapes.categories]) if config.oversample else None
     last, done = {}, run.start
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,
                disable=not progress or rank != 0, desc="shape decoder")
     for step in bar:
         if not run.set_lr(step, schedule):
             break
-        index = batch_rows(len(shapes), config.batch, generator, draw if config.oversample else None)
+        index = batch_rows(len(shapes), config.batch, generator, draw)
         batch = {k: v.to(device) for k, v in shapes.batch(index, config.points, config.surface, generator).items()}
+        kept = taught[index].to(device)   # the rows whose target is the teacher's field, if there is one
         if config.learn:
-            batch["shaken"] = taught[index].to(device)
+            batch["shaken"] = kept
         logits, g, z = ddp(batch)
         if teacher is not None:
             with torch.no_grad():
-                batch["inside"] = torch.where(taught[index].to(device)[:, None], torch.sigmoid(teacher(z, batch["x"])[0]),
-                                              batch["inside"])
+                batch["inside"] = torch.where(kept[:, None], torch.sigmoid(teacher(z, batch["x"])[0]), batch["inside"])
         terms = losses(logits, g, z, batch, config)
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
