@@ -12,6 +12,7 @@ CUDA when present; several GPUs through `torchrun` (DDP) with no code change.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -88,8 +89,13 @@ class ShapeTrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ShapeTrainConfig":
+        """A config file's run. Its `decoder` entry changes the decoder that `init` names, not
+        the defaults: a run from the shipped weights goes on with their window and support
+        unless it says otherwise (session 41's lamp runs, whose files gave no decoder, trained
+        fields that reach 3 standard deviations from weights that stop at 2)."""
         data = dict(data)
-        data["decoder"] = ShapeDecoderConfig(**data.get("decoder", {}))
+        start = json.loads(Path(data["init"]).with_suffix(".json").read_text())["decoder"] if data.get("init") else {}
+        data["decoder"] = ShapeDecoderConfig(**{**start, **data.get("decoder", {})})
         return cls(**data)
 
 

@@ -47,6 +47,15 @@ def test_shape_training_resumes_and_exports(corpus, tmp_path):
     assert space.latents.z.shape == (2, 16, 16) and space.latents.categories == ["chair", "chair"]
 
 
+def test_a_config_file_goes_on_with_the_decoder_its_init_names(corpus, tmp_path):
+    cut = replace(DECODER, support=2.0)
+    train_shape(shape_config(corpus, tmp_path / "cut", steps=1, decoder=cut), progress=False)
+    init = str(tmp_path / "cut" / "shape_decoder")
+    assert ShapeTrainConfig.from_dict({"init": init}).decoder == cut   # not the defaults' fields to 3 sigma
+    assert ShapeTrainConfig.from_dict({"init": init, "decoder": {"hidden": 16}}).decoder == replace(cut, hidden=16)
+    assert ShapeTrainConfig.from_dict({}).decoder == ShapeDecoderConfig()
+
+
 def test_eval_slots_reports_each_categorys_slot_meanings(corpus, capsys):
     from backend.cli import main
 
