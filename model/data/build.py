@@ -29,8 +29,8 @@ from .shapes import generate, shape_rng
 from .surface import Mesh, nearest_part, sample_shape, shape_mesh
 
 PAPER_COUNTS = {"chair": 6755, "lamp": 833, "airplane": 1775}
-VERSION = 4  # bumped whenever the same config would build different files (2: framed renders, 3: stick style,
-             # 4: canonical views)
+VERSION = 5  # bumped whenever the same config would build different files (2: framed renders, 3: stick style,
+             # 4: canonical views, 5: lamp walls and rods two 64^3 voxels thick)
 CANONICAL_AZIMUTHS = (0.0, -45.0, 45.0, -90.0, 90.0)   # front, three-quarter, side: how people draw
 
 

@@ -15,9 +15,12 @@ Families:
   pendant     ceiling canopy, one cord and shade, or a bar or disc canopy with 3-5 drops
   chandelier  canopy, rod, central column, 3-6 curved arms carrying candles or shades
 
-Shades are open shells (`Lathe` of a profile curve) whose wall is at least 4 mm and
-about 1.2 % of the lamp's largest size, and rods at least 1.5 % in diameter, so that
-nothing vanishes when the longest side is scaled to 1.8 and meshed at 129^3.
+Shades are open shells (`Lathe` of a profile curve) whose wall is 3.5 % of the lamp's
+largest size, and rods (poles, cords, spokes) are 3.5 % across: once the longest side is
+scaled to 1.8, two voxels of the 64^3 grid that reconstruction is judged on. Until corpus
+version 5 they were 1.2 % and 1.5 %, under a voxel: a shade wall then fell between voxel
+centres or not by chance, moving an exact lamp's surface out by 0.005 gave IoU 0.81 against
+itself, and the decoder's lamps scored 0.61 against shades no 64^3 grid resolves.
 """
 from __future__ import annotations
 
@@ -68,13 +71,13 @@ class Spokes(Node):
 
 @dataclass
 class Sizes:
-    """Minimum sizes that survive meshing, from the lamp's largest dimension."""
+    """Minimum sizes, from the lamp's largest dimension: two 64^3 voxels once normalized."""
     wall: float   # shade wall thickness
     rod: float    # radius of the thinnest rods (cords, spokes)
 
     @classmethod
     def of(cls, extent: float) -> "Sizes":
-        return cls(max(0.004, 0.012 * extent), max(0.003, 0.0075 * extent))
+        return cls(0.035 * extent, 0.0175 * extent)
 
 
 def _u(rng, lo: float, hi: float) -> float:
