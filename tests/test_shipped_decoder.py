@@ -124,9 +124,12 @@ def test_bench_mesh_compares_settings_against_dense_meshes(capsys):
     assert main(["bench", "mesh", "--settings", "33:0", "33:6", "--shapes", "1", "--res", "65", "--threads", "1"]) == 0
     rows = [line.split("|")[1:-1] for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "band" not in line]
     assert sorted({r[0].strip() for r in rows}) == ["airplane", "chair", "lamp"] and len(rows) == 6
+    matched = lambda row: int(row[7].split("/")[0])                        # meshes with as many faces as dense
     for without, with_band in zip(rows[::2], rows[1::2]):
-        assert float(with_band[3]) > float(without[3]) > 0                 # the band asks more points
-        assert float(with_band[5]) < 1e-2                                  # and finds the dense surface
+        assert float(with_band[3]) != float(without[3]) > 0                # the band asks other points (its probes,
+        # and the walk from what they find: not always more of them in all, session 42's airplane asks 16 fewer)
+        assert float(with_band[5]) <= float(without[5]) + 1e-6 and float(with_band[5]) < 1e-2   # nearer the dense surface
+        assert matched(with_band) >= matched(without)                      # the surface the walk alone misses
     # the live setting on the sketch network's latents
     assert main(["bench", "mesh", "--settings", "17:3,0", "--latents", "sketch", "--shapes", "1", "--res", "65",
                  "--threads", "1"]) == 0
