@@ -140,6 +140,21 @@ def _train_refine(args) -> int:
     return 0
 
 
+def _train_polish(args) -> int:
+    import torch
+
+    from model.polish import polish
+
+    torch.set_num_threads(args.threads)
+    try:
+        report = polish(Path(args.decoder), Path(args.latents), args.categories.split(","), Path(args.out),
+                        args.steps, args.shapes_at_once, progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"sens train polish: {exc}")
+    print(json.dumps(report))
+    return 0
+
+
 def _eval_shape(args) -> int:
     from model.eval_shape import evaluate_shape, markdown, missed_markdown, stages_markdown
     from model.shape_space import ShapeSpace
@@ -510,6 +525,17 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--latents")
     _training_args(r, batch=False)
     r.set_defaults(run=_train_refine)
+
+    o = train.add_parser("polish", help="fit the latent table's rows of some categories further, decoder frozen (resumable)")
+    o.add_argument("--categories", required=True, help="comma-separated, e.g. lamp")
+    o.add_argument("--decoder", default=decoder_weights)
+    o.add_argument("--latents", default=str(WEIGHTS / "latents"), help="the table to start from")
+    o.add_argument("--out", required=True, help="the polished table (e.g. runs/polish/latents)")
+    o.add_argument("--steps", type=int, default=300, help="inversion steps per row")
+    o.add_argument("--shapes-at-once", type=int, default=8)
+    o.add_argument("--threads", type=int, default=2)
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    o.set_defaults(run=_train_polish)
 
     evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
     e = evaluate.add_parser("shape", help="the shape decoder")

@@ -7,6 +7,7 @@
     z = space.sample("chair", rng)            # a random plausible shape
     z = space.interpolate(a, b, t)
     z = space.invert(points, sdf, surface)    # fit latents to a new shape, decoder frozen
+    z = space.fit(z, points, inside, steps)   # or fit further from given latents, shapes batched
 """
 from __future__ import annotations
 
@@ -171,7 +172,15 @@ class ShapeSpace:
                lr: float = 3e-3, part=None, labels=None, instances=None, batch: int = 4096, seed: int = 0) -> torch.Tensor:
         """Shape inversion: part latents (m, d) that reproduce the occupancy `inside` (N,) bool at
         `points` (N, 3), starting from the encoder's guess, with the decoder frozen."""
-        z = self.encode(surface, part, labels, instances).clone().requires_grad_(True)
+        start = self.encode(surface, part, labels, instances)
+        return self.fit(start[None], points[None], inside[None], steps, lr, batch, seed)[0]
+
+    def fit(self, z: torch.Tensor, points: np.ndarray, inside: np.ndarray, steps: int, lr: float = 3e-3,
+            batch: int = 4096, seed: int = 0) -> torch.Tensor:
+        """Part latents (B, m, d) fitted from `z` (B, m, d) to B shapes at once, the occupancy
+        `inside` (B, N) bool at `points` (B, N, 3), with the decoder frozen: Adam on each shape's
+        binary cross-entropy over `batch` random points a step, plus a small latent norm."""
+        z = z.detach().clone().float().requires_grad_(True)
         x = torch.from_numpy(np.ascontiguousarray(points, np.float32))
         y = torch.from_numpy(np.asarray(inside, np.float32))
         opt = torch.optim.Adam([z], lr=lr)
@@ -179,9 +188,10 @@ class ShapeSpace:
         for p in self.decoder.parameters():
             p.requires_grad_(False)
         for _ in range(steps):
-            j = torch.randint(0, len(x), (min(batch, len(x)),), generator=gen)
-            logits, _ = self.decoder(z[None], x[j][None])
-            loss = Fn.binary_cross_entropy_with_logits(logits[0], y[j]) + 1e-3 * (z ** 2).mean()
+            j = torch.randint(0, x.shape[1], (min(batch, x.shape[1]),), generator=gen)
+            logits, _ = self.decoder(z, x[:, j])
+            per_shape = Fn.binary_cross_entropy_with_logits(logits, y[:, j], reduction="none").mean(1)
+            loss = (per_shape + 1e-3 * (z ** 2).mean((1, 2))).sum()   # shapes apart: each its own fit
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -1,6 +1,7 @@
 """The shipped shape decoder (weights/shape_decoder.*) decodes real shapes, and the
 operations the app relies on behave."""
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,9 +9,12 @@ import torch
 import trimesh
 
 from backend.cli import main
+from model.data.shapes import generate
 from model.data.surface import BOX
+from model.eval_shape import iou, voxel_centres
+from model.polish import shape_samples
 from model.shape_space import ShapeSpace
-from model.weights import load_weights
+from model.weights import load_weights, save_weights
 
 
 @pytest.fixture(scope="module")
@@ -118,6 +122,48 @@ def test_cli_invert_and_sample(tmp_path, capsys):
     (tmp_path / "bad.obj").write_text("garbage")
     with pytest.raises(SystemExit, match="bad.obj"):
         main(["invert", str(tmp_path / "bad.obj"), "-o", str(tmp_path / "x.safetensors")])
+
+
+def test_shapes_fitted_together_are_fitted_as_each_alone(space):
+    rows = [i for i, c in enumerate(space.latents.categories) if c == "lamp"][:2]
+    samples = [shape_samples("lamp", space.latents.ids[i], i) for i in rows]
+    points, inside = np.stack([p for p, _ in samples]), np.stack([y for _, y in samples])
+    start = space.latents.z[rows]
+    together = space.fit(start, points, inside, steps=5)
+    for k in range(2):
+        alone = space.fit(start[k:k + 1], points[k:k + 1], inside[k:k + 1], steps=5)[0]
+        assert torch.allclose(together[k], alone, atol=1e-4)
+    assert not torch.allclose(together, start)
+
+
+def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path):
+    tensors, meta = load_weights(Path("weights/latents"))
+    lamps = [i for i, c in enumerate(meta["categories"]) if c == "lamp"][:2]
+    rows = lamps + [0]   # and a chair, which stays as it is
+    ids, categories = [meta["ids"][i] for i in rows], [meta["categories"][i] for i in rows]
+    save_weights({k: v[rows] for k, v in tensors.items()}, {"ids": ids, "categories": categories}, tmp_path / "table")
+    polish = ["train", "polish", "--categories", "lamp", "--latents", str(tmp_path / "table"), "--steps", "40",
+              "--shapes-at-once", "1", "--threads", "1", "--quiet", "--out", str(tmp_path / "polished")]
+    assert main(polish) == 0
+    before, _ = load_weights(tmp_path / "table")
+    after, after_meta = load_weights(tmp_path / "polished")
+    assert after_meta["ids"] == ids and after_meta["categories"] == categories
+    assert torch.equal(after["latents"][2], before["latents"][2]) and torch.equal(after["slot_part"], before["slot_part"])
+    space = ShapeSpace.load(latents=tmp_path / "polished")
+    grid = voxel_centres(48)
+    for k, row_id in enumerate(ids[:2]):
+        exact = generate("lamp", int(row_id.rsplit("_", 1)[1])).sdf(grid) < 0
+        assert iou(space.occupancy(after["latents"][k], grid) > 0, exact) > iou(space.occupancy(before["latents"][k], grid) > 0, exact)
+    (tmp_path / "polished.safetensors").unlink()
+    assert main(polish) == 0   # every row is in the checkpoint: the same table again, nothing refitted
+    assert torch.equal(load_weights(tmp_path / "polished")[0]["latents"], after["latents"])
+    with pytest.raises(SystemExit, match="another polish"):
+        main([*polish, "--steps", "41"])
+    with pytest.raises(SystemExit, match="no rows of \\['table'\\]"):
+        main(["train", "polish", "--categories", "table", "--latents", str(tmp_path / "table"), "--out", str(tmp_path / "x")])
+    save_weights(before, {"ids": ["lamp_x"], "categories": ["lamp"]}, tmp_path / "odd")
+    with pytest.raises(SystemExit, match="names no generator seed"):
+        main(["train", "polish", "--categories", "lamp", "--latents", str(tmp_path / "odd"), "--out", str(tmp_path / "y")])
 
 
 def test_bench_mesh_compares_settings_against_dense_meshes(capsys):
