@@ -141,7 +141,10 @@ def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path)
     lamps = [i for i, c in enumerate(meta["categories"]) if c == "lamp"][:2]
     rows = lamps + [0]   # and a chair, which stays as it is
     ids, categories = [meta["ids"][i] for i in rows], [meta["categories"][i] for i in rows]
-    save_weights({k: v[rows] for k, v in tensors.items()}, {"ids": ids, "categories": categories}, tmp_path / "table")
+    table = {k: v[rows] for k, v in tensors.items()}
+    # the lamps' rows shaken off their shapes, so that polishing has something to win back
+    table["latents"][:2] += 0.1 * torch.randn(table["latents"][:2].shape, generator=torch.Generator().manual_seed(0))
+    save_weights(table, {"ids": ids, "categories": categories}, tmp_path / "table")
     polish = ["train", "polish", "--categories", "lamp", "--latents", str(tmp_path / "table"), "--steps", "40",
               "--shapes-at-once", "1", "--threads", "1", "--quiet", "--out", str(tmp_path / "polished")]
     assert main(polish) == 0
@@ -153,7 +156,8 @@ def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path)
     grid = voxel_centres(48)
     for k, row_id in enumerate(ids[:2]):
         exact = generate("lamp", int(row_id.rsplit("_", 1)[1])).sdf(grid) < 0
-        assert iou(space.occupancy(after["latents"][k], grid) > 0, exact) > iou(space.occupancy(before["latents"][k], grid) > 0, exact)
+        gain = iou(space.occupancy(after["latents"][k], grid) > 0, exact) - iou(space.occupancy(before["latents"][k], grid) > 0, exact)
+        assert gain > 0.02, gain
     (tmp_path / "polished.safetensors").unlink()
     assert main(polish) == 0   # every row is in the checkpoint: the same table again, nothing refitted
     assert torch.equal(load_weights(tmp_path / "polished")[0]["latents"], after["latents"])
