@@ -532,7 +532,7 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--latents", default=str(WEIGHTS / "latents"), help="the table to start from")
     o.add_argument("--out", required=True, help="the polished table (e.g. runs/polish/latents)")
     o.add_argument("--steps", type=int, default=300, help="inversion steps per row")
-    o.add_argument("--shapes-at-once", type=int, default=8)
+    o.add_argument("--shapes-at-once", type=int, default=4, help="shapes batched (4 was fastest on the 2 cores)")
     o.add_argument("--threads", type=int, default=2)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(run=_train_polish)

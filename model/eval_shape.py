@@ -55,18 +55,29 @@ def mesh_chamfer(a, b, points: int = 100_000) -> float:
     return chamfer(surface_samples(a, points, rng)[0], surface_samples(b, points, rng)[0])
 
 
-def heldout_shape(category: str, k: int):
-    """Held-out shape k of a category (a seed no training run used): the shape, its mesh, and
-    its occupancy and labelled surface samples."""
-    shape = generate(category, HELDOUT_SEED + k)
+def sampled_shape(category: str, seed: int, sample_seed: int):
+    """The generator's shape `seed` of a category: the shape, its mesh, and its occupancy and
+    labelled surface samples (drawn with `sample_seed`), as inversion fits them."""
+    shape = generate(category, seed)
     mesh = shape_mesh(shape, 129, 16000)
-    return shape, mesh, sample_shape(shape.sdf, nearest_part(shape), mesh, np.random.default_rng(k), 8192, 16384, 4096)
+    return shape, mesh, sample_shape(shape.sdf, nearest_part(shape), mesh, np.random.default_rng(sample_seed),
+                                     8192, 16384, 4096)
+
+
+def heldout_shape(category: str, k: int):
+    """Held-out shape k of a category (a seed no training run used), as `sampled_shape`."""
+    return sampled_shape(category, HELDOUT_SEED + k, k)
+
+
+def occupancy_samples(samples) -> tuple[np.ndarray, np.ndarray]:
+    """A shape's occupancy samples: points (N, 3), uniform then near the surface, and inside (N,) bool."""
+    return (np.concatenate([samples.uniform_points, samples.near_points]),
+            np.concatenate([samples.uniform_sdf, samples.near_sdf]) < 0)
 
 
 def invert_samples(space: ShapeSpace, shape, samples, steps: int) -> torch.Tensor:
     """Part latents fitted to a shape's samples, decoder frozen."""
-    points = np.concatenate([samples.uniform_points, samples.near_points])
-    inside = np.concatenate([samples.uniform_sdf, samples.near_sdf]) < 0
+    points, inside = occupancy_samples(samples)
     return space.invert(points, inside, samples.surface_points, steps=steps, part=samples.surface_part,
                         labels=shape.labels, instances=[p.instance for p in shape.parts])
 

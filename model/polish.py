@@ -18,30 +18,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .data.shapes import generate
-from .data.surface import nearest_part, sample_shape, shape_mesh
+from .eval_shape import occupancy_samples, sampled_shape
 from .shape_space import ShapeSpace
 from .weights import load_checkpoint, load_weights, save_checkpoint, save_weights
 
 POLISH_LR = 3e-3   # the inversion's
 
 
-def shape_samples(category: str, row_id: str, row: int):
+def shape_samples(category: str, row_id: str, row: int) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy points (N, 3) and inside (N,) of the generated shape behind a table row
     (its id is category_seed), sampled as a held-out shape is in `sens eval shape`."""
     try:
         seed = int(row_id.rsplit("_", 1)[1])
     except (IndexError, ValueError):
         raise ValueError(f"row {row_id!r} names no generator seed: only generated shapes can be polished") from None
-    shape = generate(category, seed)
-    samples = sample_shape(shape.sdf, nearest_part(shape), shape_mesh(shape, 129, 16000),
-                           np.random.default_rng(row), 8192, 16384, 4096)
-    points = np.concatenate([samples.uniform_points, samples.near_points])
-    return points, np.concatenate([samples.uniform_sdf, samples.near_sdf]) < 0
+    return occupancy_samples(sampled_shape(category, seed, row)[2])
 
 
 def polish(decoder: Path, latents: Path, categories: list[str], out: Path, steps: int = 300,
-           shapes_at_once: int = 8, progress: bool = True) -> dict:
+           shapes_at_once: int = 4, progress: bool = True) -> dict:
     """Write the table at `latents` to `out` with the rows of `categories` polished; returns
     how many rows were polished and how far they moved (mean absolute change)."""
     from tqdm import tqdm
