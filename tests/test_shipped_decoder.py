@@ -1,7 +1,6 @@
 """The shipped shape decoder (weights/shape_decoder.*) decodes real shapes, and the
 operations the app relies on behave."""
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from model.data.shapes import generate
 from model.data.surface import BOX
 from model.eval_shape import iou, voxel_centres
 from model.polish import shape_samples
-from model.shape_space import ShapeSpace
+from model.shape_space import WEIGHTS, ShapeSpace
 from model.weights import load_weights, save_weights
 
 
@@ -137,7 +136,7 @@ def test_shapes_fitted_together_are_fitted_as_each_alone(space):
 
 
 def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path):
-    tensors, meta = load_weights(Path("weights/latents"))
+    tensors, meta = load_weights(WEIGHTS / "latents")
     lamps = [i for i, c in enumerate(meta["categories"]) if c == "lamp"][:2]
     rows = lamps + [0]   # and a chair, which stays as it is
     ids, categories = [meta["ids"][i] for i in rows], [meta["categories"][i] for i in rows]
@@ -165,7 +164,7 @@ def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path)
         main([*polish, "--steps", "41"])
     with pytest.raises(SystemExit, match="no rows of \\['table'\\]"):
         main(["train", "polish", "--categories", "table", "--latents", str(tmp_path / "table"), "--out", str(tmp_path / "x")])
-    save_weights(before, {"ids": ["lamp_x"], "categories": ["lamp"]}, tmp_path / "odd")
+    save_weights({k: v[:1] for k, v in before.items()}, {"ids": ["lamp_x"], "categories": ["lamp"]}, tmp_path / "odd")
     with pytest.raises(SystemExit, match="names no generator seed"):
         main(["train", "polish", "--categories", "lamp", "--latents", str(tmp_path / "odd"), "--out", str(tmp_path / "y")])
 
