@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from .data.build import shape_seed
 from .data.shapes import generate
 from .data.surface import nearest_part, sample_shape, shape_mesh, surface_samples
 from .hardware import bfloat16_is_fast
@@ -105,7 +106,7 @@ def evaluate_shape(space: ShapeSpace, per_category: int = 20, heldout: int = 20,
         train_iou, noisy_iou, inside, missed = [], [], Counter(), Counter()
         noise = torch.Generator().manual_seed(seed * 1000 + k)
         for i in chosen:
-            shape = generate(category, int(space.latents.ids[i].rsplit("_", 1)[1]))
+            shape = generate(category, shape_seed(space.latents.ids[i]))
             exact = shape.sdf(grid) < 0
             z = space.latents.z[i]
             decoded = space.occupancy(z, grid) > 0

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .data.build import shape_seed
 from .eval_shape import occupancy_samples, sampled_shape
 from .shape_space import ShapeSpace
 from .weights import load_checkpoint, load_weights, save_checkpoint, save_weights
@@ -28,11 +29,7 @@ POLISH_LR = 3e-3   # the inversion's
 def shape_samples(category: str, row_id: str, row: int) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy points (N, 3) and inside (N,) of the generated shape behind a table row
     (its id is category_seed), sampled as a held-out shape is in `sens eval shape`."""
-    try:
-        seed = int(row_id.rsplit("_", 1)[1])
-    except (IndexError, ValueError):
-        raise ValueError(f"row {row_id!r} names no generator seed: only generated shapes can be polished") from None
-    return occupancy_samples(sampled_shape(category, seed, row)[2])
+    return occupancy_samples(sampled_shape(category, shape_seed(row_id), row)[2])
 
 
 def polish(decoder: Path, latents: Path, categories: list[str], out: Path, steps: int = 300,

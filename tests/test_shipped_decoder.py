@@ -8,6 +8,7 @@ import torch
 import trimesh
 
 from backend.cli import main
+from model.data.build import shape_seed
 from model.data.shapes import generate
 from model.data.surface import BOX
 from model.eval_shape import iou, voxel_centres
@@ -154,7 +155,7 @@ def test_polish_fits_the_chosen_rows_closer_keeps_the_rest_and_resumes(tmp_path)
     space = ShapeSpace.load(latents=tmp_path / "polished")
     grid = voxel_centres(48)
     for k, row_id in enumerate(ids[:2]):
-        exact = generate("lamp", int(row_id.rsplit("_", 1)[1])).sdf(grid) < 0
+        exact = generate("lamp", shape_seed(row_id)).sdf(grid) < 0
         gain = iou(space.occupancy(after["latents"][k], grid) > 0, exact) - iou(space.occupancy(before["latents"][k], grid) > 0, exact)
         assert gain > 0.02, gain
     (tmp_path / "polished.safetensors").unlink()

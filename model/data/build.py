@@ -74,6 +74,14 @@ def shape_id(category: str, seed: int) -> str:
     return f"{category}_{seed:06d}"
 
 
+def shape_seed(row_id: str) -> int:
+    """The generator seed in a generated shape's id (`shape_id`'s inverse)."""
+    try:
+        return int(row_id.rsplit("_", 1)[1])
+    except (IndexError, ValueError):
+        raise ValueError(f"{row_id!r} names no generator seed: it is not a generated shape's id") from None
+
+
 def view_cameras(config: CorpusConfig, rng: np.random.Generator) -> list[Camera]:
     """Views spread over the azimuth range (one per sector, jittered), random elevation and
     lens. With chance `config.canonical` a view is instead one of the views people draw
