@@ -11,6 +11,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval sketch        the sketch network on held-out shapes, with baselines
     sens eval parts         presence scores on partial sketches, refinement of masked parts
     sens eval drawn         sketches not made by the generator: is the shape of the drawn category?
+    sens eval foreign       chairs the generator does not make, sketched: IoU and CD against the generator's
     sens average NET NET... the mean of networks of one config (one network, as cheap to run)
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
@@ -186,6 +187,13 @@ def _eval_pipeline(args):
     return pipe, " ".join(flags)
 
 
+def network_options(parser, model: str) -> None:
+    """The options that name the networks an evaluation command scores (`_eval_pipeline`)."""
+    parser.add_argument("--model", default=model, choices=MODELS)
+    parser.add_argument("--weights", default=str(WEIGHTS))
+    parser.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+
+
 def _eval_sketch(args) -> int:
     from model.eval_shape import HELDOUT_SEED
     from model.data.build import PLAN_VIEW
@@ -218,6 +226,28 @@ def _eval_drawn(args) -> int:
         raise SystemExit(f"sens eval drawn: no .png sketch in {args.folder}")
     print(f"command: sens eval drawn {flags} --folder {args.folder}")
     print(drawn_markdown(rows))
+    return 0
+
+
+def _eval_foreign(args) -> int:
+    from model.data.foreign import DESIGNS
+    from model.eval_foreign import evaluate_foreign, markdown
+
+    pipe, flags = _eval_pipeline(args)
+    designs, styles = args.designs.split(",") if args.designs else list(DESIGNS), args.styles.split(",")
+    if unknown := [d for d in designs if d not in DESIGNS]:
+        raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
+    if args.views < 1 or args.generated < 0 or args.points < 1000:
+        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated 0 or more, --points 1000 or more")
+    try:
+        rows = evaluate_foreign(pipe, designs, args.views, args.generated, args.points, styles,
+                                Path(args.gallery) if args.gallery else None)
+    except ValueError as exc:
+        raise SystemExit(f"sens eval foreign: {exc}")
+    chosen = f" --designs {args.designs}" if args.designs else ""
+    print(f"command: sens eval foreign {flags}{chosen} --views {args.views} --generated {args.generated} "
+          f"--points {args.points} --styles {args.styles}")
+    print(markdown(rows, styles))
     return 0
 
 
@@ -548,9 +578,7 @@ def parser() -> argparse.ArgumentParser:
     e.set_defaults(run=_eval_shape)
 
     es = evaluate.add_parser("sketch", help="the sketch network on held-out shapes, with baselines")
-    es.add_argument("--model", default="multi", choices=MODELS)
-    es.add_argument("--weights", default=str(WEIGHTS))
-    es.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+    network_options(es, "multi")
     es.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="training corpora (retrieval baseline)")
     es.add_argument("--categories", default="chair,lamp,airplane")
     es.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
@@ -571,24 +599,29 @@ def parser() -> argparse.ArgumentParser:
     es.set_defaults(run=_eval_sketch)
 
     ed = evaluate.add_parser("drawn", help="sketches not made by the generator: is the shape of the drawn category?")
-    ed.add_argument("--model", default="multi", choices=MODELS)
-    ed.add_argument("--weights", default=str(WEIGHTS))
-    ed.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+    network_options(ed, "multi")
     ed.add_argument("--folder", default="tests/sketches", help="<category>_*.png sketches")
     ed.add_argument("--gallery", help="PNG: sketch, output, the 4 nearest training shapes")
     ed.set_defaults(run=_eval_drawn)
 
+    ef = evaluate.add_parser("foreign", help="chairs the generator does not make, sketched: IoU and CD against the "
+                                             "generator's held-out chairs in the same run")
+    network_options(ef, "auto")
+    ef.add_argument("--designs", help="some of model/data/foreign.py's designs, comma-separated (default: all)")
+    ef.add_argument("--views", type=int, default=3, help="views per shape, drawn as the corpus draws them")
+    ef.add_argument("--generated", type=int, default=10, help="held-out generated chairs scored alike in the same run")
+    ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
+    ef.add_argument("--styles", default="outline,thin,see_through,freehand")
+    ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")
+    ef.set_defaults(run=_eval_foreign)
+
     ea = evaluate.add_parser("paper", help="the same drawings as photos, scans, in pencil: how far their shapes move")
-    ea.add_argument("--model", default="auto", choices=MODELS)
-    ea.add_argument("--weights", default=str(WEIGHTS))
-    ea.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+    network_options(ea, "auto")
     ea.add_argument("--folder", default="tests/sketches", help="the clean drawings (*.png)")
     ea.set_defaults(run=_eval_paper)
 
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
-    ep.add_argument("--model", default="multi", choices=MODELS)
-    ep.add_argument("--weights", default=str(WEIGHTS))
-    ep.add_argument("--sketch-net", help="a sketch network's weights (e.g. runs/sketch/sketch_net) instead of --model's")
+    network_options(ep, "multi")
     ep.add_argument("--categories", default="chair,lamp,airplane")
     ep.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
     ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")
