@@ -237,16 +237,17 @@ def _eval_foreign(args) -> int:
     designs, styles = args.designs.split(",") if args.designs else list(DESIGNS), args.styles.split(",")
     if unknown := [d for d in designs if d not in DESIGNS]:
         raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
-    if args.views < 1 or args.generated < 0 or args.points < 1000:
-        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated 0 or more, --points 1000 or more")
+    if args.views < 1 or min(args.generated, args.wide) < 0 or args.points < 1000:
+        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated and --wide 0 or more, "
+                         "--points 1000 or more")
     try:
         rows = evaluate_foreign(pipe, designs, args.views, args.generated, args.points, styles,
-                                Path(args.gallery) if args.gallery else None)
+                                Path(args.gallery) if args.gallery else None, args.wide)
     except ValueError as exc:
         raise SystemExit(f"sens eval foreign: {exc}")
     chosen = f" --designs {args.designs}" if args.designs else ""
     print(f"command: sens eval foreign {flags}{chosen} --views {args.views} --generated {args.generated} "
-          f"--points {args.points} --styles {args.styles}")
+          f"--wide {args.wide} --points {args.points} --styles {args.styles}")
     print(markdown(rows, styles))
     return 0
 
@@ -610,6 +611,8 @@ def parser() -> argparse.ArgumentParser:
     ef.add_argument("--designs", help="some of model/data/foreign.py's designs, comma-separated (default: all)")
     ef.add_argument("--views", type=int, default=3, help="views per shape, drawn as the corpus draws them")
     ef.add_argument("--generated", type=int, default=10, help="held-out generated chairs scored alike in the same run")
+    ef.add_argument("--wide", type=int, default=0, help="held-out chairs of the generator's wider range (corpus "
+                                                        "version 6) scored alike in the same run")
     ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
     ef.add_argument("--styles", default="outline,thin,see_through,freehand")
     ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")

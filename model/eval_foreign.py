@@ -5,9 +5,10 @@ each sketched from `views` views drawn as the corpus draws them, in the styles o
 drawings (outline, thin lines on a large page, see-through, freehand), and go through
 `SketchPipeline.infer` as any input does. Each output is scored as `sens eval sketch` scores
 one: CD on surface points, IoU at 64^3 against the exact occupancy, F-score at 0.02; the
-mean training chair is the baseline. `generated` held-out chairs of the generator go through
-the same in the same run, so the gap between the generator's chairs and the others is one
-run's figure. This stands in for the issue's set of chairs from elsewhere, which is kept out
+mean training chair is the baseline. `generated` held-out chairs of the generator, and `wide`
+held-out chairs of its wider range (corpus version 6, `shapes/chairs.py`), go through the
+same in the same run, so the gap between the generator's chairs and the others is one run's
+figure. This stands in for the issue's set of chairs from elsewhere, which is kept out
 of the repo: a design here that goes wrong shows what the corpus lacks.
 """
 from __future__ import annotations
@@ -21,27 +22,30 @@ from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.foreign import foreign_chair
 from .data.shapes import generate, shape_rng
+from .data.shapes.chairs import WIDE_HELDOUT_SEED
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, mean, voxel_centres
 from .eval_sketch import Reference, scores
 from .pipeline import SketchPipeline
 
 STYLES = ("outline", "thin", "see_through", "freehand")
-GENERATED = "generated"   # the set name of the generator's held-out chairs
+# the sets of generated held-out chairs: their name and first seed
+GENERATED = {"generated": HELDOUT_SEED, "wide generated": WIDE_HELDOUT_SEED}
 
 
-def shapes_to_sketch(designs, generated: int):
-    """(set, name, shape, view rng) for each design, then for the first `generated` held-out chairs."""
+def shapes_to_sketch(designs, generated: int, wide: int = 0):
+    """(set, name, shape, view rng) for each design, then for the first `generated` held-out
+    chairs and the first `wide` held-out wide chairs."""
     for name in designs:
         shape = foreign_chair(name)
         yield "foreign", name, shape, np.random.default_rng([48, shape.seed])
-    for k in range(generated):
-        seed = HELDOUT_SEED + k
-        yield GENERATED, f"chair {seed}", generate("chair", seed), np.random.default_rng(shape_rng("chair", seed).integers(2 ** 63))
+    for (kind, first), count in zip(GENERATED.items(), (generated, wide)):
+        for seed in range(first, first + count):
+            yield kind, f"chair {seed}", generate("chair", seed), np.random.default_rng(shape_rng("chair", seed).integers(2 ** 63))
 
 
 def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: int = 10, points: int = 20_000,
-                     styles=STYLES, gallery: Path | None = None, log=print) -> list[dict]:
+                     styles=STYLES, gallery: Path | None = None, wide: int = 0, log=print) -> list[dict]:
     """One row per (shape, view, style, method): set, name, style, method ("sens" or "mean"),
     cd, emd, iou, f, and for "sens" with `auto` whether the sketch was read as a chair."""
     unknown = [s for s in styles if s not in STYLES]
@@ -52,7 +56,7 @@ def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: i
     rng = np.random.default_rng(0)
     mean_chair = space.latents.of("chair").mean(0)
     rows, tiles = [], []
-    for kind, name, shape, vrng in shapes_to_sketch(designs, generated):
+    for kind, name, shape, vrng in shapes_to_sketch(designs, generated, wide):
         mesh = shape_mesh(shape, 129, 16000)
         ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
         for v, camera in enumerate(view_cameras(CorpusConfig(views=views), vrng)):
@@ -94,9 +98,8 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
         return [r for r in rows if all(r[k] == v for k, v in match.items())]
 
     names = list(dict.fromkeys(r["name"] for r in rows if r["set"] == "foreign"))
-    groups = [(n, of(name=n)) for n in names] + ([(f"{GENERATED} chairs ({len({r['name'] for r in of(set=GENERATED)})})",
-                                                   of(set=GENERATED))] if of(set=GENERATED) else [])
-    groups.insert(len(names), ("foreign chairs, all", of(set="foreign")))
+    groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", of(set="foreign"))]
+    groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind in GENERATED if of(set=kind)]
     read = any("chair" in r for r in rows)
     lines = ["| shape | " + " | ".join(f"IoU {s}" for s in styles) + " | IoU | CD | F@0.02 | mean chair IoU | mean chair CD |"
              + (" read as a chair |" if read else ""), "|" + "---|" * (len(styles) + 6 + read)]
@@ -108,6 +111,6 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
                   f"{mean([r['cd'] for r in base]):.4f}"]
         if read:
             cells.append(f"{mean([r['chair'] for r in sens if 'chair' in r]):.0%}")
-        bold = title.startswith(("foreign chairs", GENERATED))
+        bold = title not in names
         lines.append(f"| {'**' + title + '**' if bold else title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -72,25 +72,47 @@ def test_generation_is_deterministic(category):
     assert not np.array_equal(generate(category, 0).sdf(p), generate(category, 1).sdf(p))
 
 
+def assert_canonical_and_labelled(shape):
+    assert shape.family in category_module(shape.category).FAMILIES
+    assert all(label in LABELS for label in shape.labels)
+    for label in set(shape.labels):  # instances of a label are numbered 0..k-1
+        assert sorted(p.instance for p in shape.parts if p.label == label) == list(range(shape.labels.count(label)))
+    mesh = shape_mesh(shape, 129)
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    assert np.max(hi - lo) == pytest.approx(1.8, abs=0.02)   # longest side 1.8
+    np.testing.assert_allclose((lo + hi) / 2, 0, atol=0.02)  # centred on its box
+    assert lo[1] < -0.3 or shape.category == "airplane"    # +y up: chairs and lamps stand on the floor
+    owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
+    assert (owned > 0).all(), f"{shape.category} {shape.seed}: a part owns no surface"
+
+
 @pytest.mark.parametrize("category", CATEGORIES)
 def test_shapes_are_canonical_and_labelled(category):
-    module = category_module(category)
-    families = set()
-    for seed in range(6):
-        shape = generate(category, seed)
-        families.add(shape.family)
-        assert shape.family in module.FAMILIES
-        assert all(label in LABELS for label in shape.labels)
-        for label in set(shape.labels):  # instances of a label are numbered 0..k-1
-            assert sorted(p.instance for p in shape.parts if p.label == label) == list(range(shape.labels.count(label)))
-        mesh = shape_mesh(shape, 129)
-        lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
-        assert np.max(hi - lo) == pytest.approx(1.8, abs=0.02)   # longest side 1.8
-        np.testing.assert_allclose((lo + hi) / 2, 0, atol=0.02)  # centred on its box
-        assert lo[1] < -0.3 or category == "airplane"          # +y up: chairs and lamps stand on the floor
-        owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
-        assert (owned > 0).all(), f"{category} {seed}: a part owns no surface"
-    assert len(families) >= 2
+    shapes = [generate(category, seed) for seed in range(6)]
+    for shape in shapes:
+        assert_canonical_and_labelled(shape)
+    assert len({s.family for s in shapes}) >= 2
+
+
+def test_wide_chairs_are_wider_and_leave_every_other_seed_as_it_was():
+    from model.data.shapes.chairs import WIDE_HELDOUT_SEED, WIDE_SEEDS
+    from model.eval_shape import HELDOUT_SEED
+
+    wide = [generate("chair", seed) for seed in range(WIDE_SEEDS.start, WIDE_SEEDS.start + 60)]
+    for shape in wide[:6] + [generate("chair", WIDE_HELDOUT_SEED)]:
+        assert_canonical_and_labelled(shape)
+    assert all(s.params["wide"] for s in wide)
+    raw_height = lambda s: s.params["seat_height"]
+    assert any(s.family in ("four_legs", "splayed_legs") and raw_height(s) > 0.6 for s in wide)   # bar chairs
+    assert any(s.family == "stool" and "back" in s.labels for s in wide)
+    assert any(s.labels.count("leg") == 3 for s in wide)
+    assert max(raw_height(s) for s in wide) > 0.75 and min(raw_height(s) for s in wide) < 0.4
+    # the chairs of every other seed are the ones the shipped table and the held-out figures
+    # were made from: the share of these points inside them, as it was before wide chairs
+    p = np.random.default_rng(1).uniform(-1, 1, (20000, 3)).astype(F)
+    inside = {seed: int((generate("chair", seed).sdf(p) < 0).sum()) for seed in (0, 1999, 17999, HELDOUT_SEED)}
+    assert inside == {0: 558, 1999: 430, 17999: 856, HELDOUT_SEED: 402}
+    assert not any("wide" in generate("chair", seed).params for seed in (WIDE_SEEDS.start - 1, WIDE_SEEDS.stop))
 
 
 def test_families_cover_the_issue():

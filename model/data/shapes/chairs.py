@@ -14,6 +14,15 @@ import numpy as np
 from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab, Torus, Tube, curve,
                   frame_from_axis, rotation)
 
+# chairs with seeds in WIDE_SEEDS are drawn wider (corpus version 6): the seat's height free of
+# the family (bar chairs with backs, low lounge chairs), stools with backs, three legs under
+# round seats, splayed legs on any legged chair, thicker upholstery, taller backs. Every other
+# seed gives the chair it always gave, so the shipped table's rows and the held-out chairs
+# (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the range's end are
+# held out of every corpus (the wide chairs' test set).
+WIDE_SEEDS = range(100_000, 200_000)
+WIDE_HELDOUT_SEED = 190_000
+
 FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
 SEATS = ("board", "cushion", "round", "rounded_rect")
 BACKS = ("panel", "slats", "rails", "frame", "rounded", "curved")
@@ -53,7 +62,7 @@ class Seat:
         return [np.array([sx * x, self.bottom, sz * z], F) for sz in (1, -1) for sx in (-1, 1)]
 
 
-def _seat(rng, family: str) -> Seat:
+def _seat(rng, family: str, wide: bool = False) -> Seat:
     kind = rng.choice(SEATS, p=[0.3, 0.25, 0.15, 0.3])
     if family == "office":
         kind = rng.choice(["cushion", "rounded_rect"])
@@ -68,6 +77,14 @@ def _seat(rng, family: str) -> Seat:
     height = rng.uniform(0.40, 0.50)
     if family == "stool" and rng.random() < 0.5:
         height = rng.uniform(0.60, 0.80)  # bar stool
+    if wide:
+        if family != "stool":   # a wider stool top reads as a table
+            width = min(width * rng.uniform(0.9, 1.3), 0.72)
+        depth = width * rng.uniform(0.75, 1.3)
+        if kind == "cushion":
+            thickness = rng.uniform(0.07, 0.2)
+        if family not in ("office", "box_base", "cantilever"):
+            height = rng.uniform(0.36, 0.82)
     return Seat(str(kind), width, depth, thickness, height, min(thickness * rng.uniform(0.2, 0.5), 0.03))
 
 
@@ -81,14 +98,18 @@ def _leg(a, b, r_top: float, r_bottom: float, square: bool) -> Node:
     return RoundBox(np.array([r_top, length / 2, r_top], F), r_top * 0.3).at((a + b) / 2, frame_from_axis(axis))
 
 
-def _legs(parts: Parts, rng, seat: Seat, splay: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Four legs; returns (top, foot) of each for stretchers."""
+def _legs(parts: Parts, rng, seat: Seat, splay: float, wide: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Four legs (wide: three under some round seats); returns (top, foot) of each for stretchers."""
     square = rng.random() < 0.45
     r = rng.uniform(0.014, 0.03)
     taper = rng.uniform(0.55, 1.0) if (splay > 0 or rng.random() < 0.4) else 1.0
     inset = r + rng.uniform(0.0, 0.05)
+    corners = seat.corners(inset)
+    if wide and seat.kind == "round" and rng.random() < 0.5:
+        radius = min(seat.width, seat.depth) / 2 - inset
+        corners = [np.array([radius * np.cos(a), seat.bottom, radius * np.sin(a)], F) for a in np.deg2rad([90, 210, 330])]
     ends = []
-    for top in seat.corners(inset):
+    for top in corners:
         out = np.array([top[0], 0, top[2]], F)
         out[[0, 2]] *= 1.0 + splay
         foot = np.array([out[0], 0.0, out[2]], F)
@@ -115,15 +136,16 @@ def _stretchers(parts: Parts, rng, legs, radius: float):
         parts.add("stretcher", Capsule((fl + bl) / 2, (fr + br) / 2, radius))
 
 
-def _back(parts: Parts, rng, seat: Seat, kind: str, lean: float, height: float):
-    """A back rising from the rear of the seat, tilted back by `lean` (radians)."""
+def _back(parts: Parts, rng, seat: Seat, kind: str, lean: float, height: float, thickening: float = 1.0):
+    """A back rising from the rear of the seat, tilted back by `lean` (radians); `thickening`
+    scales its thickness."""
     width = seat.width * rng.uniform(0.8, 1.0)
     if seat.kind == "round":
         width = min(width, seat.width * 0.8)
     z0 = -seat.depth / 2 + 0.02
     if seat.kind == "round":
         z0 = -min(seat.width, seat.depth) / 2 * 0.85
-    thick = rng.uniform(0.02, 0.06)
+    thick = rng.uniform(0.02, 0.06) * thickening
     base = np.array([0, seat.bottom, z0], F)
     up = np.array([0, np.cos(lean), -np.sin(lean)], F)
     tilt = rotation(pitch=-lean)
@@ -274,8 +296,9 @@ def build(seed: int) -> Shape:
     from . import shape_rng
 
     rng = shape_rng("chair", seed)
+    wide = seed in WIDE_SEEDS
     family = str(rng.choice(FAMILIES, p=[0.2, 0.14, 0.1, 0.1, 0.13, 0.09, 0.08, 0.16]))
-    seat = _seat(rng, family)
+    seat = _seat(rng, family, wide)
     parts = Parts()
     back_kind = None if family == "stool" else str(rng.choice(BACKS))
     if family == "office" and back_kind in ("slats", "rails"):
@@ -285,25 +308,36 @@ def build(seed: int) -> Shape:
         arm_kind = "panel"
     lean = rng.uniform(0.0, 0.35)
     back_height = rng.choice([rng.uniform(0.2, 0.35), rng.uniform(0.35, 0.55), rng.uniform(0.55, 0.8)], p=[0.25, 0.5, 0.25])
+    thickening, splay = 1.0, 0.0
+    if wide:   # drawn after everything the other seeds draw, so that those stay as they were
+        if family == "stool" and rng.random() < 0.5:
+            back_kind = str(rng.choice(BACKS))
+        if rng.random() < 0.2:
+            back_height = rng.uniform(0.8, 1.05)
+        if back_kind in ("panel", "rounded", "curved") and rng.random() < 0.4:
+            thickening = rng.uniform(1.5, 3.0)
+        splay = rng.uniform(0.0, 0.2) if rng.random() < 0.5 else 0.0
     params = {"family": family, "seat": seat.kind, "back": back_kind, "arms": arm_kind,
               "seat_width": seat.width, "seat_depth": seat.depth, "seat_height": seat.height,
               "seat_thickness": seat.thickness, "back_lean": lean, "back_height": float(back_height)}
+    if wide:
+        params["wide"] = True
 
     whole_band = family == "cantilever" and _cantilever(parts, rng, seat, back_kind)
     if not whole_band:
         parts.add("seat", seat.node())
         if back_kind is not None:
-            _back(parts, rng, seat, back_kind, lean, float(back_height))
+            _back(parts, rng, seat, back_kind, lean, float(back_height), thickening)
     if family in ("four_legs", "splayed_legs", "stool"):
-        splay = rng.uniform(0.08, 0.3) if family == "splayed_legs" else (rng.uniform(0, 0.12) if family == "stool" else 0.0)
-        legs = _legs(parts, rng, seat, splay)
+        splay = max(splay, rng.uniform(0.08, 0.3) if family == "splayed_legs" else (rng.uniform(0, 0.12) if family == "stool" else 0.0))
+        legs = _legs(parts, rng, seat, splay, wide)
         tall = seat.height > 0.55
         if tall:  # bar stools get a foot ring
             ring_h = rng.uniform(0.2, 0.32)
             t = 1 - ring_h / seat.bottom
             ring_r = float(np.linalg.norm(legs[0][1][[0, 2]] * (1 - t) + legs[0][0][[0, 2]] * t))
             parts.add("stretcher", Torus(ring_r, 0.012).at([0, ring_h, 0]))
-        elif rng.random() < 0.45:
+        elif rng.random() < 0.45 and len(legs) == 4:
             _stretchers(parts, rng, legs, rng.uniform(0.008, 0.015))
     elif family == "sled":
         _sled(parts, rng, seat)
