@@ -11,7 +11,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval sketch        the sketch network on held-out shapes, with baselines
     sens eval parts         presence scores on partial sketches, refinement of masked parts
     sens eval drawn         sketches not made by the generator: is the shape of the drawn category?
-    sens eval foreign       chairs the generator does not make, sketched: IoU and CD against the generator's
+    sens eval foreign       chairs the generator does not make, sketched: IoU and CD beside generated ones
     sens average NET NET... the mean of networks of one config (one network, as cheap to run)
     sens invert MESH        fit part latents to a mesh, decoder frozen
     sens infer SKETCH       sketch image -> part-aware mesh
