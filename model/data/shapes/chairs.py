@@ -17,9 +17,8 @@ from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab
 # chairs with seeds in WIDE_SEEDS are drawn wider (corpus version 6): the seat's height free of
 # the family (bar chairs with backs, low lounge chairs), stools with backs, three legs under
 # half the round seats, splayed legs on any legged chair, thicker cushions and backs, taller
-# backs. Every other
-# seed gives the chair it always gave, so the shipped table's rows and the held-out chairs
-# (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the range's end are
+# backs. Every other seed gives the chair it always gave, so the shipped table's rows and the
+# held-out chairs (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the range's end are
 # held out of every corpus (the wide chairs' test set).
 WIDE_SEEDS = range(100_000, 200_000)
 WIDE_HELDOUT_SEED = 190_000
