@@ -92,8 +92,9 @@ def write_gallery(tiles, path: Path, columns: int = 2) -> None:
 
 
 def markdown(rows: list[dict], styles=STYLES) -> str:
-    """Per design (and the generated chairs together): the network's IoU per style and over
-    all, its CD and F-score, the mean chair's IoU and CD; then per style, the two sets."""
+    """A row per design, then per set (the designs together, each set of generated chairs):
+    the network's IoU per style and over all, its CD and F-score, the mean chair's IoU and CD,
+    and with `auto` the share of sketches read as chairs."""
     def of(**match):
         return [r for r in rows if all(r[k] == v for k, v in match.items())]
 
