@@ -18,8 +18,8 @@ from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab
 # the family (bar chairs with backs, low lounge chairs), stools with backs, three legs under
 # half the round seats, splayed legs on any legged chair, thicker cushions and backs, taller
 # backs. Every other seed gives the chair it always gave, so the shipped table's rows and the
-# held-out chairs (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the range's end are
-# held out of every corpus (the wide chairs' test set).
+# held-out chairs (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the
+# range's end are held out of every corpus (the wide chairs' test set).
 WIDE_SEEDS = range(100_000, 200_000)
 WIDE_HELDOUT_SEED = 190_000
 
@@ -52,11 +52,12 @@ class Seat:
             hx = hz = min(hx, hz) * 1.05
         return Slab(hx, hz, hh, corner, self.rounding).at([0, self.height - hh, 0])
 
-    def corners(self, inset: float) -> list[np.ndarray]:
-        """Leg attachment points under the seat, front-left, front-right, back-left, back-right."""
+    def corners(self, inset: float, three: bool = False) -> list[np.ndarray]:
+        """Leg attachment points under the seat, front-left, front-right, back-left, back-right;
+        `three`: three points 120 degrees apart instead (round seats only)."""
         if self.kind == "round":
             r = min(self.width, self.depth) / 2 - inset
-            a = np.deg2rad([45, 135, -45, -135])
+            a = np.deg2rad([90, 210, 330] if three else [45, 135, -45, -135])
             return [np.array([r * np.cos(t), self.bottom, r * np.sin(t)], F) for t in a]
         x, z = self.width / 2 - inset, self.depth / 2 - inset
         return [np.array([sx * x, self.bottom, sz * z], F) for sz in (1, -1) for sx in (-1, 1)]
@@ -104,12 +105,9 @@ def _legs(parts: Parts, rng, seat: Seat, splay: float, wide: bool = False) -> li
     r = rng.uniform(0.014, 0.03)
     taper = rng.uniform(0.55, 1.0) if (splay > 0 or rng.random() < 0.4) else 1.0
     inset = r + rng.uniform(0.0, 0.05)
-    corners = seat.corners(inset)
-    if wide and seat.kind == "round" and rng.random() < 0.5:
-        radius = min(seat.width, seat.depth) / 2 - inset
-        corners = [np.array([radius * np.cos(a), seat.bottom, radius * np.sin(a)], F) for a in np.deg2rad([90, 210, 330])]
+    three = wide and seat.kind == "round" and rng.random() < 0.5
     ends = []
-    for top in corners:
+    for top in seat.corners(inset, three):
         out = np.array([top[0], 0, top[2]], F)
         out[[0, 2]] *= 1.0 + splay
         foot = np.array([out[0], 0.0, out[2]], F)
