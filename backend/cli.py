@@ -233,13 +233,13 @@ def _eval_foreign(args) -> int:
     from model.data.foreign import DESIGNS
     from model.eval_foreign import evaluate_foreign, markdown
 
-    pipe, flags = _eval_pipeline(args)
     designs, styles = args.designs.split(",") if args.designs else list(DESIGNS), args.styles.split(",")
     if unknown := [d for d in designs if d not in DESIGNS]:
         raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
     if args.views < 1 or min(args.generated, args.wide) < 0 or args.points < 1000:
         raise SystemExit("sens eval foreign: --views must be 1 or more, --generated and --wide 0 or more, "
                          "--points 1000 or more")
+    pipe, flags = _eval_pipeline(args)
     try:
         rows = evaluate_foreign(pipe, designs, args.views, args.generated, args.points, styles,
                                 Path(args.gallery) if args.gallery else None, args.wide)
