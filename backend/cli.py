@@ -231,23 +231,25 @@ def _eval_drawn(args) -> int:
 
 def _eval_foreign(args) -> int:
     from model.data.foreign import DESIGNS
-    from model.eval_foreign import evaluate_foreign, markdown
+    from model.eval_foreign import GENERATED, evaluate_foreign, markdown
 
     designs, styles = args.designs.split(",") if args.designs else list(DESIGNS), args.styles.split(",")
     if unknown := [d for d in designs if d not in DESIGNS]:
         raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
-    if args.views < 1 or min(args.generated, args.wide) < 0 or args.points < 1000:
-        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated and --wide 0 or more, "
+    generated = {option: getattr(args, option) for option in GENERATED}
+    if args.views < 1 or min(generated.values()) < 0 or args.points < 1000:
+        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated, --wide and --varied 0 or more, "
                          "--points 1000 or more")
     pipe, flags = _eval_pipeline(args)
     try:
-        rows = evaluate_foreign(pipe, designs, args.views, args.generated, args.points, styles,
-                                Path(args.gallery) if args.gallery else None, args.wide)
+        rows = evaluate_foreign(pipe, designs, args.views, generated, args.points, styles,
+                                Path(args.gallery) if args.gallery else None)
     except ValueError as exc:
         raise SystemExit(f"sens eval foreign: {exc}")
     chosen = f" --designs {args.designs}" if args.designs else ""
-    print(f"command: sens eval foreign {flags}{chosen} --views {args.views} --generated {args.generated} "
-          f"--wide {args.wide} --points {args.points} --styles {args.styles}")
+    counts = "".join(f" --{option} {n}" for option, n in generated.items())
+    print(f"command: sens eval foreign {flags}{chosen} --views {args.views}{counts} --points {args.points} "
+          f"--styles {args.styles}")
     print(markdown(rows, styles))
     return 0
 
@@ -613,6 +615,8 @@ def parser() -> argparse.ArgumentParser:
     ef.add_argument("--generated", type=int, default=10, help="held-out generated chairs scored alike in the same run")
     ef.add_argument("--wide", type=int, default=0, help="held-out chairs of the generator's wider range (corpus "
                                                         "version 6) scored alike in the same run")
+    ef.add_argument("--varied", type=int, default=0, help="held-out chairs of the generator's varied structures "
+                                                          "(shapes/chairs_varied.py) scored alike in the same run")
     ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
     ef.add_argument("--styles", default="outline,thin,see_through,freehand")
     ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")

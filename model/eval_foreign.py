@@ -5,10 +5,10 @@ each sketched from `views` views drawn as the corpus draws them, in the styles o
 drawings (outline, thin lines on a large page, see-through, freehand), and go through
 `SketchPipeline.infer` as any input does. Each output is scored as `sens eval sketch` scores
 one: CD on surface points, IoU at 64^3 against the exact occupancy, F-score at 0.02; the
-mean training chair is the baseline. `generated` held-out chairs of the generator, and `wide`
-held-out chairs of its wider range (corpus version 6, `shapes/chairs.py`), go through the
-same in the same run, so the gap between the generator's chairs and the others is one run's
-figure. This stands in for the issue's set of chairs from elsewhere, which is kept out
+mean training chair is the baseline. Held-out chairs of the generator go through the same in
+the same run, so the gap between the generator's chairs and the others is one run's figure:
+classic ones ("generated"), ones of its wider seed range ("wide") and of its varied
+structures ("varied"; `shapes/chairs.py`). This stands in for the issue's set of chairs from elsewhere, which is kept out
 of the repo: a design here that goes wrong shows what the corpus lacks.
 """
 from __future__ import annotations
@@ -22,32 +22,34 @@ from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.foreign import foreign_chair
 from .data.shapes import generate, shape_rng
-from .data.shapes.chairs import WIDE_HELDOUT_SEED
+from .data.shapes.chairs import VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, mean, voxel_centres
 from .eval_sketch import Reference, scores
 from .pipeline import SketchPipeline
 
 STYLES = ("outline", "thin", "see_through", "freehand")
-# the sets of generated held-out chairs: their name and first seed
-GENERATED = {"generated": HELDOUT_SEED, "wide generated": WIDE_HELDOUT_SEED}
+# the sets of generated held-out chairs: their option and name, and their first seed
+GENERATED = {"generated": ("generated", HELDOUT_SEED), "wide": ("wide generated", WIDE_HELDOUT_SEED),
+             "varied": ("varied generated", VARIED_HELDOUT_SEED)}
 
 
-def shapes_to_sketch(designs, generated: int, wide: int = 0):
-    """(set, name, shape, view rng) for each design, then for the first `generated` held-out
-    chairs and the first `wide` held-out wide chairs."""
+def shapes_to_sketch(designs, generated: dict[str, int]):
+    """(set, name, shape, view rng) for each design, then for the first `generated[option]`
+    held-out chairs of each set of GENERATED."""
     for name in designs:
         shape = foreign_chair(name)
         yield "foreign", name, shape, np.random.default_rng([48, shape.seed])
-    for (kind, first), count in zip(GENERATED.items(), (generated, wide)):
-        for seed in range(first, first + count):
+    for option, (kind, first) in GENERATED.items():
+        for seed in range(first, first + generated.get(option, 0)):
             yield kind, f"chair {seed}", generate("chair", seed), np.random.default_rng(shape_rng("chair", seed).integers(2 ** 63))
 
 
-def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: int = 10, points: int = 20_000,
-                     styles=STYLES, gallery: Path | None = None, wide: int = 0, log=print) -> list[dict]:
+def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: dict[str, int] | None = None,
+                     points: int = 20_000, styles=STYLES, gallery: Path | None = None, log=print) -> list[dict]:
     """One row per (shape, view, style, method): set, name, style, method ("sens" or "mean"),
-    cd, emd, iou, f, and for "sens" with `auto` whether the sketch was read as a chair."""
+    cd, emd, iou, f, and for "sens" with `auto` whether the sketch was read as a chair.
+    `generated`: how many held-out chairs of each set of GENERATED (default 10 classic ones)."""
     unknown = [s for s in styles if s not in STYLES]
     if unknown:
         raise ValueError(f"unknown style {unknown[0]!r}; choose from {', '.join(STYLES)}")
@@ -56,7 +58,7 @@ def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: i
     rng = np.random.default_rng(0)
     mean_chair = space.latents.of("chair").mean(0)
     rows, tiles = [], []
-    for kind, name, shape, vrng in shapes_to_sketch(designs, generated, wide):
+    for kind, name, shape, vrng in shapes_to_sketch(designs, {"generated": 10} if generated is None else generated):
         mesh = shape_mesh(shape, 129, 16000)
         ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
         for v, camera in enumerate(view_cameras(CorpusConfig(views=views), vrng)):
@@ -100,7 +102,7 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
 
     names = list(dict.fromkeys(r["name"] for r in rows if r["set"] == "foreign"))
     groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", of(set="foreign"))]
-    groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind in GENERATED if of(set=kind)]
+    groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind, _ in GENERATED.values() if of(set=kind)]
     read = any("chair" in r for r in rows)
     lines = ["| shape | " + " | ".join(f"IoU {s}" for s in styles) + " | IoU | CD | F@0.02 | mean chair IoU | mean chair CD |"
              + (" read as a chair |" if read else ""), "|" + "---|" * (len(styles) + 6 + read)]

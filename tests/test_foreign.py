@@ -37,13 +37,14 @@ def test_foreign_chairs_are_canonical_labelled_chairs_of_no_generator_family():
 def test_sens_eval_foreign_scores_the_designs_beside_generated_chairs(tmp_path, capsys):
     gallery = tmp_path / "gallery.png"
     assert main(["eval", "foreign", "--designs", "three_legged_stool", "--views", "1", "--generated", "1", "--wide", "1",
-                 "--styles", "outline", "--points", "2000", "--gallery", str(gallery)]) == 0
+                 "--varied", "1", "--styles", "outline", "--points", "2000", "--gallery", str(gallery)]) == 0
     out = capsys.readouterr().out
-    assert "command: sens eval foreign --model auto --designs three_legged_stool --views 1 --generated 1 --wide 1" in out
+    assert "command: sens eval foreign --model auto --designs three_legged_stool --views 1 --generated 1 --wide 1 --varied 1" in out
     rows = {line.split(" | ")[0].strip("| *"): line.split(" | ")[1:] for line in out.splitlines()
             if line.startswith("| ") and not line.startswith("| shape")}
-    assert set(rows) == {"three_legged_stool", "foreign chairs, all", "generated chairs (1)", "wide generated chairs (1)"}
-    assert rows["wide generated chairs (1)"] != rows["generated chairs (1)"]
+    assert set(rows) == {"three_legged_stool", "foreign chairs, all", "generated chairs (1)", "wide generated chairs (1)",
+                         "varied generated chairs (1)"}
+    assert len({tuple(rows[f"{kind}generated chairs (1)"]) for kind in ("", "wide ", "varied ")}) == 3
     assert rows["three_legged_stool"] == rows["foreign chairs, all"]     # one design: the set is that design
     iou, cd, mean_iou = (lambda r: (float(r[1]), float(r[2]), float(r[4])))(rows["generated chairs (1)"])
     assert 0 <= mean_iou < iou <= 1 and cd > 0      # the network beats the mean chair on a chair like its corpus's
@@ -57,7 +58,8 @@ def test_sens_eval_foreign_scores_the_designs_beside_generated_chairs(tmp_path, 
     (["--designs", "sofa"], "no design 'sofa'"),
     (["--styles", "shaded"], "unknown style 'shaded'"),
     (["--views", "0"], "--views must be 1 or more"),
-    (["--wide", "-1"], "--wide 0 or more"),
+    (["--wide", "-1"], "--wide and --varied 0 or more"),
+    (["--varied", "-1"], "--wide and --varied 0 or more"),
 ])
 def test_sens_eval_foreign_refuses_bad_options_before_any_work(flags, message):
     with pytest.raises(SystemExit, match=message):

@@ -1,6 +1,7 @@
 """Signed distance primitives and procedural shapes: sign, distance, determinism, frame."""
 import numpy as np
 import pytest
+import trimesh
 
 from model.data.shapes import CATEGORIES, LABELS, category_module, generate
 from model.data.shapes.sdf import (Band, Capsule, Cone, Cylinder, Ellipsoid, RoundBox, Slab, Torus, Tube, Union,
@@ -113,6 +114,27 @@ def test_wide_chairs_are_wider_and_leave_every_other_seed_as_it_was():
     inside = {seed: int((generate("chair", seed).sdf(p) < 0).sum()) for seed in (0, 1999, 17999, HELDOUT_SEED)}
     assert inside == {0: 558, 1999: 430, 17999: 856, HELDOUT_SEED: 402}
     assert not any("wide" in generate("chair", seed).params for seed in (WIDE_SEEDS.start - 1, WIDE_SEEDS.stop))
+
+
+def test_varied_chairs_bring_new_structures_in_one_piece():
+    from model.data.shapes import chairs_varied as V
+    from model.data.shapes.chairs import BACKS, VARIED_HELDOUT_SEED, VARIED_SEEDS
+
+    varied = [generate("chair", seed) for seed in range(VARIED_SEEDS.start, VARIED_SEEDS.start + 60)]
+    for shape in varied[:4] + [generate("chair", VARIED_HELDOUT_SEED)]:
+        assert_canonical_and_labelled(shape)
+        mesh = shape_mesh(shape, 129)
+        pieces = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
+        assert sum(len(p.faces) > 100 for p in pieces) == 1, f"chair {shape.seed} falls apart"
+    assert all(s.params["varied"] and len(s.parts) <= 16 for s in varied)
+    assert set(V.FAMILIES) <= {s.family for s in varied} and set(V.FAMILIES) <= set(category_module("chair").FAMILIES)
+    assert set(V.NEW_BACKS) <= {s.params["back"] for s in varied} and {s.params["back"] for s in varied} & set(BACKS)
+    assert set(V.NEW_SEATS) <= {s.params["seat"] for s in varied}
+    assert set(V.NEW_ARMS) <= {s.params["arms"] for s in varied}
+    # every varied chair has something the classic generator never makes
+    assert all(s.family in V.FAMILIES or s.params["seat"] in V.NEW_SEATS or s.params["back"] in V.NEW_BACKS
+               for s in varied)
+    assert not any("varied" in generate("chair", seed).params for seed in (VARIED_SEEDS.start - 1, VARIED_SEEDS.stop))
 
 
 def test_families_cover_the_issue():

@@ -22,8 +22,14 @@ from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab
 # range's end are held out of every corpus (the wide chairs' test set).
 WIDE_SEEDS = range(100_000, 200_000)
 WIDE_HELDOUT_SEED = 190_000
+# chairs with seeds in VARIED_SEEDS come from `chairs_varied`: new
+# structures (rockers, pedestals, spindle and ladder backs, shells...) mixed with these pieces.
+# Seeds from VARIED_HELDOUT_SEED to the range's end are held out of every corpus.
+VARIED_SEEDS = range(200_000, 300_000)
+VARIED_HELDOUT_SEED = 290_000
 
-FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
+CLASSIC_FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
+FAMILIES = CLASSIC_FAMILIES + ("rocking", "pedestal", "panel_sides", "post_and_rail")   # the last four: varied only
 SEATS = ("board", "cushion", "round", "rounded_rect")
 BACKS = ("panel", "slats", "rails", "frame", "rounded", "curved")
 ARMS = ("none", "panel", "bar")
@@ -293,9 +299,12 @@ def _x_frame(parts: Parts, rng, seat: Seat):
 def build(seed: int) -> Shape:
     from . import shape_rng
 
+    if seed in VARIED_SEEDS:
+        from .chairs_varied import build as build_varied
+        return build_varied(seed)
     rng = shape_rng("chair", seed)
     wide = seed in WIDE_SEEDS
-    family = str(rng.choice(FAMILIES, p=[0.2, 0.14, 0.1, 0.1, 0.13, 0.09, 0.08, 0.16]))
+    family = str(rng.choice(CLASSIC_FAMILIES, p=[0.2, 0.14, 0.1, 0.1, 0.13, 0.09, 0.08, 0.16]))
     seat = _seat(rng, family, wide)
     parts = Parts()
     back_kind = None if family == "stool" else str(rng.choice(BACKS))
