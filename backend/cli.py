@@ -99,8 +99,12 @@ def _data_add_view(args) -> int:
 
 def _data_preview(args) -> int:
     from model.data.preview import write_preview
+    from model.data.shapes import CATEGORIES
 
-    for path in write_preview(Path(args.out), args.per_category, args.start, args.variety):
+    categories = args.categories.split(",")
+    if unknown := [c for c in categories if c not in CATEGORIES]:
+        raise SystemExit(f"sens data preview: unknown category {unknown[0]!r}; choose from {', '.join(CATEGORIES)}")
+    for path in write_preview(Path(args.out), args.per_category, args.start, args.variety, categories):
         print(f"wrote {path}")
     return 0
 
@@ -526,6 +530,7 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--per-category", type=int, default=4)
     v.add_argument("--variety", type=int, default=12, help="shapes per category on the variety sheet (0: none)")
     v.add_argument("--start", type=int, default=0, help="first seed")
+    v.add_argument("--categories", default="chair,lamp,airplane")
     v.set_defaults(run=_data_preview)
 
     i = data.add_parser("import-meshes", help="import a folder of OBJ/PLY/GLB/STL meshes (no part labels)")

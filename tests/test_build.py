@@ -179,3 +179,18 @@ def test_import_meshes_skips_broken_files(tmp_path):
     # importing again changes nothing
     again = import_meshes(src, tmp_path / "out", config, log=logged.append)
     assert again.imported == []
+
+
+def test_preview_of_the_varied_chairs_fills_up_with_the_seeds_of_the_families_it_has(tmp_path, capsys):
+    import cv2
+
+    from model.data.preview import TILE, _seeds
+
+    seeds = _seeds("chair", 6, 200_000)   # the varied range draws none of the classic families but two
+    assert len(seeds) == len(set(seeds)) == 6 and all(200_000 <= s < 200_040 for s in seeds)
+    assert main(["data", "preview", "--out", str(tmp_path / "sheet.png"), "--categories", "chair",
+                 "--per-category", "1", "--variety", "2", "--start", "200000"]) == 0
+    assert "sheet_variety.png" in capsys.readouterr().out
+    assert cv2.imread(str(tmp_path / "sheet_variety.png")).shape[:2] == (TILE, 12 * TILE)
+    with pytest.raises(SystemExit, match="unknown category 'sofa'"):
+        main(["data", "preview", "--out", str(tmp_path / "x.png"), "--categories", "chair,sofa"])

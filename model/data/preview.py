@@ -39,12 +39,14 @@ def _seeds(category: str, count: int, start: int) -> list[int]:
     """`count` seeds from `start` on, covering as many families as possible first."""
     families = category_module(category).FAMILIES
     seen, chosen, seed = set(), [], start
-    while len(chosen) < count and seed < start + 400:
+    while len(chosen) < count and seed < start + max(40, 10 * count):
         family = category_module(category).build(seed).family
         if family not in seen or len(seen) == len(families):
             seen.add(family)
             chosen.append(seed)
         seed += 1
+    # a seed range that lacks some families (the varied chairs') fills up with the seeds it skipped
+    chosen += [s for s in range(start, seed) if s not in chosen][:count - len(chosen)]
     return chosen
 
 
@@ -79,14 +81,15 @@ def variety_sheet(per_category: int = 12, start: int = 0, categories=("chair", "
     return _grid(tiles, cols)
 
 
-def write_preview(out: Path, per_category: int = 4, start: int = 0, variety: int = 12) -> list[Path]:
+def write_preview(out: Path, per_category: int = 4, start: int = 0, variety: int = 12,
+                  categories=("chair", "lamp", "airplane")) -> list[Path]:
     """Write the style sheet to `out` and, with `variety` > 0, the variety sheet beside it."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), style_sheet(per_category, start))
+    cv2.imwrite(str(out), style_sheet(per_category, start, categories))
     written = [out]
     if variety > 0:
         path = out.with_name(out.stem + "_variety" + out.suffix)
-        cv2.imwrite(str(path), variety_sheet(variety, start))
+        cv2.imwrite(str(path), variety_sheet(variety, start, categories))
         written.append(path)
     return written

@@ -14,7 +14,7 @@ import numpy as np
 from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab, Torus, Tube, curve,
                   frame_from_axis, rotation)
 
-# chairs with seeds in WIDE_SEEDS are drawn wider (corpus version 6): the seat's height free of
+# chairs with seeds in WIDE_SEEDS are drawn wider: the seat's height free of
 # the family (bar chairs with backs, low lounge chairs), stools with backs, three legs under
 # half the round seats, splayed legs on any legged chair, thicker cushions and backs, taller
 # backs. Every other seed gives the chair it always gave, so the shipped table's rows and the
@@ -22,9 +22,9 @@ from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab
 # range's end are held out of every corpus (the wide chairs' test set).
 WIDE_SEEDS = range(100_000, 200_000)
 WIDE_HELDOUT_SEED = 190_000
-# chairs with seeds in VARIED_SEEDS come from `chairs_varied`: new
-# structures (rockers, pedestals, spindle and ladder backs, shells...) mixed with these pieces.
-# Seeds from VARIED_HELDOUT_SEED to the range's end are held out of every corpus.
+# chairs with seeds in VARIED_SEEDS come from `chairs_varied`: new structures (rockers,
+# pedestals, spindle and ladder backs, shells...) mixed with this module's pieces. Seeds from
+# VARIED_HELDOUT_SEED to the range's end are held out of every corpus.
 VARIED_SEEDS = range(200_000, 300_000)
 VARIED_HELDOUT_SEED = 290_000
 

@@ -61,7 +61,8 @@ def _seat_node(rng, seat: Seat):
     n = int(rng.integers(4, 9))
     gap = rng.uniform(0.15, 0.4) * seat.depth / n
     slat = (seat.depth - (n - 1) * gap) / n
-    # three rails along the seat's sides and middle, the full thickness down, over what holds them up
+    # the slats lie on three rails of the seat's full thickness, along its sides and middle,
+    # which the legs or the column under the seat meet
     rails = [RoundBox(np.array([0.035, hh, hz], F), 0.006).at(centre + [sx * (hx - 0.035), 0, 0]) for sx in (-1, 0, 1)]
     slats = [RoundBox(np.array([hx, hh * 0.7, slat / 2], F), 0.005).at(centre + [0, hh * 0.3, -hz + slat / 2 + i * (slat + gap)])
              for i in range(n)]
@@ -126,6 +127,8 @@ def _panel_sides(parts: Parts, rng, seat: Seat):
 
 
 def _legs(parts: Parts, rng, seat: Seat, support: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The classic legs (splayed half the time, three under some round seats), and stretchers
+    under bar chairs and some others; the (top, foot) of each leg."""
     splay = rng.uniform(0.0, 0.25) if rng.random() < 0.5 else 0.0
     if support == "post_and_rail":
         splay = 0.0
