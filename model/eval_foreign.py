@@ -20,7 +20,7 @@ import numpy as np
 
 from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
-from .data.foreign import foreign_chair
+from .data.foreign import LATER, foreign_chair
 from .data.shapes import generate, shape_rng
 from .data.shapes.chairs import VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
 from .data.surface import Mesh, shape_mesh, surface_samples
@@ -94,7 +94,8 @@ def write_gallery(tiles, path: Path, columns: int = 2) -> None:
 
 
 def markdown(rows: list[dict], styles=STYLES) -> str:
-    """A row per design, then per set (the designs together, each set of generated chairs):
+    """A row per design, then per set (the designs together, apart as well when both the earlier
+    and the LATER designs are there, each set of generated chairs):
     the network's IoU per style and over all, its CD and F-score, the mean chair's IoU and CD,
     and with `auto` the share of sketches read as chairs."""
     def of(**match):
@@ -102,6 +103,10 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
 
     names = list(dict.fromkeys(r["name"] for r in rows if r["set"] == "foreign"))
     groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", of(set="foreign"))]
+    later = [n for n in names if n in LATER]
+    if later and len(later) < len(names):   # the designs of session 48 apart from the later ones
+        groups += [(f"foreign chairs, the {len(names) - len(later)} earlier", [r for r in of(set="foreign") if r["name"] not in LATER]),
+                   (f"foreign chairs, the {len(later)} later", [r for r in of(set="foreign") if r["name"] in LATER])]
     groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind, _ in GENERATED.values() if of(set=kind)]
     read = any("chair" in r for r in rows)
     lines = ["| shape | " + " | ".join(f"IoU {s}" for s in styles) + " | IoU | CD | F@0.02 | mean chair IoU | mean chair CD |"

@@ -64,3 +64,17 @@ def test_sens_eval_foreign_scores_the_designs_beside_generated_chairs(tmp_path, 
 def test_sens_eval_foreign_refuses_bad_options_before_any_work(flags, message):
     with pytest.raises(SystemExit, match=message):
         main(["eval", "foreign", "--generated", "0", *flags])
+
+
+def test_the_later_designs_are_scored_apart_from_the_earlier_ones_as_well():
+    from model.data.foreign import LATER
+    from model.eval_foreign import markdown
+
+    assert set(LATER) < set(DESIGNS) and len(DESIGNS) - len(LATER) == 11
+    rows = [{"set": "foreign", "name": name, "style": "outline", "method": method, "cd": 0.01, "emd": 0.1,
+             "iou": iou if method == "sens" else 0.0, "f": 0.5}
+            for name, iou in (("monobloc", 0.4), ("wassily_chair", 0.2), ("barcelona_chair", 0.1)) for method in ("sens", "mean")]
+    table = {line.split(" | ")[0].strip("| *"): line.split(" | ")[1] for line in markdown(rows, ("outline",)).splitlines()[2:]}
+    assert table == {"monobloc": "0.400", "wassily_chair": "0.200", "barcelona_chair": "0.100", "foreign chairs, all": "0.233",
+                     "foreign chairs, the 1 earlier": "0.400", "foreign chairs, the 2 later": "0.150"}
+    assert "earlier" not in markdown(rows[2:], ("outline",))   # later designs only: no split

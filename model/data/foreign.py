@@ -1,19 +1,23 @@
-"""Chairs the generator does not make: eleven designs modelled by hand, one shape each.
+"""Chairs the generator does not make: fifteen designs modelled by hand, one shape each.
 
-The sketch network learns from `shapes.chairs`' eight families. The issue also scores it on
-line drawings of chairs from elsewhere, kept out of the repo. These designs stand in for them
-in `sens eval foreign`: a rocking chair, a tulip chair, a Windsor chair, a ladder-back, a club
-armchair, a director's chair, a three-legged stool, a bar chair with a footrest, an
-Adirondack chair, an egg chair and a monobloc. None is a generator family, and nothing of
-them is in any corpus or training run. Raw units are metres in the generator's frame (+y up,
-the front towards +z, standing on y = 0); `foreign_chairs` normalizes them as `generate` does.
-Each piece is a labelled part with the generator's labels, so the shapes mesh, render and
-sketch like the corpus's.
+The sketch network learns from the generator's chairs (`shapes.chairs`). The issue also
+scores it on line drawings of chairs from elsewhere, kept out of the repo. These designs
+stand in for them in `sens eval foreign`. The first eleven (session 48): a rocking chair, a
+tulip chair, a Windsor chair, a ladder-back, a club armchair, a director's chair, a
+three-legged stool, a bar chair with a footrest, an Adirondack chair, an egg chair and a
+monobloc. The generator has since learnt kinds like theirs (`shapes/chairs_varied.py`), so
+four more (`LATER`, session 49) are of kinds it still does not draw: a butterfly chair, a
+Barcelona-style chair, a Wassily-style chair, a shell on a braced wire base. None is a
+generator family, and nothing of them is in any corpus or training run. Raw units are metres
+in the generator's frame (+y up, the front towards +z, standing on y = 0); `foreign_chairs`
+normalizes them as `generate` does. Each piece is a labelled part with the generator's
+labels, so the shapes mesh, render and sketch like the corpus's.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .shapes.chairs import SIDE
 from .shapes.sdf import (F, Band, Capsule, Cone, Cylinder, Ellipsoid, Parts, RoundBox, Shape, Slab, Subtract,
                          Torus, Tube, Union, curve, rotation)
 
@@ -235,9 +239,74 @@ def monobloc() -> Parts:
     return p
 
 
+# The four designs of session 49, after the generator's varied structures: a sling hung in a
+# frame of bent rod, two crossed flat-bar frames under loose cushions, a tubular frame with
+# canvas straps, a one-piece shell on a braced wire base.
+
+def _side_band(points, thickness: float, half_width: float, x: float = 0.0):
+    """A band drawn in the (z, y) side profile, `half_width` across, centred at `x`."""
+    return Band(curve(np.array(points, F), 4 * len(points)), thickness, half_width, thickness * 0.45).at([x, 0, 0], SIDE)
+
+
+def butterfly_chair() -> Parts:
+    p = Parts()
+    for sx in (-1, 1):   # each side: a rod from the front corner, down to the floor and up to the back corner
+        path = np.array([[sx * 0.36, 0.56, 0.36], [sx * 0.34, 0.015, 0.2], [sx * 0.34, 0.015, -0.24], [sx * 0.36, 0.95, -0.34]], F)
+        p.add("leg", Tube(curve(path, 20), 0.011))
+    p.add("stretcher", Tube(curve(np.array([[-0.36, 0.56, 0.36], [0, 0.5, 0.4], [0.36, 0.56, 0.36]], F), 10), 0.011))
+    p.add("seat", _side_band([[0.36, 0.55], [0.2, 0.36], [0.0, 0.3], [-0.16, 0.38]], 0.012, 0.3))
+    p.add("back", _side_band([[-0.16, 0.38], [-0.28, 0.6], [-0.34, 0.94]], 0.012, 0.31))
+    return p
+
+
+def barcelona_chair() -> Parts:
+    p = Parts()
+    for sx in (-1, 1):   # each side: two flat bars crossing under the seat
+        p.add("leg", _side_band([[0.36, 0.0], [0.22, 0.22], [0.0, 0.34], [-0.24, 0.5], [-0.36, 0.86]], 0.014, 0.025, sx * 0.33))
+        p.add("leg", _side_band([[-0.38, 0.0], [-0.2, 0.24], [0.1, 0.36], [0.32, 0.4]], 0.014, 0.025, sx * 0.33))
+    p.add("seat", _box([0.31, 0.055, 0.3], [0, 0.42, 0.03], 0.04, rotation(pitch=-0.08)))
+    p.add("back", _box([0.31, 0.3, 0.055], [0, 0.68, -0.27], 0.04, rotation(pitch=-0.45)))
+    for z in (0.3, -0.25):
+        p.add("stretcher", Capsule([-0.33, 0.38 if z > 0 else 0.47, z], [0.33, 0.38 if z > 0 else 0.47, z], 0.012))
+    return p
+
+
+def wassily_chair() -> Parts:
+    p = Parts()
+    r = 0.012
+    for sx in (-1, 1):   # each side: a floor runner bent up into the back post, and a front post bent back into the armrest
+        x = sx * 0.3
+        p.add("leg", Tube(curve(np.array([[x, r, 0.34], [x, r, -0.3], [x, 0.3, -0.34], [x, 0.78, -0.4]], F), 16), r))
+        p.add("arm", Tube(curve(np.array([[x, r, 0.32], [x, 0.6, 0.32], [x, 0.6, 0.0], [x, 0.62, -0.36]], F), 16), r),
+              _box([0.006, 0.04, 0.3], [x, 0.6, -0.02], 0.004))
+    p.add("stretcher", Capsule([-0.3, 0.42, 0.32], [0.3, 0.42, 0.32], r))
+    p.add("stretcher", Capsule([-0.3, 0.28, -0.33], [0.3, 0.28, -0.33], r))
+    p.add("seat", _side_band([[0.32, 0.42], [0.0, 0.37], [-0.3, 0.3]], 0.008, 0.3))
+    p.add("back", _box([0.3, 0.13, 0.005], [0, 0.6, -0.37], 0.003, rotation(pitch=-0.2)))
+    return p
+
+
+def shell_on_wire_base() -> Parts:
+    p = Parts()
+    # the shell: one bent sheet, its sides rolled up, seat and back in one
+    p.add("seat", Union([_side_band([[0.24, 0.43], [0.1, 0.42], [-0.12, 0.44], [-0.2, 0.5]], 0.012, 0.24),
+                         *[_side_band([[0.2, 0.44], [0.0, 0.47], [-0.18, 0.52]], 0.012, 0.006, sx * 0.236) for sx in (-1, 1)]]))
+    p.add("back", _side_band([[-0.2, 0.5], [-0.25, 0.64], [-0.25, 0.82]], 0.012, 0.22))
+    tops = [np.array([sx * 0.13, 0.43, sz * 0.13], F) for sz in (1, -1) for sx in (-1, 1)]
+    feet = [np.array([sx * 0.23, 0.01, sz * 0.25], F) for sz in (1, -1) for sx in (-1, 1)]
+    for top, foot in zip(tops, feet):
+        p.add("leg", Capsule(top, foot, 0.007))
+    mid = lambda a, b, t: a + t * (b - a)
+    for i, j in ((0, 1), (2, 3), (0, 2), (1, 3)):   # an X between each pair of legs
+        p.add("stretcher", Union([Capsule(mid(tops[i], feet[i], 0.3), mid(tops[j], feet[j], 0.75), 0.005),
+                                  Capsule(mid(tops[j], feet[j], 0.3), mid(tops[i], feet[i], 0.75), 0.005)]))
+    return p
+
+
 DESIGNS = {f.__name__: f for f in (rocking_chair, tulip_chair, windsor_chair, ladder_back, club_armchair,
                                    directors_chair, three_legged_stool, bar_chair, adirondack_chair, egg_chair,
-                                   monobloc)}
+                                   monobloc, butterfly_chair, barcelona_chair, wassily_chair, shell_on_wire_base)}
+LATER = ("butterfly_chair", "barcelona_chair", "wassily_chair", "shell_on_wire_base")   # of session 49
 
 
 def foreign_chair(name: str) -> Shape:
