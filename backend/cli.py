@@ -618,8 +618,8 @@ def parser() -> argparse.ArgumentParser:
     ef.add_argument("--designs", help="some of model/data/foreign.py's designs, comma-separated (default: all)")
     ef.add_argument("--views", type=int, default=3, help="views per shape, drawn as the corpus draws them")
     ef.add_argument("--generated", type=int, default=10, help="held-out generated chairs scored alike in the same run")
-    ef.add_argument("--wide", type=int, default=0, help="held-out chairs of the generator's wider range (corpus "
-                                                        "version 6) scored alike in the same run")
+    ef.add_argument("--wide", type=int, default=0, help="held-out chairs of the generator's wider range "
+                                                        "(WIDE_SEEDS in shapes/chairs.py) scored alike in the same run")
     ef.add_argument("--varied", type=int, default=0, help="held-out chairs of the generator's varied structures "
                                                           "(shapes/chairs_varied.py) scored alike in the same run")
     ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
