@@ -14,10 +14,10 @@ import numpy as np
 from .sdf import (F, Band, Capsule, Cylinder, Node, Parts, RoundBox, Shape, Slab, Torus, Tube, curve,
                   frame_from_axis, rotation)
 
-# chairs with seeds in WIDE_SEEDS are drawn wider: the seat's height free of
-# the family (bar chairs with backs, low lounge chairs), stools with backs, three legs under
-# half the round seats, splayed legs on any legged chair, thicker cushions and backs, taller
-# backs. Every other seed gives the chair it always gave, so the shipped table's rows and the
+# chairs with seeds in WIDE_SEEDS are drawn wider: the seat's height free of the family (bar
+# chairs with backs, low lounge chairs), stools with backs, three legs under half the round
+# seats, splayed legs on any legged chair, thicker cushions and backs, taller backs. Every
+# other seed gives the chair it always gave, so the shipped table's rows and the
 # held-out chairs (HELDOUT_SEED on) stay what they are. Seeds from WIDE_HELDOUT_SEED to the
 # range's end are held out of every corpus (the wide chairs' test set).
 WIDE_SEEDS = range(100_000, 200_000)
@@ -29,7 +29,7 @@ VARIED_SEEDS = range(200_000, 300_000)
 VARIED_HELDOUT_SEED = 290_000
 
 CLASSIC_FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
-FAMILIES = CLASSIC_FAMILIES + ("rocking", "pedestal", "panel_sides", "post_and_rail")   # the last four: varied only
+FAMILIES = CLASSIC_FAMILIES + ("rocking", "pedestal", "panel_sides", "post_and_rail")   # the last four: chairs_varied's
 SEATS = ("board", "cushion", "round", "rounded_rect")
 BACKS = ("panel", "slats", "rails", "frame", "rounded", "curved")
 ARMS = ("none", "panel", "bar")
