@@ -103,11 +103,12 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
         return [r for r in rows if all(r[k] == v for k, v in match.items())]
 
     names = list(dict.fromkeys(r["name"] for r in rows if r["set"] == "foreign"))
-    groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", of(set="foreign"))]
+    foreign = of(set="foreign")
+    groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", foreign)]
     later = [n for n in names if n in LATER]
     if later and len(later) < len(names):   # the designs of session 48 apart from the later ones
-        groups += [(f"foreign chairs, the {len(names) - len(later)} earlier", [r for r in of(set="foreign") if r["name"] not in LATER]),
-                   (f"foreign chairs, the {len(later)} later", [r for r in of(set="foreign") if r["name"] in LATER])]
+        groups += [(f"foreign chairs, the {len(names) - len(later)} earlier", [r for r in foreign if r["name"] not in LATER]),
+                   (f"foreign chairs, the {len(later)} later", [r for r in foreign if r["name"] in LATER])]
     groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind, _ in GENERATED.values() if of(set=kind)]
     read = any("chair" in r for r in rows)
     lines = ["| shape | " + " | ".join(f"IoU {s}" for s in styles) + " | IoU | CD | F@0.02 | mean chair IoU | mean chair CD |"

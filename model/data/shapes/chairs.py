@@ -29,7 +29,8 @@ VARIED_SEEDS = range(200_000, 300_000)
 VARIED_HELDOUT_SEED = 290_000
 
 CLASSIC_FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
-FAMILIES = CLASSIC_FAMILIES + ("rocking", "pedestal", "panel_sides", "post_and_rail")   # the last four: chairs_varied's
+VARIED_FAMILIES = ("rocking", "pedestal", "panel_sides", "post_and_rail")   # only chairs_varied draws these
+FAMILIES = CLASSIC_FAMILIES + VARIED_FAMILIES
 SEATS = ("board", "cushion", "round", "rounded_rect")
 BACKS = ("panel", "slats", "rails", "frame", "rounded", "curved")
 ARMS = ("none", "panel", "bar")

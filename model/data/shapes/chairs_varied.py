@@ -10,7 +10,8 @@ support, a seat, a back and arms; at least one of them is new:
 - backs: spindles under a straight or bowed top rail, a ladder of slats between posts, a
   tub shell wrapping round the seat, a sling between two posts, a panel with a hole in it,
   a fan of slats;
-- arms: flat boards on front posts, or loops from the back down to the seat's front.
+- arms: flat boards on front posts, or loops along the seat's sides, rising from its back
+  corners and falling to its front ones.
 
 The chairs also use the generator's own seats, backs, legs, arms and stretchers. Raw units
 and frame are those of `chairs`; every piece is one labelled part, sixteen at most.
@@ -22,11 +23,10 @@ from dataclasses import replace
 import numpy as np
 
 from . import chairs
-from .chairs import Seat
+from .chairs import VARIED_FAMILIES as FAMILIES, Seat
 from .sdf import (F, Capsule, Cone, Cylinder, Ellipsoid, Parts, RoundBox, Shape, Slab, Subtract, Tube, Union, curve,
                   frame_from_axis, rotation)
 
-FAMILIES = ("rocking", "pedestal", "panel_sides", "post_and_rail")
 # with plain legs the chair is one of the classic families' ("four_legs" or "splayed_legs")
 SUPPORTS = FAMILIES + ("legs",)
 NEW_SEATS = ("slats", "dish")
