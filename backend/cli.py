@@ -242,7 +242,7 @@ def _eval_foreign(args) -> int:
         raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
     generated = {option: getattr(args, option) for option in GENERATED}
     if args.views < 1 or min(generated.values()) < 0 or args.points < 1000:
-        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated, --wide and --varied 0 or more, "
+        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated, --wide, --varied and --lounge 0 or more, "
                          "--points 1000 or more")
     pipe, flags = _eval_pipeline(args)
     try:
@@ -622,6 +622,8 @@ def parser() -> argparse.ArgumentParser:
                                                         "(WIDE_SEEDS in shapes/chairs.py) scored alike in the same run")
     ef.add_argument("--varied", type=int, default=0, help="held-out chairs of the generator's varied structures "
                                                           "(shapes/chairs_varied.py) scored alike in the same run")
+    ef.add_argument("--lounge", type=int, default=0, help="held-out lounge and frame chairs of the generator "
+                                                          "(shapes/chairs_lounge.py) scored alike in the same run")
     ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
     ef.add_argument("--styles", default="outline,thin,see_through,freehand")
     ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")

@@ -7,8 +7,8 @@ drawings (outline, thin lines on a large page, see-through, freehand), and go th
 one: CD on surface points, IoU at 64^3 against the exact occupancy, F-score at 0.02; the
 mean training chair is the baseline. Held-out chairs of the generator go through the same in
 the same run, so the gap between the generator's chairs and the others is one run's figure:
-classic ones ("generated"), ones of its wider seed range ("wide") and of its varied
-structures ("varied"; `shapes/chairs.py`). This stands in for the issue's set of chairs from
+classic ones ("generated"), ones of its wider seed range ("wide"), of its varied
+structures ("varied") and its lounge and frame chairs ("lounge"; `shapes/chairs.py`). This stands in for the issue's set of chairs from
 elsewhere, which is kept out of the repo: a design here that goes wrong shows what the corpus
 lacks.
 """
@@ -21,9 +21,9 @@ import numpy as np
 
 from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
-from .data.foreign import LATER, foreign_chair
+from .data.foreign import ROUNDS, foreign_chair
 from .data.shapes import generate, shape_rng
-from .data.shapes.chairs import VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
+from .data.shapes.chairs import LOUNGE_HELDOUT_SEED, VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, mean, voxel_centres
 from .eval_sketch import Reference, scores
@@ -32,7 +32,7 @@ from .pipeline import SketchPipeline
 STYLES = ("outline", "thin", "see_through", "freehand")
 # the sets of generated held-out chairs: their option and name, and their first seed
 GENERATED = {"generated": ("generated", HELDOUT_SEED), "wide": ("wide generated", WIDE_HELDOUT_SEED),
-             "varied": ("varied generated", VARIED_HELDOUT_SEED)}
+             "varied": ("varied generated", VARIED_HELDOUT_SEED), "lounge": ("lounge generated", LOUNGE_HELDOUT_SEED)}
 
 
 def shapes_to_sketch(designs, generated: dict[str, int]):
@@ -95,8 +95,8 @@ def write_gallery(tiles, path: Path, columns: int = 2) -> None:
 
 
 def markdown(rows: list[dict], styles=STYLES) -> str:
-    """A row per design, then per set (the designs together, apart as well when both the earlier
-    and the LATER designs are there, each set of generated chairs):
+    """A row per design, then per set (the designs together, each round of ROUNDS apart as well
+    when more than one is there, each set of generated chairs):
     the network's IoU per style and over all, its CD and F-score, the mean chair's IoU and CD,
     and with `auto` the share of sketches read as chairs."""
     def of(**match):
@@ -105,10 +105,11 @@ def markdown(rows: list[dict], styles=STYLES) -> str:
     names = list(dict.fromkeys(r["name"] for r in rows if r["set"] == "foreign"))
     foreign = of(set="foreign")
     groups = [(n, of(name=n)) for n in names] + [("foreign chairs, all", foreign)]
-    later = [n for n in names if n in LATER]
-    if later and len(later) < len(names):   # the designs of session 48 apart from the later ones
-        groups += [(f"foreign chairs, the {len(names) - len(later)} earlier", [r for r in foreign if r["name"] not in LATER]),
-                   (f"foreign chairs, the {len(later)} later", [r for r in foreign if r["name"] in LATER])]
+    rounds = {session: [n for n in names if n in designs] for session, designs in ROUNDS.items()}
+    rounds = {session: round_names for session, round_names in rounds.items() if round_names}
+    if len(rounds) > 1:
+        groups += [(f"foreign chairs of session {session} ({len(round_names)})", [r for r in foreign if r["name"] in round_names])
+                   for session, round_names in rounds.items()]
     groups += [(f"{kind} chairs ({len({r['name'] for r in of(set=kind)})})", of(set=kind)) for kind, _ in GENERATED.values() if of(set=kind)]
     read = any("chair" in r for r in rows)
     lines = ["| shape | " + " | ".join(f"IoU {s}" for s in styles) + " | IoU | CD | F@0.02 | mean chair IoU | mean chair CD |"

@@ -1,4 +1,5 @@
-"""A real `sens serve` on loopback, shared by the server and browser tests."""
+"""A real `sens serve` on loopback, shared by the server and browser tests; the canonical
+frame's checks, shared by the generator's tests and the foreign chairs'."""
 from __future__ import annotations
 
 import threading
@@ -6,6 +7,7 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from backend.topology import free_port
@@ -63,3 +65,21 @@ def photographed():
         page = cv2.imread(str(Path(__file__).parent / "sketches" / f"{name}.png"), cv2.IMREAD_GRAYSCALE)
         return cv2.imencode(".jpg", PAPER["darker corners (40 % of the light)"](page))[1].tobytes()
     return photo
+
+
+def assert_canonical(shape):
+    """Labelled parts numbered 0..k-1 a label; longest side 1.8, centred on its box, +y up
+    (chairs and lamps stand on the floor); every part owns some of the surface."""
+    from model.data.shapes import LABELS
+    from model.data.surface import shape_mesh
+
+    assert all(label in LABELS for label in shape.labels)
+    for label in set(shape.labels):
+        assert sorted(p.instance for p in shape.parts if p.label == label) == list(range(shape.labels.count(label)))
+    mesh = shape_mesh(shape, 129)
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    assert np.max(hi - lo) == pytest.approx(1.8, abs=0.02), f"{shape.family} {shape.seed}"
+    np.testing.assert_allclose((lo + hi) / 2, 0, atol=0.02)
+    assert lo[1] < -0.3 or shape.category == "airplane", f"{shape.family} {shape.seed}"
+    owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
+    assert (owned > 0).all(), f"{shape.family} {shape.seed}: a part owns no surface"

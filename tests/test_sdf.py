@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from model.data.shapes import CATEGORIES, LABELS, category_module, generate
+from conftest import assert_canonical
+from model.data.shapes import CATEGORIES, category_module, generate
 from model.data.shapes.sdf import (Band, Capsule, Cone, Cylinder, Ellipsoid, RoundBox, Slab, Torus, Tube, Union,
                                    curve, rotation)
 from model.data.surface import grid_points, sdf_grid, shape_mesh
@@ -75,16 +76,7 @@ def test_generation_is_deterministic(category):
 
 def assert_canonical_and_labelled(shape):
     assert shape.family in category_module(shape.category).FAMILIES
-    assert all(label in LABELS for label in shape.labels)
-    for label in set(shape.labels):  # instances of a label are numbered 0..k-1
-        assert sorted(p.instance for p in shape.parts if p.label == label) == list(range(shape.labels.count(label)))
-    mesh = shape_mesh(shape, 129)
-    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
-    assert np.max(hi - lo) == pytest.approx(1.8, abs=0.02)   # longest side 1.8
-    np.testing.assert_allclose((lo + hi) / 2, 0, atol=0.02)  # centred on its box
-    assert lo[1] < -0.3 or shape.category == "airplane"    # +y up: chairs and lamps stand on the floor
-    owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
-    assert (owned > 0).all(), f"{shape.category} {shape.seed}: a part owns no surface"
+    assert_canonical(shape)
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
@@ -135,6 +127,25 @@ def test_varied_chairs_bring_new_structures_in_one_piece():
     assert all(s.family in V.FAMILIES or s.params["seat"] in V.NEW_SEATS or s.params["back"] in V.NEW_BACKS
                for s in varied)
     assert not any("varied" in generate("chair", seed).params for seed in (VARIED_SEEDS.start - 1, VARIED_SEEDS.stop))
+
+
+def test_lounge_chairs_hang_seat_and_back_on_frames_in_one_piece():
+    from model.data.shapes import chairs_lounge as L
+    from model.data.shapes.chairs import LOUNGE_HELDOUT_SEED, LOUNGE_SEEDS
+
+    lounge = [generate("chair", seed) for seed in range(LOUNGE_SEEDS.start, LOUNGE_SEEDS.start + 60)]
+    for shape in lounge[:4] + [generate("chair", LOUNGE_HELDOUT_SEED)]:
+        assert_canonical_and_labelled(shape)
+        mesh = shape_mesh(shape, 129)
+        pieces = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
+        assert sum(len(p.faces) > 100 for p in pieces) == 1, f"chair {shape.seed} falls apart"
+        assert {"seat", "back"} <= set(shape.labels)
+    assert all(s.params["lounge"] and len(s.parts) <= 16 for s in lounge)
+    assert {s.family for s in lounge} == set(L.FAMILIES) and set(L.FAMILIES) <= set(category_module("chair").FAMILIES)
+    assert {s.params["cover"] for s in lounge} == set(L.COVERS) and {s.params["arms"] for s in lounge} == set(L.ARMS)
+    # many sit low and recline further than any classic chair's back
+    assert sum(s.params["seat_height"] < 0.38 for s in lounge) > 10 and max(s.params["back_lean"] for s in lounge) > 0.5
+    assert not any("lounge" in generate("chair", seed).params for seed in (LOUNGE_SEEDS.start - 1, LOUNGE_SEEDS.stop))
 
 
 def test_families_cover_the_issue():

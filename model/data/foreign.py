@@ -1,17 +1,22 @@
-"""Chairs the generator does not make: fifteen designs modelled by hand, one shape each.
+"""Chairs the generator does not make: nineteen designs modelled by hand, one shape each.
 
 The sketch network learns from the generator's chairs (`shapes.chairs`). The issue also
 scores it on line drawings of chairs from elsewhere, kept out of the repo. These designs
-stand in for them in `sens eval foreign`. The first eleven (session 48): a rocking chair, a
-tulip chair, a Windsor chair, a ladder-back, a club armchair, a director's chair, a
-three-legged stool, a bar chair with a footrest, an Adirondack chair, an egg chair and a
-monobloc. The generator has since learnt kinds like theirs (`shapes/chairs_varied.py`), so
-four more (`LATER`, session 49) are of kinds it still does not draw: a butterfly chair, a
-Barcelona-style chair, a Wassily-style chair, a shell on a braced wire base. None is a
-generator family, and nothing of them is in any corpus or training run. Raw units are metres
-in the generator's frame (+y up, the front towards +z, standing on y = 0); `foreign_chairs`
-normalizes them as `generate` does. Each piece is a labelled part with the generator's
-labels, so the shapes mesh, render and sketch like the corpus's.
+stand in for them in `sens eval foreign`. They came in three rounds (`ROUNDS`), each of kinds
+the generator did not draw at the time:
+
+- session 48: a rocking chair, a tulip chair, a Windsor chair, a ladder-back, a club
+  armchair, a director's chair, a three-legged stool, a bar chair with a footrest, an
+  Adirondack chair, an egg chair and a monobloc (kinds like theirs came with
+  `shapes/chairs_varied.py`);
+- session 49: a butterfly chair, a Barcelona-style chair, a Wassily-style chair, a shell on a
+  braced wire base (kinds like the first three came with `shapes/chairs_lounge.py`);
+- session 50: an armchair on cabriole legs, a chaise longue, a papasan, a wingback.
+
+None is a generator family, and nothing of them is in any corpus or training run. Raw units
+are metres in the generator's frame (+y up, the front towards +z, standing on y = 0);
+`foreign_chairs` normalizes them as `generate` does. Each piece is a labelled part with the
+generator's labels, so the shapes mesh, render and sketch like the corpus's.
 """
 from __future__ import annotations
 
@@ -303,10 +308,85 @@ def shell_on_wire_base() -> Parts:
     return p
 
 
+# The four designs of session 50, after the generator's lounge and frame chairs: an armchair
+# on curved cabriole legs with an oval back, a long chaise longue, a bowl on a ring stand and a
+# wingback armchair.
+
+def _cabriole(parts: Parts, top, out: float, height: float):
+    """A leg curving out below the knee and back in to a small foot, under `top`."""
+    top = np.asarray(top, F)
+    direction = np.array([np.sign(top[0]), 0, np.sign(top[2])], F) * out
+    path = np.array([top, top + direction * 0.6 - [0, height * 0.2, 0], top - direction * 0.2 - [0, height * 0.75, 0],
+                     top + direction * 0.15 - [0, height - 0.015, 0]], F)
+    parts.add("leg", Tube(curve(path, 16), np.linspace(0.024, 0.012, 16)))
+
+
+def cabriole_armchair() -> Parts:
+    p = Parts()
+    h = 0.44
+    p.add("seat", Slab(0.27, 0.25, 0.045, 0.12, 0.03).at([0, h - 0.045, 0.01]))
+    for sz in (1, -1):
+        for sx in (-1, 1):
+            _cabriole(p, [sx * 0.23, h - 0.08, sz * 0.2], 0.05, h - 0.08)
+    # an oval padded back on a short neck above the seat's rear
+    p.add("back", Union([_box([0.1, 0.06, 0.02], [0, h + 0.05, -0.24], 0.01),
+                         Ellipsoid(np.array([0.21, 0.27, 0.04], F)).at([0, h + 0.33, -0.27], rotation(pitch=-0.12))], 0.01))
+    for sx in (-1, 1):   # padded arms on curved supports rising from the front legs
+        p.add("arm", Tube(curve(np.array([[sx * 0.25, h, 0.17], [sx * 0.27, h + 0.12, 0.2], [sx * 0.27, h + 0.21, 0.1]], F), 8), 0.018),
+              _box([0.035, 0.025, 0.19], [sx * 0.27, h + 0.22, -0.05], 0.02), blend=0.01)
+    return p
+
+
+def chaise_longue() -> Parts:
+    p = Parts()
+    h = 0.36
+    # one long cushion, raised at the head end into a reclined back
+    p.add("seat", _box([0.3, 0.06, 0.55], [0, h - 0.06, 0.25], 0.04))
+    p.add("back", _box([0.3, 0.32, 0.07], [0, h + 0.22, -0.42], 0.05, rotation(pitch=-0.6)))
+    for z in (0.72, 0.1, -0.36):
+        for sx in (-1, 1):
+            p.add("leg", _tapered([sx * 0.25, h - 0.12, z], [sx * 0.26, 0.0, z + 0.02 * np.sign(z)], 0.022, 0.014))
+    return p
+
+
+def papasan() -> Parts:
+    p = Parts()
+    # a wide bowl on a ring stand, tilted back a little, with a cushion in it
+    tilt = rotation(pitch=-0.25)
+    outer = Ellipsoid(np.array([0.6, 0.4, 0.6], F)).at([0, 0.85, 0], tilt)
+    inner = Ellipsoid(np.array([0.57, 0.38, 0.57], F)).at([0, 0.87, 0], tilt)
+    cap = _box([0.8, 0.4, 0.8], [0, 0.95 + 0.4, 0], 0.0, tilt)
+    p.add("back", _shell(outer, inner, cap))
+    p.add("seat", Ellipsoid(np.array([0.48, 0.08, 0.48], F)).at([0, 0.6, 0.02], tilt))
+    p.add("base", Subtract(Cone(0.4, 0.22, 0.24).at([0, 0.24, 0]), Cone(0.36, 0.18, 0.26).at([0, 0.24, 0])))
+    return p
+
+
+def wingback() -> Parts:
+    p = Parts()
+    h = 0.44
+    for sz in (1, -1):
+        for sx in (-1, 1):
+            p.add("leg", _tapered([sx * 0.3, 0.16, sz * 0.3], [sx * 0.31, 0.0, sz * 0.32], 0.022, 0.016))
+    p.add("base", _box([0.36, 0.08, 0.36], [0, 0.23, 0], 0.02))
+    p.add("seat", _box([0.27, 0.06, 0.32], [0, h - 0.07, 0.04], 0.04))
+    p.add("back", _box([0.34, 0.42, 0.06], [0, h + 0.38, -0.31], 0.04, rotation(pitch=-0.1)))
+    for sx in (-1, 1):   # wings at the back's sides, curving forwards; rolled arms below them
+        p.add("back", _box([0.03, 0.27, 0.13], [sx * 0.32, h + 0.42, -0.22], 0.03, rotation(yaw=sx * 0.35)))
+        p.add("arm", _box([0.06, 0.12, 0.33], [sx * 0.31, h + 0.02, 0.0], 0.05),
+              Cylinder(0.07, 0.065, 0.01).at([sx * 0.32, h + 0.12, 0.28], rotation(roll=np.pi / 2)), blend=0.01)
+    return p
+
+
 DESIGNS = {f.__name__: f for f in (rocking_chair, tulip_chair, windsor_chair, ladder_back, club_armchair,
                                    directors_chair, three_legged_stool, bar_chair, adirondack_chair, egg_chair,
-                                   monobloc, butterfly_chair, barcelona_chair, wassily_chair, shell_on_wire_base)}
-LATER = ("butterfly_chair", "barcelona_chair", "wassily_chair", "shell_on_wire_base")   # of session 49
+                                   monobloc, butterfly_chair, barcelona_chair, wassily_chair, shell_on_wire_base,
+                                   cabriole_armchair, chaise_longue, papasan, wingback)}
+# the designs by the session that added them; each round is of kinds that the generator did
+# not draw when it was added (the earlier rounds' kinds it has learnt since)
+ROUNDS = {48: tuple(list(DESIGNS)[:11]),
+          49: ("butterfly_chair", "barcelona_chair", "wassily_chair", "shell_on_wire_base"),
+          50: ("cabriole_armchair", "chaise_longue", "papasan", "wingback")}
 
 
 def foreign_chair(name: str) -> Shape:

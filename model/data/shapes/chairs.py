@@ -27,10 +27,15 @@ WIDE_HELDOUT_SEED = 190_000
 # VARIED_HELDOUT_SEED to the range's end are held out of every corpus.
 VARIED_SEEDS = range(200_000, 300_000)
 VARIED_HELDOUT_SEED = 290_000
+# chairs with seeds in LOUNGE_SEEDS come from `chairs_lounge`: seats and backs along one
+# side-profile line (often low and reclined), hung on bent tubes or boards.
+LOUNGE_SEEDS = range(300_000, 400_000)
+LOUNGE_HELDOUT_SEED = 390_000
 
 CLASSIC_FAMILIES = ("four_legs", "splayed_legs", "sled", "cantilever", "office", "box_base", "x_frame", "stool")
 VARIED_FAMILIES = ("rocking", "pedestal", "panel_sides", "post_and_rail")   # only chairs_varied draws these
-FAMILIES = CLASSIC_FAMILIES + VARIED_FAMILIES
+LOUNGE_FAMILIES = ("tube_frame", "crossed_frame", "stringer")   # only chairs_lounge draws these
+FAMILIES = CLASSIC_FAMILIES + VARIED_FAMILIES + LOUNGE_FAMILIES
 SEATS = ("board", "cushion", "round", "rounded_rect")
 BACKS = ("panel", "slats", "rails", "frame", "rounded", "curved")
 ARMS = ("none", "panel", "bar")
@@ -303,6 +308,9 @@ def build(seed: int) -> Shape:
     if seed in VARIED_SEEDS:
         from .chairs_varied import build as build_varied
         return build_varied(seed)
+    if seed in LOUNGE_SEEDS:
+        from .chairs_lounge import build as build_lounge
+        return build_lounge(seed)
     rng = shape_rng("chair", seed)
     wide = seed in WIDE_SEEDS
     family = str(rng.choice(CLASSIC_FAMILIES, p=[0.2, 0.14, 0.1, 0.1, 0.13, 0.09, 0.08, 0.16]))

@@ -18,7 +18,7 @@ and frame are those of `chairs`; every piece is one labelled part, sixteen at mo
 """
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -138,6 +138,111 @@ def _legs(parts: Parts, rng, seat: Seat, support: str) -> list[tuple[np.ndarray,
     return legs
 
 
+@dataclass
+class BackFrame:
+    """Where a new back stands: from `base` (the seat's underside, at the back) along `up`
+    (tilted back) for `total`, between two posts at +-x; its boards `thick`."""
+    base: np.ndarray
+    up: np.ndarray
+    lean: float
+    total: float
+    x: float
+    width: float
+    post_r: float
+    thick: float
+
+    @property
+    def top(self) -> np.ndarray:
+        return self.along(self.total)
+
+    @property
+    def tilt(self) -> np.ndarray:
+        return rotation(pitch=-self.lean)
+
+    def along(self, s: float) -> np.ndarray:
+        return self.base + self.up * s
+
+    def posts(self) -> list:
+        return [Capsule(self.base + [sx * self.x, 0, 0], self.top + [sx * self.x, 0, 0], self.post_r) for sx in (-1, 1)]
+
+
+def _spindles(rng, f: BackFrame):
+    """Spindles under a top rail between the posts, or under one rail bent from the seat's
+    back left, up and over, to its back right."""
+    bow = rng.random() < 0.5
+    n = int(rng.integers(3, 10))
+    xs = np.linspace(-f.x * 0.8, f.x * 0.8, n)
+    if bow:
+        a = np.linspace(0, np.pi, 16)
+        rail = Tube(f.base + np.outer(f.x * np.cos(a), [1, 0, 0]) + np.outer(f.total * np.sin(a), f.up), f.post_r)
+        heights = f.total * np.sqrt(np.clip(1 - (xs / f.x) ** 2, 0, 1))
+        return Union([rail] + [Capsule(f.along(0) + [s, 0, 0], f.along(h) + [s, 0, 0], f.post_r * 0.5) for s, h in zip(xs, heights)])
+    crest = Tube(curve(np.array([f.top + [-f.x, 0, 0], f.top + [0, rng.uniform(0, 0.05), -rng.uniform(0, 0.06)],
+                                 f.top + [f.x, 0, 0]], F), 10), f.post_r * 1.2)
+    return Union(f.posts() + [crest] + [Capsule(f.along(0) + [s, 0, 0], f.along(f.total) + [s, 0, 0], f.post_r * 0.5) for s in xs])
+
+
+def _ladder(rng, f: BackFrame):
+    n = int(rng.integers(2, 6))
+    slat_h = rng.uniform(0.03, 0.08)
+    ys = np.linspace(f.total * rng.uniform(0.3, 0.5), f.total - slat_h, n)
+    slats = [RoundBox(np.array([f.x, slat_h / 2, f.thick / 2], F), f.thick * 0.4).at(f.along(y), f.tilt) for y in ys]
+    finials = [Ellipsoid(np.array([f.post_r, f.post_r * 1.6, f.post_r], F) * 1.4).at(f.top + [sx * f.x, f.post_r, 0])
+               for sx in (-1, 1)] if rng.random() < 0.5 else []
+    return Union(f.posts() + slats + finials)
+
+
+def _sling(rng, f: BackFrame):
+    h = f.total * rng.uniform(0.3, 0.5)
+    sheet = RoundBox(np.array([f.x, h / 2, 0.006], F), 0.004).at(f.along(f.total - h / 2 - f.post_r), f.tilt)
+    return Union(f.posts() + [sheet])
+
+
+def _pierced(rng, f: BackFrame):
+    w, t = f.width / 2, rng.uniform(0.015, 0.04)
+    corner = w * rng.uniform(0.1, 0.8)
+    panel = Slab(w, f.total / 2, t / 2, corner, t * 0.4).at([0, 0, 0], rotation(pitch=np.pi / 2))
+    hole_y = f.total * rng.uniform(0.1, 0.3)
+    hole = (Ellipsoid(np.array([w * rng.uniform(0.3, 0.6), f.total * rng.uniform(0.06, 0.15), 0.2], F))
+            if rng.random() < 0.5 else RoundBox(np.array([w * rng.uniform(0.3, 0.6), f.total * rng.uniform(0.04, 0.1), 0.2], F), 0.02))
+    return Subtract(panel, hole.at([0, hole_y, 0])).at(f.along(f.total / 2), f.tilt)
+
+
+def _fan(rng, f: BackFrame):
+    """Slats side by side at the seat, spreading out towards the top, on a rail behind them."""
+    n = int(rng.integers(4, 8))
+    spread = rng.uniform(0.08, 0.3)
+    length = f.total * rng.uniform(0.85, 1.1)
+    slat_w = min(f.width / n * rng.uniform(0.5, 0.8), 0.1)
+    slats = []
+    for a, sx in zip(np.linspace(-spread, spread, n), np.linspace(-f.x * 0.6, f.x * 0.6, n)):
+        R = f.tilt @ rotation(roll=-a)
+        slats.append(RoundBox(np.array([slat_w / 2, length / 2, f.thick / 2], F), 0.005)
+                     .at(f.along(0) + [sx, 0, 0] + R @ np.array([0, length / 2, 0], F), R))
+    behind = np.array([0, 0, -(f.thick / 2 + f.post_r * 0.5)], F)   # against the slats' backs
+    mid = f.along(f.total * 0.5) + behind
+    return Union(slats + [Capsule(mid - [f.x, 0, 0], mid + [f.x, 0, 0], f.post_r)])
+
+
+def _tub(rng, seat: Seat, f: BackFrame):
+    """A tub shell round the seat: back and arms in one piece."""
+    hx, hz = seat.width / 2 * rng.uniform(1.0, 1.15), seat.depth / 2 * rng.uniform(0.95, 1.1)
+    ht = f.total * rng.uniform(0.8, 1.1)
+    wall = rng.uniform(0.015, 0.04)
+    centre = np.array([0, seat.bottom, 0], F)
+    outer = Ellipsoid(np.array([hx, ht, hz], F)).at(centre)
+    inner = Ellipsoid(np.array([hx - wall, ht - wall, hz - wall], F)).at(centre + [0, 0, wall * 0.5])
+    # cut away what lies above a plane falling from over the shell's back to low at its front
+    front_y, back_y = seat.height + ht * rng.uniform(-0.1, 0.3), seat.bottom + ht * rng.uniform(0.75, 1.15)
+    normal = np.array([0, 2 * hz, back_y - front_y], F)   # up and forwards
+    normal /= np.linalg.norm(normal)
+    big = 2.0
+    front_cut = RoundBox(np.full(3, big, F)).at(np.array([0, (front_y + back_y) / 2, 0], F) + normal * big,
+                                               frame_from_axis(normal))
+    below = RoundBox(np.array([hx * 2, ht, hz * 2], F), 0.0).at(centre - [0, ht - 0.005, 0])
+    return Subtract(Subtract(Subtract(outer, inner), front_cut), below)
+
+
 def _new_back(parts: Parts, rng, seat: Seat, kind: str, lean: float, height: float, leg_top: np.ndarray | None):
     """A new kind of back, tilted back by `lean`, `height` above the seat; `leg_top`: the top
     of the back right leg, which then runs on up as the right post (and its mirror the left)."""
@@ -148,77 +253,13 @@ def _new_back(parts: Parts, rng, seat: Seat, kind: str, lean: float, height: flo
         radius = min(seat.width, seat.depth) / 2
         rear, width = -0.75 * radius, min(width, 1.3 * radius)
     x, z = (width / 2 - post_r, rear) if leg_top is None else (abs(float(leg_top[0])), float(leg_top[2]))
-    total = height + seat.thickness
-    base = np.array([0, seat.bottom, z], F)
     up = np.array([0, np.cos(lean), -np.sin(lean)], F)
-    top = base + up * total
-    tilt = rotation(pitch=-lean)
-    posts = [Capsule(base + [sx * x, 0, 0], top + [sx * x, 0, 0], post_r) for sx in (-1, 1)]
-    thick = rng.uniform(0.012, 0.03)
-    along = lambda s: base + up * s
-    if kind == "spindles":
-        bow = rng.random() < 0.5
-        n = int(rng.integers(3, 10))
-        xs = np.linspace(-x * 0.8, x * 0.8, n)
-        if bow:   # one bent rail from the seat's back left, up and over, to its back right
-            a = np.linspace(0, np.pi, 16)
-            rail = Tube(base + np.outer(x * np.cos(a), [1, 0, 0]) + np.outer(total * np.sin(a), up), post_r)
-            heights = total * np.sqrt(np.clip(1 - (xs / x) ** 2, 0, 1))
-            pieces = [rail] + [Capsule(along(0) + [s, 0, 0], along(h) + [s, 0, 0], post_r * 0.5) for s, h in zip(xs, heights)]
-        else:
-            crest = Tube(curve(np.array([top + [-x, 0, 0], top + [0, rng.uniform(0, 0.05), -rng.uniform(0, 0.06)],
-                                         top + [x, 0, 0]], F), 10), post_r * 1.2)
-            pieces = posts + [crest] + [Capsule(along(0) + [s, 0, 0], along(total) + [s, 0, 0], post_r * 0.5) for s in xs]
-        parts.add("back", Union(pieces))
-    elif kind == "ladder":
-        n = int(rng.integers(2, 6))
-        slat_h = rng.uniform(0.03, 0.08)
-        ys = np.linspace(total * rng.uniform(0.3, 0.5), total - slat_h, n)
-        slats = [RoundBox(np.array([x, slat_h / 2, thick / 2], F), thick * 0.4).at(along(y), tilt) for y in ys]
-        finials = [Ellipsoid(np.array([post_r, post_r * 1.6, post_r], F) * 1.4).at(top + [sx * x, post_r, 0])
-                   for sx in (-1, 1)] if rng.random() < 0.5 else []
-        parts.add("back", Union(posts + slats + finials))
-    elif kind == "sling":
-        h = total * rng.uniform(0.3, 0.5)
-        sheet = RoundBox(np.array([x, h / 2, 0.006], F), 0.004).at(along(total - h / 2 - post_r), tilt)
-        parts.add("back", Union(posts + [sheet]))
-    elif kind == "pierced":
-        w, t = width / 2, rng.uniform(0.015, 0.04)
-        corner = w * rng.uniform(0.1, 0.8)
-        panel = Slab(w, total / 2, t / 2, corner, t * 0.4).at([0, 0, 0], rotation(pitch=np.pi / 2))
-        hole_y = total * rng.uniform(0.1, 0.3)
-        hole = (Ellipsoid(np.array([w * rng.uniform(0.3, 0.6), total * rng.uniform(0.06, 0.15), 0.2], F))
-                if rng.random() < 0.5 else RoundBox(np.array([w * rng.uniform(0.3, 0.6), total * rng.uniform(0.04, 0.1), 0.2], F), 0.02))
-        parts.add("back", Subtract(panel, hole.at([0, hole_y, 0])).at(along(total / 2), tilt))
-    elif kind == "fan":   # slats side by side at the seat, spreading out towards the top
-        n = int(rng.integers(4, 8))
-        spread = rng.uniform(0.08, 0.3)
-        length = total * rng.uniform(0.85, 1.1)
-        slat_w = min(width / n * rng.uniform(0.5, 0.8), 0.1)
-        slats = []
-        for a, sx in zip(np.linspace(-spread, spread, n), np.linspace(-x * 0.6, x * 0.6, n)):
-            R = tilt @ rotation(roll=-a)
-            slats.append(RoundBox(np.array([slat_w / 2, length / 2, thick / 2], F), 0.005)
-                         .at(along(0) + [sx, 0, 0] + R @ np.array([0, length / 2, 0], F), R))
-        behind = np.array([0, 0, -(thick / 2 + post_r * 0.5)], F)   # against the slats' backs
-        rail = Capsule(along(total * 0.5) + behind - [x, 0, 0], along(total * 0.5) + behind + [x, 0, 0], post_r)
-        parts.add("back", Union(slats + [rail]))
-    else:   # a tub shell round the seat: back and arms in one piece
-        hx, hz = seat.width / 2 * rng.uniform(1.0, 1.15), seat.depth / 2 * rng.uniform(0.95, 1.1)
-        ht = total * rng.uniform(0.8, 1.1)
-        wall = rng.uniform(0.015, 0.04)
-        centre = np.array([0, seat.bottom, 0], F)
-        outer = Ellipsoid(np.array([hx, ht, hz], F)).at(centre)
-        inner = Ellipsoid(np.array([hx - wall, ht - wall, hz - wall], F)).at(centre + [0, 0, wall * 0.5])
-        # cut away what lies above a plane falling from over the shell's back to low at its front
-        front_y, back_y = seat.height + ht * rng.uniform(-0.1, 0.3), seat.bottom + ht * rng.uniform(0.75, 1.15)
-        normal = np.array([0, 2 * hz, back_y - front_y], F)   # up and forwards
-        normal /= np.linalg.norm(normal)
-        big = 2.0
-        front_cut = RoundBox(np.full(3, big, F)).at(np.array([0, (front_y + back_y) / 2, 0], F) + normal * big,
-                                                   frame_from_axis(normal))
-        below = RoundBox(np.array([hx * 2, ht, hz * 2], F), 0.0).at(centre - [0, ht - 0.005, 0])
-        parts.add("back", Subtract(Subtract(Subtract(outer, inner), front_cut), below))
+    f = BackFrame(np.array([0, seat.bottom, z], F), up, lean, height + seat.thickness, x, width, post_r,
+                  rng.uniform(0.012, 0.03))
+    if kind == "shell":
+        parts.add("back", _tub(rng, seat, f))
+    else:
+        parts.add("back", {"spindles": _spindles, "ladder": _ladder, "sling": _sling, "pierced": _pierced, "fan": _fan}[kind](rng, f))
 
 
 def _new_arms(parts: Parts, rng, seat: Seat, kind: str):
