@@ -8,9 +8,9 @@ one: CD on surface points, IoU at 64^3 against the exact occupancy, F-score at 0
 mean training chair is the baseline. Held-out chairs of the generator go through the same in
 the same run, so the gap between the generator's chairs and the others is one run's figure:
 classic ones ("generated"), ones of its wider seed range ("wide"), of its varied
-structures ("varied") and its lounge and frame chairs ("lounge"; `shapes/chairs.py`). This stands in for the issue's set of chairs from
-elsewhere, which is kept out of the repo: a design here that goes wrong shows what the corpus
-lacks.
+structures ("varied") and its lounge and frame chairs ("lounge"; `shapes/chairs.py`). This
+stands in for the issue's set of chairs from elsewhere, which is kept out of the repo: a
+design here that goes wrong shows what the corpus lacks.
 """
 from __future__ import annotations
 

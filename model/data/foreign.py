@@ -371,7 +371,7 @@ def wingback() -> Parts:
     p.add("base", _box([0.36, 0.08, 0.36], [0, 0.23, 0], 0.02))
     p.add("seat", _box([0.27, 0.06, 0.32], [0, h - 0.07, 0.04], 0.04))
     p.add("back", _box([0.34, 0.42, 0.06], [0, h + 0.38, -0.31], 0.04, rotation(pitch=-0.1)))
-    for sx in (-1, 1):   # wings at the back's sides, curving forwards; rolled arms below them
+    for sx in (-1, 1):   # wings at the back's sides, turned forwards; rolled arms below them
         p.add("back", _box([0.03, 0.27, 0.13], [sx * 0.32, h + 0.42, -0.22], 0.03, rotation(yaw=sx * 0.35)))
         p.add("arm", _box([0.06, 0.12, 0.33], [sx * 0.31, h + 0.02, 0.0], 0.05),
               Cylinder(0.07, 0.065, 0.01).at([sx * 0.32, h + 0.12, 0.28], rotation(roll=np.pi / 2)), blend=0.01)
