@@ -69,7 +69,8 @@ def photographed():
 
 def assert_canonical(shape):
     """Labelled parts numbered 0..k-1 a label; longest side 1.8, centred on its box, +y up
-    (chairs and lamps stand on the floor); every part owns some of the surface."""
+    (chairs and lamps stand on the floor); every part owns some of the surface. Returns the
+    shape's mesh at 129^3."""
     from model.data.shapes import LABELS
     from model.data.surface import shape_mesh
 
@@ -83,3 +84,4 @@ def assert_canonical(shape):
     assert lo[1] < -0.3 or shape.category == "airplane", f"{shape.family} {shape.seed}"
     owned = np.bincount(mesh.face_part, minlength=len(shape.parts))
     assert (owned > 0).all(), f"{shape.family} {shape.seed}: a part owns no surface"
+    return mesh

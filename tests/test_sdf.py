@@ -75,8 +75,20 @@ def test_generation_is_deterministic(category):
 
 
 def assert_canonical_and_labelled(shape):
+    """assert_canonical, for a shape of one of its category's families; returns its mesh."""
     assert shape.family in category_module(shape.category).FAMILIES
-    assert_canonical(shape)
+    return assert_canonical(shape)
+
+
+def chairs_of_range(seeds: range, heldout: int, count: int = 60) -> list:
+    """The first `count` chairs of a seed range; the first four and the first held-out one
+    are canonical, labelled and mesh in one piece."""
+    chairs = [generate("chair", seed) for seed in range(seeds.start, seeds.start + count)]
+    for shape in chairs[:4] + [generate("chair", heldout)]:
+        mesh = assert_canonical_and_labelled(shape)
+        pieces = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
+        assert sum(len(p.faces) > 100 for p in pieces) == 1, f"chair {shape.seed} falls apart"
+    return chairs
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
@@ -112,12 +124,7 @@ def test_varied_chairs_bring_new_structures_in_one_piece():
     from model.data.shapes import chairs_varied as V
     from model.data.shapes.chairs import BACKS, VARIED_HELDOUT_SEED, VARIED_SEEDS
 
-    varied = [generate("chair", seed) for seed in range(VARIED_SEEDS.start, VARIED_SEEDS.start + 60)]
-    for shape in varied[:4] + [generate("chair", VARIED_HELDOUT_SEED)]:
-        assert_canonical_and_labelled(shape)
-        mesh = shape_mesh(shape, 129)
-        pieces = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
-        assert sum(len(p.faces) > 100 for p in pieces) == 1, f"chair {shape.seed} falls apart"
+    varied = chairs_of_range(VARIED_SEEDS, VARIED_HELDOUT_SEED)
     assert all(s.params["varied"] and len(s.parts) <= 16 for s in varied)
     assert set(V.FAMILIES) <= {s.family for s in varied} and set(V.FAMILIES) <= set(category_module("chair").FAMILIES)
     assert set(V.NEW_BACKS) <= {s.params["back"] for s in varied} and {s.params["back"] for s in varied} & set(BACKS)
@@ -133,13 +140,8 @@ def test_lounge_chairs_hang_seat_and_back_on_frames_in_one_piece():
     from model.data.shapes import chairs_lounge as L
     from model.data.shapes.chairs import LOUNGE_HELDOUT_SEED, LOUNGE_SEEDS
 
-    lounge = [generate("chair", seed) for seed in range(LOUNGE_SEEDS.start, LOUNGE_SEEDS.start + 60)]
-    for shape in lounge[:4] + [generate("chair", LOUNGE_HELDOUT_SEED)]:
-        assert_canonical_and_labelled(shape)
-        mesh = shape_mesh(shape, 129)
-        pieces = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).split(only_watertight=False)
-        assert sum(len(p.faces) > 100 for p in pieces) == 1, f"chair {shape.seed} falls apart"
-        assert {"seat", "back"} <= set(shape.labels)
+    lounge = chairs_of_range(LOUNGE_SEEDS, LOUNGE_HELDOUT_SEED)
+    assert all({"seat", "back"} <= set(s.labels) for s in lounge)
     assert all(s.params["lounge"] and len(s.parts) <= 16 for s in lounge)
     assert {s.family for s in lounge} == set(L.FAMILIES) and set(L.FAMILIES) <= set(category_module("chair").FAMILIES)
     assert {s.params["cover"] for s in lounge} == set(L.COVERS) and {s.params["arms"] for s in lounge} == set(L.ARMS)

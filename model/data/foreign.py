@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .shapes.chairs import SIDE
+from .shapes.chairs import side_band
 from .shapes.sdf import (F, Band, Capsule, Cone, Cylinder, Ellipsoid, Parts, RoundBox, Shape, Slab, Subtract,
                          Torus, Tube, Union, curve, rotation)
 
@@ -250,7 +250,7 @@ def monobloc() -> Parts:
 
 def _side_band(points, thickness: float, half_width: float, x: float = 0.0):
     """A band drawn in the (z, y) side profile, `half_width` across, centred at `x`."""
-    return Band(curve(np.array(points, F), 4 * len(points)), thickness, half_width, thickness * 0.45).at([x, 0, 0], SIDE)
+    return side_band(curve(np.array(points, F), 4 * len(points)), thickness, half_width, thickness * 0.45).at([x, 0, 0])
 
 
 def butterfly_chair() -> Parts:

@@ -33,4 +33,9 @@ def shape_rng(category: str, seed: int):
     return np.random.default_rng([code, int(seed)])
 
 
-__all__ = ["CATEGORIES", "category_module", "LABELS", "LABEL_ID", "Part", "Shape", "generate", "shape_rng"]
+def pick(rng, options, p=None) -> str:
+    """One of `options` (weighted by `p`), drawn from `rng`, as a plain string."""
+    return str(rng.choice(options, p=p))
+
+
+__all__ = ["CATEGORIES", "category_module", "LABELS", "LABEL_ID", "Part", "Shape", "generate", "pick", "shape_rng"]

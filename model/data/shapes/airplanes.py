@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import shape_rng
+from . import pick as _pick, shape_rng
 from .sdf import (F, Capsule, Cylinder, Ellipsoid, Lathe, Node, Part, Parts, RoundBox, Shape, Subtract, Tube, Union,
                   frame_from_axis, polygon_distance, rotation)
 
@@ -83,10 +83,6 @@ class Sizes:
 
 def _u(rng, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
-
-
-def _pick(rng, options, p=None) -> str:
-    return str(rng.choice(options, p=p))
 
 
 # ---------------------------------------------------------------- fuselage

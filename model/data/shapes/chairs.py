@@ -44,6 +44,11 @@ ARMS = ("none", "panel", "bar")
 SIDE = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], F).T
 
 
+def side_band(points, thickness: float, half_width: float, rounding: float = 0.0) -> Node:
+    """A band drawn in the (z, y) side profile, extruded across the chair's width."""
+    return Band(np.asarray(points, F), thickness, half_width, rounding).at([0, 0, 0], SIDE)
+
+
 @dataclass
 class Seat:
     kind: str
@@ -279,7 +284,7 @@ def _cantilever(parts: Parts, rng, seat: Seat, back_kind: str | None):
                                     [z_front * 0.9, thick], [foot_z, thick * 0.5]], F), 14),
         }
         for label, pts in profile.items():
-            parts.add(label, Band(pts, thick, hw, thick * 0.45).at([0, 0, 0], SIDE))
+            parts.add(label, side_band(pts, thick, hw, thick * 0.45))
         return True
     r = rng.uniform(0.01, 0.016)
     x = seat.width / 2 * 0.9

@@ -26,16 +26,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .chairs import LOUNGE_FAMILIES as FAMILIES, SIDE
-from .sdf import F, Band, Capsule, Parts, RoundBox, Shape, Tube, curve, rotation
+from . import pick as _pick
+from .chairs import LOUNGE_FAMILIES as FAMILIES, side_band
+from .sdf import F, Capsule, Parts, RoundBox, Shape, Tube, curve, rotation
 
 COVERS = ("sling", "straps", "cushions", "slats")
 BENT_TUBES = ("sled", "cantilever", "loop", "props")
 ARMS = ("none", "tube", "board", "strap")
-
-
-def _pick(rng, options, p=None) -> str:
-    return str(rng.choice(options, p=p))
 
 
 class Line:
@@ -70,11 +67,6 @@ def _at_x(points2d: np.ndarray, x: float) -> np.ndarray:
     """Side-profile points (K, 2) of (z, y) -> world points (K, 3) at x."""
     p = np.asarray(points2d, F)
     return np.stack([np.full(len(p), x, F), p[:, 1], p[:, 0]], -1)
-
-
-def _band(points2d, thickness: float, half_width: float, rounding: float = 0.0):
-    """A band drawn in the side profile, extruded across the chair's width."""
-    return Band(np.asarray(points2d, F), thickness, half_width, rounding).at([0, 0, 0], SIDE)
 
 
 def _across(point2d: np.ndarray, x: float, r: float):
@@ -119,14 +111,14 @@ def _cover(parts: Parts, rng, line: Line, kind: str):
         normal_back = np.array([line.up[1], -line.up[0]], F)   # backwards, out of the back
         seat = curve(np.array([line.rear, line.seat_at(0.5) - [0, sag], line.front + [0.02, 0.0]], F), 12)
         back = curve(np.array([line.top, line.back_at(0.5) + normal_back * bow, line.rear], F), 12)
-        parts.add("seat", _band(seat, t, w, t * 0.45))
-        parts.add("back", _band(back, t, w, t * 0.45))
+        parts.add("seat", side_band(seat, t, w, t * 0.45))
+        parts.add("back", side_band(back, t, w, t * 0.45))
     elif kind == "straps":
         t = rng.uniform(0.014, 0.022)
         seat = curve(np.array([line.seat_at(0.05), line.seat_at(0.5) - [0, rng.uniform(0.0, 0.05)], line.seat_at(0.97)], F), 10)
         low = rng.uniform(0.35, 0.6)
-        parts.add("seat", _band(seat, t, w, t * 0.45))
-        parts.add("back", _band(np.array([line.back_at(low), line.back_at(1.0)], F), t, w, t * 0.45))
+        parts.add("seat", side_band(seat, t, w, t * 0.45))
+        parts.add("back", side_band(np.array([line.back_at(low), line.back_at(1.0)], F), t, w, t * 0.45))
     elif kind == "cushions":
         ts, tb = rng.uniform(0.05, 0.14), rng.uniform(0.05, 0.12)
         rounding = rng.uniform(0.01, 0.04)
@@ -138,7 +130,7 @@ def _cover(parts: Parts, rng, line: Line, kind: str):
         if line.r:
             rails = [Tube(_at_x(seat_line, sx * line.x), line.r) for sx in (-1, 1)]
         else:   # boards on a stringer chair
-            rails = [_band(seat_line, rail_t, 0.012).at([sx * line.x, 0, 0]) for sx in (-1, 1)]
+            rails = [side_band(seat_line, rail_t, 0.012).at([sx * line.x, 0, 0]) for sx in (-1, 1)]
         n = int(rng.integers(4, 9))
         slat_t, slat_w = rng.uniform(0.012, 0.025), line.depth / n * rng.uniform(0.5, 0.8)
         slats = [_tilted_box(line.seat_at(s) - line.along * slat_w / 2, line.seat_at(s) + line.along * slat_w / 2,
@@ -174,7 +166,7 @@ def _frame(parts: Parts, rng, line: Line, family: str, cover: str, arm_y: float 
             side = [np.array([floor_back, past], F), np.array([floor_front, leg_top], F),
                     np.array([line.rear - line.up * 0.05, line.top], F)]
             for points in side:
-                parts.add("leg", _band(points, depth, t / 2, t * 0.3).at([sx * (x + t / 2), 0, 0]))
+                parts.add("leg", side_band(points, depth, t / 2, t * 0.3).at([sx * (x + t / 2), 0, 0]))
         return {"floor_front": floor_front + [0, depth / 2], "seat_front": line.front - [0, depth / 2]}
     bend = rng.uniform(0.03, 0.1)
     if family == "crossed_frame":
@@ -220,7 +212,7 @@ def _arms(parts: Parts, rng, line: Line, kind: str, family: str, y: float):
             parts.add("arm", board, *post)
         else:   # a strap from the back's line to a post over the seat's front
             h = rng.uniform(0.05, 0.1)
-            strap = _band(np.array([back - [0, h / 2], front - [0, h / 2]], F), h, 0.008).at([sx * x, 0, 0])
+            strap = side_band(np.array([back - [0, h / 2], front - [0, h / 2]], F), h, 0.008).at([sx * x, 0, 0])
             parts.add("arm", strap, Tube(_at_x(np.array([line.front, front], F), sx * x), r))
 
 

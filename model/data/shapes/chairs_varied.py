@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import chairs
+from . import chairs, pick as _pick
 from .chairs import VARIED_FAMILIES as FAMILIES, Seat
 from .sdf import (F, Capsule, Cone, Cylinder, Ellipsoid, Parts, RoundBox, Shape, Slab, Subtract, Tube, Union, curve,
                   frame_from_axis, rotation)
@@ -33,10 +33,6 @@ NEW_SEATS = ("slats", "dish")
 NEW_BACKS = ("spindles", "ladder", "shell", "sling", "pierced", "fan")
 NEW_ARMS = ("board", "loop")
 PROBABILITY_NEW = 0.6   # of a new kind of back
-
-
-def _pick(rng, options, p=None) -> str:
-    return str(rng.choice(options, p=p))
 
 
 def _seat(rng, support: str) -> Seat:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import shape_rng
+from . import pick as _pick, shape_rng
 from .sdf import (F, Capsule, Cylinder, Ellipsoid, Lathe, Node, Parts, RoundBox, Shape, Slab, Tube, Union, curve,
                   frame_from_axis, rotation)
 
@@ -82,10 +82,6 @@ class Sizes:
 
 def _u(rng, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
-
-
-def _pick(rng, options, p=None) -> str:
-    return str(rng.choice(options, p=p))
 
 
 def _around(angle: float, radius: float, y: float) -> np.ndarray:
