@@ -77,6 +77,9 @@ class SketchTrainConfig:
     # named; None: every sketch alike): {"outline": 2} draws outlines twice as often as each
     # other style, within the partial share if one is set
     style_weights: dict[str, float] | None = None
+    # the same by corpus, as `corpora` names it (1 for a corpus not named): {"data/lamp": 3}
+    # keeps the lamps' share of a batch when the chairs come from three corpora
+    corpus_weights: dict[str, float] | None = None
     # L_cls's weight in the loss (the paper's 1); with the occupancy term at 10 the presence
     # loss is about 1 % of the total at 1, and the shipped network was trained at 10
     presence_weight: float = 1.0
@@ -114,9 +117,10 @@ class SketchTrainConfig:
         if self.trained == "presence" and not self.init:
             raise ValueError("trained \"presence\" fine-tunes the presence of a trained network: give init")
         known = S.STYLES + S.LATER_STYLES   # a config may train on a later style (`styles`)
-        for style, weight in (self.style_weights or {}).items():
-            if style not in known or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
-                raise ValueError(f"style_weights wants known styles ({', '.join(known)}) with positive weights, got {style!r}: {weight!r}")
+        for name, names, weights in (("style_weights", known, self.style_weights), ("corpus_weights", self.corpora, self.corpus_weights)):
+            for key, weight in (weights or {}).items():
+                if key not in names or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
+                    raise ValueError(f"{name} wants one of {', '.join(names)} with a positive weight, got {key!r}: {weight!r}")
         if not 0 < self.iou_sharpness < float("inf"):
             raise ValueError(f"iou_sharpness scales the logits of the soft IoU: a positive number, got {self.iou_sharpness}")
         if not 0.0 <= self.degrade <= 1.0:
@@ -136,7 +140,7 @@ class SketchSet:
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
-        self.rows, self.pngs, self.present, self.styles = [], [], [], []
+        self.rows, self.pngs, self.present, self.styles, self.corpora = [], [], [], [], []
         for corpus in corpora:
             for entry in read_manifest(Path(corpus)):
                 row = row_of.get(entry["id"])
@@ -152,6 +156,7 @@ class SketchSet:
                     self.pngs.append(blob[off[k]:off[k + 1]].copy())
                     self.present.append(np.isin(slot_part[row], s["present"]))
                     self.styles.append(s["style"])
+                    self.corpora.append(str(corpus))
         if not self.rows:
             raise ValueError("no sketches match the latents, categories, styles and views asked for")
         self.rows = torch.tensor(self.rows)
@@ -185,6 +190,15 @@ class SketchSet:
             images.append(ink(image))
         return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
                 "partial": self.partial[index], "row": self.rows[index]}
+
+
+def draw_weights(data: SketchSet, styles: dict[str, float] | None, corpora: dict[str, float] | None) -> torch.Tensor | None:
+    """(len(data),) how often each sketch is drawn against another, by its style's and its
+    corpus's weight (SketchTrainConfig.style_weights, corpus_weights); None: every one alike."""
+    if styles is None and corpora is None:
+        return None
+    styles, corpora = styles or {}, {str(Path(c)): w for c, w in (corpora or {}).items()}   # "data/lamp/" too
+    return torch.tensor([styles.get(s, 1.0) * corpora.get(c, 1.0) for s, c in zip(data.styles, data.corpora)])
 
 
 def draw_batch(partial: torch.Tensor, size: int, partial_share: float | None, generator: torch.Generator,
@@ -308,7 +322,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
                       [len(data)], asdict(config), rank)   # a checkpoint in `out`, if any, wins over `init`
     model = torch.nn.parallel.DistributedDataParallel(trained) if world > 1 else trained
     generator = torch.Generator().manual_seed(config.seed * 1000 + rank + run.start)
-    weights = None if config.style_weights is None else torch.tensor([config.style_weights.get(s, 1.0) for s in data.styles])
+    weights = draw_weights(data, config.style_weights, config.corpus_weights)
     rng = np.random.default_rng([config.seed, rank, run.start])
     last, done = {}, run.start
     bar = tqdm(range(run.start, config.steps), initial=run.start, total=config.steps,

@@ -17,7 +17,7 @@ from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeModel, ShapeTrainConfig, batch_rows, start_from, train_shape
-from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, soft_iou, train_sketch
+from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, draw_weights, soft_iou, train_sketch
 from model.weights import load_weights, save_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
@@ -350,6 +350,23 @@ def test_a_config_with_bad_style_weights_is_refused(style_weights):
         SketchTrainConfig(style_weights=style_weights)
 
 
+@pytest.mark.parametrize("corpus_weights", [{"data/lamps": 3.0}, {"data/lamp": -1.0}, {"data/lamp": float("inf")}])
+def test_a_config_with_bad_corpus_weights_is_refused(corpus_weights):
+    with pytest.raises(ValueError, match="corpus_weights"):
+        SketchTrainConfig(corpus_weights=corpus_weights)
+
+
+def test_a_sketch_is_drawn_by_its_styles_weight_times_its_corpuss():
+    """A stand-in for SketchSet: only its sketches' styles and corpora count here."""
+    from types import SimpleNamespace
+
+    data = SimpleNamespace(styles=["outline", "shaded", "outline", "shaded"],
+                           corpora=["data/chair", "data/chair", "data/lamp", "data/lamp"])
+    assert draw_weights(data, None, None) is None
+    assert draw_weights(data, {"outline": 2.0}, {"data/lamp": 3.0}).tolist() == [2.0, 1.0, 6.0, 3.0]
+    assert draw_weights(data, None, {"data/lamp/": 3.0}).tolist() == [1.0, 1.0, 3.0, 3.0]
+
+
 def test_a_later_style_may_be_weighted():
     config = SketchTrainConfig(styles=["outline", "see_through"], style_weights={"see_through": 2.0})
     assert config.style_weights == {"see_through": 2.0}
@@ -422,6 +439,7 @@ def test_the_sketches_of_an_added_view_train_only_where_the_config_names_it(tmp_
     assert (len(every), len(own), len(SketchSet(tmp_path / "latents", [folder], views=["plan"]))) == (3, 1, 3)
     # the corpus's own sketch is the one kept, byte for byte
     assert np.array_equal(own.pngs[0], every.pngs[0]) and own.styles == ["outline"]
+    assert every.corpora == [str(folder)] * 3   # what SketchTrainConfig.corpus_weights weighs by
     assert len(SketchSet(tmp_path / "latents", [folder], views=["elevation"])) == 1   # a name the corpus lacks adds nothing
     with pytest.raises(ValueError, match="views"):
         SketchSet(tmp_path / "latents", [folder], styles=("freehand",), views=[])
