@@ -145,6 +145,22 @@ def _train_refine(args) -> int:
     return 0
 
 
+def _train_router(args) -> int:
+    import torch
+
+    from model.router import train_router
+
+    torch.set_num_threads(args.threads)
+    try:
+        router = train_router(Path(args.sketch_net), [Path(c) for c in args.corpora.split(",")], args.shapes,
+                              args.per_shape, progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"sens train router: {exc}")
+    router.save(Path(args.out))
+    print(json.dumps({"out": args.out, "categories": router.categories, "sketch_net": args.sketch_net}))
+    return 0
+
+
 def _train_polish(args) -> int:
     import torch
 
@@ -574,6 +590,17 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--threads", type=int, default=2)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(run=_train_polish)
+
+    u = train.add_parser("router", help="the category classifier of --model auto, on a multi-class network's latents")
+    u.add_argument("--sketch-net", default=str(WEIGHTS / "sketch_net_multi"))
+    u.add_argument("--corpora", default="data/chair,data/chair_v,data/chair_lounge,data/lamp,data/airplane",
+                   help="comma-separated corpus folders, every category the network knows")
+    u.add_argument("--shapes", type=int, default=800, help="random shapes per corpus")
+    u.add_argument("--per-shape", type=int, default=3, help="random sketches per shape")
+    u.add_argument("--out", default=str(WEIGHTS / "router"))
+    u.add_argument("--threads", type=int, default=2)
+    u.add_argument("--quiet", action="store_true", help="no progress bar")
+    u.set_defaults(run=_train_router)
 
     evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
     e = evaluate.add_parser("shape", help="the shape decoder")

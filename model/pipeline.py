@@ -18,15 +18,17 @@ import torch
 from .data import sketch as S
 from .data.render import Camera, render
 from .data.surface import Mesh
+from .router import Router, file_digest
 from .shape_space import WEIGHTS, ShapeSpace
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig
 from .weights import load_weights
 
 COMPLETION = 0.01  # below this presence score a part was not drawn: the network completed it
 # "multi": one network for chairs, lamps and airplanes, no class hint; "chair": the chair network;
-# "auto": the multi-class network names the category (its latents' nearest training latents)
-# and a category with a network of its own is inferred again by that one, which gives the
-# latents; a part counts as drawn only where both networks see it drawn (`SketchPipeline.infer`).
+# "auto": the multi-class network names the category (the router beside it, model/router.py,
+# classifies its latents; without one, their nearest training latents vote) and a category
+# with a network of its own is inferred again by that one, which gives the latents; a part
+# counts as drawn only where both networks see it drawn (`SketchPipeline.infer`).
 MODELS = ("auto", "multi", "chair")
 SPECIALISTS = ("chair",)
 
@@ -68,6 +70,15 @@ def load_refine_net(path: Path) -> RefineNet:
     return net.eval()
 
 
+def router_of(sketch_net: Path, path: Path) -> Router | None:
+    """The router at `path` where it was trained on the network at `sketch_net` (another
+    network's router would route by latents it has never seen), else None."""
+    if not path.with_suffix(".safetensors").exists():
+        return None
+    router = Router.load(path)
+    return router if router.sketch_net_sha256 == file_digest(sketch_net.with_suffix(".safetensors")) else None
+
+
 def traced_for_one_sketch(net: SketchNet) -> torch.jit.ScriptModule:
     """`net` traced for a batch of one sketch, frozen (weights folded in as constants) and
     optimized for inference (MKL-DNN convolutions, fused operations). It computes what `net`
@@ -89,21 +100,24 @@ def _no_grad(net, x: torch.Tensor):
 
 class SketchPipeline:
     def __init__(self, space: ShapeSpace, sketch_net: SketchNet, refine_net: RefineNet | None = None,
-                 specialists: dict[str, SketchNet] | None = None):
+                 specialists: dict[str, SketchNet] | None = None, router: Router | None = None):
         """`specialists`: networks of one category each; a sketch that `sketch_net`'s latents
         place in such a category is inferred again by that category's network (the latents
-        are its; the presence scores the lower of the two networks')."""
+        are its; the presence scores the lower of the two networks'). `router`: what places
+        them, trained on `sketch_net`'s latents (otherwise the training latents nearest to them)."""
         specialists = specialists or {}
         for net in (sketch_net, *specialists.values()):
             if (net.config.parts, net.config.latent) != (space.config.parts, space.config.latent):
                 raise ValueError("the sketch network and the shape decoder disagree on the part latent shape")
             if net.config.image != sketch_net.config.image:
                 raise ValueError("the category networks take sketches of another size than the first network")
-        if specialists and space.latents is None:
-            raise ValueError("routing sketches to category networks needs the training latents")
-        if specialists:
+        if specialists and router is None:
+            if space.latents is None:
+                raise ValueError("routing sketches to category networks needs a router or the training latents")
             space.latents.nearest(space.latents.z[0])   # build its index now, not at the first sketch
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
+        self.router = router
+        self._category_of = (router or space.latents).category_of if specialists else None
         self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
         self._specialists = {c: traced_for_one_sketch(net) for c, net in specialists.items()}
         # the category networks run on a thread of their own, beside the first network
@@ -120,10 +134,11 @@ class SketchPipeline:
             raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
         weights = Path(weights)
         refine = weights / "refine_net"
-        first = "multi" if model == "auto" else model
+        first = Path(sketch_net or weights / f"sketch_net_{'multi' if model == 'auto' else model}")
         specialists = {c: load_sketch_net(weights / f"sketch_net_{c}") for c in SPECIALISTS} if model == "auto" else None
-        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(Path(sketch_net or weights / f"sketch_net_{first}")),
-                   load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None, specialists)
+        return cls(ShapeSpace.load(weights / "shape_decoder"), load_sketch_net(first),
+                   load_refine_net(refine) if refine.with_suffix(".safetensors").exists() else None, specialists,
+                   router_of(first, weights / "router") if model == "auto" else None)
 
     @torch.no_grad()
     def infer(self, image: np.ndarray, reframe: bool = True) -> Result:
@@ -142,7 +157,7 @@ class SketchPipeline:
             ahead = {c: self._spare.submit(_no_grad, net, x) for c, net in self._specialists.items()}
             self._spare_busy = list(ahead.values())[-1]   # one thread: the last submitted ends last
         z, logits = self._one_sketch(x)
-        category = self.space.latents.category_of(z[0]) if self._specialists else None
+        category = self._category_of(z[0]) if self._category_of else None
         if category in self._specialists:
             # the category's network gives the latents; a part counts as drawn only where both
             # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,
