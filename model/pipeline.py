@@ -117,7 +117,6 @@ class SketchPipeline:
             space.latents.nearest(space.latents.z[0])   # build its index now, not at the first sketch
         self.space, self.sketch_net, self.refine_net = space, sketch_net, refine_net
         self.router = router
-        self._category_of = (router or space.latents).category_of if specialists else None
         self._one_sketch = traced_for_one_sketch(sketch_net)   # holds a copy of the weights as they are now
         self._specialists = {c: traced_for_one_sketch(net) for c, net in specialists.items()}
         # the category networks run on a thread of their own, beside the first network
@@ -157,7 +156,7 @@ class SketchPipeline:
             ahead = {c: self._spare.submit(_no_grad, net, x) for c, net in self._specialists.items()}
             self._spare_busy = list(ahead.values())[-1]   # one thread: the last submitted ends last
         z, logits = self._one_sketch(x)
-        category = self._category_of(z[0]) if self._category_of else None
+        category = (self.router or self.space.latents).category_of(z[0]) if self._specialists else None
         if category in self._specialists:
             # the category's network gives the latents; a part counts as drawn only where both
             # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,

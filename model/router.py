@@ -23,7 +23,6 @@ import cv2
 import numpy as np
 import torch
 
-from .data import sketch as S
 from .data.build import read_manifest
 from .sketch_net import SketchNet
 from .weights import load_weights, save_weights
@@ -107,14 +106,14 @@ def train_router(net_path: Path, corpora: list[Path], shapes: int = 800, per_sha
     """The router of the sketch network at `net_path`, on its latents of corpus sketches."""
     from tqdm import tqdm
 
-    from .pipeline import ink, load_sketch_net
+    from .pipeline import load_sketch_net, sketch_input
 
     net: SketchNet = load_sketch_net(Path(net_path))
     sketches = list(corpus_sketches(corpora, shapes, per_shape))
     z = []
     with torch.no_grad():
         for i in tqdm(range(0, len(sketches), batch), disable=not progress, desc="router: latents of sketches"):
-            images = [cv2.imdecode(png, cv2.IMREAD_GRAYSCALE) for png, _ in sketches[i:i + batch]]
-            x = torch.stack([ink(S.prepare(image, len(image))) for image in images])   # framed as inference frames its input
+            x = torch.cat([sketch_input(cv2.imdecode(png, cv2.IMREAD_GRAYSCALE), net.config.image)   # as inference takes it
+                           for png, _ in sketches[i:i + batch]])
             z.append(net(x)[0])
     return fit_router(torch.cat(z), [c for _, c in sketches], file_digest(Path(net_path).with_suffix(".safetensors")))
