@@ -44,6 +44,10 @@ class SketchTrainConfig:
     # the views added to a corpus after it was built (`sens data add-view NAME`) to train on, by
     # name: None every one the corpora have, [] none (the corpus's own views only)
     views: list[str] | None = None
+    # leave out the views whose sketches the corpus cut at the view's edge: a shape that left a
+    # close, narrow camera's view was framed by its visible part before session 52
+    # (model.data.build.framed_render; 15 % of the classic chairs' sketches, 27 % of the lounge chairs')
+    whole_views: bool = False
     out: str = "runs/sketch"
     init: str | None = None   # weights to start from (the multi-class network, to fine-tune on chairs; or one with fewer layers, to grow)
     # shape weights (e.g. "weights/shape_decoder") whose frozen decoder scores the predicted latents
@@ -133,10 +137,25 @@ class SketchTrainConfig:
         return cls(**data)
 
 
+def cut_views(entry: dict, blob: np.ndarray, offsets: np.ndarray, edge: int = 2) -> set[int]:
+    """The views of a corpus shape whose sketches were cut at the view's edge: a full sketch
+    (not a partial one, which may draw only parts inside) with ink within `edge` pixels of the
+    image's border, where a whole shape's framing leaves the normalization margin."""
+    cut = set()
+    for k, s in enumerate(entry["sketches"]):
+        if s["style"] == "partial" or s["view"] in cut:
+            continue
+        ink = cv2.imdecode(blob[offsets[k]:offsets[k + 1]], cv2.IMREAD_GRAYSCALE) < 128
+        if ink[:edge].any() or ink[-edge:].any() or ink[:, :edge].any() or ink[:, -edge:].any():
+            cut.add(s["view"])
+    return cut
+
+
 class SketchSet:
     """Every corpus sketch of the shapes that have latents, with its targets."""
 
-    def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES, views=None):
+    def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES, views=None,
+                 whole_views: bool = False):
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
@@ -149,6 +168,8 @@ class SketchSet:
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
                 blob, off = data["sketch_png"], data["sketch_offsets"]
                 left_out = {i for name, i in entry.get("added_views", {}).items() if views is not None and name not in views}
+                if whole_views:
+                    left_out |= cut_views(entry, blob, off)
                 for k, s in enumerate(entry["sketches"]):
                     if s["style"] not in styles or s["view"] in left_out:
                         continue
@@ -297,7 +318,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     torch.set_num_threads(config.threads)
     rank, world, device = distributed()
     data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles,
-                     config.views)
+                     config.views, config.whole_views)
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
     if config.init:

@@ -346,6 +346,23 @@ def test_a_framed_render_is_the_normalized_view():
     assert framed.mask.sum() > 1.5 * full.mask.sum()      # magnified
 
 
+
+
+def test_a_shape_wider_than_the_view_is_framed_whole():
+    """A wide body seen from close by with a narrow lens leaves the full view; its framed render
+    holds all of it, up to the margin, as a shape inside the view is framed."""
+    from model.data.build import framed_render
+
+    wide = merge(sphere_mesh(0.45, (-0.9, 0, 0)), sphere_mesh(0.45, (0.9, 0, 0), part=1))
+    cam = Camera(0, 0, 2.4, 32)
+    assert render(wide, cam, 96).mask[:, 0].any()         # cut at the full view's edge
+    framed, window = framed_render(wide, cam, 256)
+    ys, xs = np.nonzero(framed.mask)
+    margin = 256 * S.MARGIN
+    assert xs.min() > margin - 4 and xs.max() < 256 - margin + 4   # both spheres, neither cut
+    assert abs(xs.max() - xs.min() + 1 - 256 * (1 - 2 * S.MARGIN)) < 6
+    assert set(np.unique(framed.part[framed.mask])) == {0, 1}
+    assert window[0] < 0 and window[2] > 256               # the window reaches past the view
 def one_behind_another() -> Mesh:
     """Part 1, a small sphere, right behind part 0 seen from the front (the camera on +z)."""
     return merge(sphere_mesh(0.5, (0, 0, 0.4), part=0), sphere_mesh(0.2, (0, 0, -0.4), part=1))

@@ -17,7 +17,7 @@ from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeModel, ShapeTrainConfig, batch_rows, start_from, train_shape
-from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, draw_weights, soft_iou, train_sketch
+from model.train_sketch import SketchSet, SketchTrainConfig, cut_views, draw_batch, draw_weights, soft_iou, train_sketch
 from model.weights import load_weights, save_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)
@@ -423,6 +423,34 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
         SketchTrainConfig.from_dict({"reframe": "full"})
     with pytest.raises(ValueError, match="degrade"):
         SketchTrainConfig.from_dict({"degrade": 1.5})
+
+
+def test_a_view_whose_full_sketches_reach_the_border_is_a_cut_one():
+    whole, cut = np.full((256, 256), 255, np.uint8), np.full((256, 256), 255, np.uint8)
+    cv2.rectangle(whole, (40, 20), (200, 236), 0, 2)
+    cv2.line(cut, (0, 100), (120, 100), 0, 2)                     # leaves the image on the left
+    sketches = [("outline", whole), ("abstract", cut), ("outline", whole), ("partial", cut), ("stick", whole)]
+    pngs = [cv2.imencode(".png", image)[1].ravel() for _, image in sketches]
+    offsets = np.cumsum([0] + [len(p) for p in pngs])
+    entry = {"sketches": [{"view": v, "style": style} for v, (style, _) in zip((0, 0, 1, 1, 2), sketches)]}
+    # view 0: one of its full sketches is cut; view 1: only a partial one reaches the border
+    # (it may draw a part near the margin of its full sketch's window); view 2: whole
+    assert cut_views(entry, np.concatenate(pngs), offsets) == {0}
+
+
+def test_a_corpus_built_from_close_narrow_cameras_has_no_cut_view(tmp_path):
+    folder = tmp_path / "corpus"
+    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=3, distance=(2.2, 2.2), fov=(30.0, 30.0),
+                                      styles=("outline", "abstract"), styles_per_view=2,
+                                      uniform_samples=64, near_samples=64, surface_samples=64), workers=1, progress=False)
+    save_weights({"latents": torch.zeros(1, 16, 8), "slot_part": torch.zeros(1, 16, dtype=torch.long)},
+                 {"ids": ["chair_000000"], "categories": ["chair"]}, tmp_path / "latents")
+    every = SketchSet(tmp_path / "latents", [folder])
+    assert len(SketchSet(tmp_path / "latents", [folder], whole_views=True)) == len(every) == 6
+    for png in every.pngs:
+        ink = cv2.imdecode(png, cv2.IMREAD_GRAYSCALE) < 128
+        rows, cols = np.nonzero(ink.any(1))[0], np.nonzero(ink.any(0))[0]
+        assert min(rows[0], cols[0], 255 - rows[-1], 255 - cols[-1]) >= 8   # the margin, not the edge
 
 
 def test_the_sketches_of_an_added_view_train_only_where_the_config_names_it(tmp_path):
