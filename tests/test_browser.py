@@ -297,10 +297,13 @@ def test_two_people_in_one_room(browser, server):
     bob.mouse.move(box["x"] + 140, box["y"] + 150)
     ann.wait_for_selector(".cursor", timeout=20_000)
     ann.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes > 0", timeout=60_000)
-    same = "() => Array.from(window.sens.viewer.frame.vertices.slice(0, 300))"
-    ann.wait_for_function(polling=POLL_MS, expression=f"window.sens.viewer.frame.header.revision === {bob.evaluate('window.sens.viewer.frame.header.revision')}",
-                          timeout=30_000)
-    assert ann.evaluate(same) == bob.evaluate(same)
+    # the shape each shows at one revision: a mesh of a later stroke may land between the two
+    # reads, so read both again until they name the same revision, then they show the same shape
+    shown = "() => [window.sens.viewer.frame.header.revision, Array.from(window.sens.viewer.frame.vertices.slice(0, 300))]"
+    deadline = time.monotonic() + 30
+    while (a := ann.evaluate(shown))[0] != (b := bob.evaluate(shown))[0] and time.monotonic() < deadline:
+        time.sleep(POLL_MS / 1000)
+    assert a == b
     ann.screenshot(path=str(OUT / "room.png"))
     context.close()
     assert not errors, errors
