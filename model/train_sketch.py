@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from .data import sketch as S
-from .data.build import read_manifest
+from .data.build import decode_sketch, read_manifest
 from .hardware import bfloat16_step
 from .pipeline import ink
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
@@ -137,15 +137,16 @@ class SketchTrainConfig:
         return cls(**data)
 
 
-def cut_views(entry: dict, blob: np.ndarray, offsets: np.ndarray, edge: int = 2) -> set[int]:
-    """The views of a corpus shape whose sketches were cut at the view's edge: a full sketch
-    (not a partial one, which may draw only parts inside) with ink within `edge` pixels of the
-    image's border, where a whole shape's framing leaves the normalization margin."""
+def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
+    """The views of a corpus shape (its manifest entry and shape file) whose sketches were cut
+    at the view's edge: a full sketch (not a partial one, which may draw only parts inside) with
+    ink within `edge` pixels of the image's border, where a whole shape's framing leaves the
+    normalization margin."""
     cut = set()
     for k, s in enumerate(entry["sketches"]):
         if s["style"] == "partial" or s["view"] in cut:
             continue
-        ink = cv2.imdecode(blob[offsets[k]:offsets[k + 1]], cv2.IMREAD_GRAYSCALE) < 128
+        ink = decode_sketch(arrays, k) < 128
         if ink[:edge].any() or ink[-edge:].any() or ink[:, :edge].any() or ink[:, -edge:].any():
             cut.add(s["view"])
     return cut
@@ -169,7 +170,7 @@ class SketchSet:
                 blob, off = data["sketch_png"], data["sketch_offsets"]
                 left_out = {i for name, i in entry.get("added_views", {}).items() if views is not None and name not in views}
                 if whole_views:
-                    left_out |= cut_views(entry, blob, off)
+                    left_out |= cut_views(entry, data)
                 for k, s in enumerate(entry["sketches"]):
                     if s["style"] not in styles or s["view"] in left_out:
                         continue

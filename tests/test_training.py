@@ -435,7 +435,7 @@ def test_a_view_whose_full_sketches_reach_the_border_is_a_cut_one():
     entry = {"sketches": [{"view": v, "style": style} for v, (style, _) in zip((0, 0, 1, 1, 2), sketches)]}
     # view 0: one of its full sketches is cut; view 1: only a partial one reaches the border
     # (it may draw a part near the margin of its full sketch's window); view 2: whole
-    assert cut_views(entry, np.concatenate(pngs), offsets) == {0}
+    assert cut_views(entry, {"sketch_png": np.concatenate(pngs), "sketch_offsets": offsets}) == {0}
 
 
 def test_a_corpus_built_from_close_narrow_cameras_has_no_cut_view(tmp_path):

@@ -190,10 +190,15 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def decode_sketch(arrays, k: int) -> np.ndarray:
+    """Sketch k stored in a shape file, as a uint8 (256, 256) image."""
+    off = arrays["sketch_offsets"]
+    return cv2.imdecode(arrays["sketch_png"][off[k]:off[k + 1]], cv2.IMREAD_GRAYSCALE)
+
+
 def decode_sketches(arrays) -> list[np.ndarray]:
     """The sketches stored in a shape file, as uint8 (256, 256) images."""
-    blob, off = arrays["sketch_png"], arrays["sketch_offsets"]
-    return [cv2.imdecode(blob[off[i]:off[i + 1]], cv2.IMREAD_GRAYSCALE) for i in range(len(off) - 1)]
+    return [decode_sketch(arrays, k) for k in range(len(arrays["sketch_offsets"]) - 1)]
 
 
 def build_entry(sid: str, category: str, seed: int | None, family: str, labels: list[str], instances: list[int],
