@@ -156,7 +156,7 @@ class SketchPipeline:
             ahead = {c: self._spare.submit(_no_grad, net, x) for c, net in self._specialists.items()}
             self._spare_busy = list(ahead.values())[-1]   # one thread: the last submitted ends last
         z, logits = self._one_sketch(x)
-        category = (self.router or self.space.latents).category_of(z[0]) if self._specialists else None
+        category = self.category_of(z[0]) if self._specialists else None
         if category in self._specialists:
             # the category's network gives the latents; a part counts as drawn only where both
             # networks see it drawn: on held-out partial chairs (`sens eval parts`' sketches,
@@ -166,6 +166,11 @@ class SketchPipeline:
             z, own = ahead[category].result() if ahead else self._specialists[category](x)
             logits = torch.minimum(logits, own)
         return Result(z[0], torch.sigmoid(logits[0]).numpy(), category)
+
+    def category_of(self, z: torch.Tensor) -> str:
+        """The category of the first network's latents z (m, d): the router's, or without one the
+        vote of the nearest training latents."""
+        return (self.router or self.space.latents).category_of(z)
 
     @torch.no_grad()
     def refine(self, result: Result, parts) -> Result:

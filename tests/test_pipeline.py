@@ -118,7 +118,7 @@ def test_auto_infers_a_chair_again_with_the_chair_network(weights):
              for name in ("chair_front", "lamp", "airplane")}
     for image in drawn.values():
         result, first = auto.infer(image), multi.infer(image)
-        assert result.category == (auto.router or multi.space.latents).category_of(first.z)
+        assert result.category == auto.category_of(first.z)
         expected = chair.infer(image) if result.category == "chair" else first
         torch.testing.assert_close(result.z, expected.z)
         # a part is drawn only where both networks see it drawn
