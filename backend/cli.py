@@ -79,6 +79,19 @@ def _data_add_style(args) -> int:
     return 0
 
 
+def _data_reframe(args) -> int:
+    from model.data.build import reframe
+
+    for corpus in args.corpora:
+        try:
+            stats = reframe(Path(corpus), workers=args.workers, progress=not args.quiet)
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"sens data reframe: {corpus}: {exc}")
+        print(f"{corpus}: {stats['sketches']} sketches of {stats['shapes']} shapes drawn again framed whole "
+              f"({stats['checked']} shapes checked) in {stats['seconds']:.1f} s")
+    return 0
+
+
 def _data_add_view(args) -> int:
     from model.data.build import PLAN_VIEW, AddedView, add_view
 
@@ -528,6 +541,13 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--workers", type=int, default=2)
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(run=_data_add_style)
+
+    r = data.add_parser("reframe", help="draw again, framed whole, the views of built corpora whose sketches were cut "
+                                         "at the view's edge (corpora built before session 52)")
+    r.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair data/chair_lounge")
+    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(run=_data_reframe)
 
     w = data.add_parser("add-view", help="add a named view, sketched in some styles, to every shape of built corpora")
     w.add_argument("name", help="the view's name: a shape gets each named view once")

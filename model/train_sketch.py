@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from .data import sketch as S
-from .data.build import decode_sketch, read_manifest
+from .data.build import cut_views, read_manifest
 from .hardware import bfloat16_step
 from .pipeline import ink
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
@@ -135,21 +135,6 @@ class SketchTrainConfig:
         data = dict(data)
         data["net"] = SketchNetConfig(**data.get("net", {}))
         return cls(**data)
-
-
-def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
-    """The views of a corpus shape (its manifest entry and shape file) whose sketches were cut
-    at the view's edge: a full sketch (not a partial one, which may draw only parts inside) with
-    ink within `edge` pixels of the image's border, where a whole shape's framing leaves the
-    normalization margin."""
-    cut = set()
-    for k, s in enumerate(entry["sketches"]):
-        if s["style"] == "partial" or s["view"] in cut:
-            continue
-        ink = decode_sketch(arrays, k) < 128
-        if ink[:edge].any() or ink[-edge:].any() or ink[:, :edge].any() or ink[:, -edge:].any():
-            cut.add(s["view"])
-    return cut
 
 
 class SketchSet:

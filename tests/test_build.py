@@ -7,8 +7,8 @@ import trimesh
 
 from backend.cli import main
 from model.data import sketch as S
-from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, decode_sketches, read_manifest,
-                              view_cameras)
+from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
+                              encode_png, read_manifest, reframe, save_entry, view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
 
@@ -133,6 +133,40 @@ def test_an_added_view_is_added_once_and_an_interrupted_shape_is_drawn_again_the
     assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
 
 
+def test_reframe_draws_a_cut_view_again_whole_and_leaves_every_other_sketch_as_it_was(tmp_path):
+    build_corpus(tmp_path, CorpusConfig(counts={"chair": 2}, **SMALL), workers=1, progress=False)
+    entries = read_manifest(tmp_path)
+    built = {e["id"]: np.load(tmp_path / "shapes" / f"{e['id']}.npz") for e in entries}
+    assert not any(cut_views(e, built[e["id"]]) for e in entries)
+    # the first chair's view 0 as a corpus built before session 52 may hold it: every sketch of
+    # the view slid off the image's left edge
+    first = entries[0]
+    images = decode_sketches(built[first["id"]])
+    old = [np.concatenate([im[:, 80:], np.full((256, 80), 255, np.uint8)], 1) if s["view"] == 0 else im
+           for s, im in zip(first["sketches"], images)]
+    pngs = [encode_png(im) for im in old]
+    save_entry(tmp_path, first, {**built[first["id"]], "sketch_png": np.frombuffer(b"".join(pngs), np.uint8),
+                                 "sketch_offsets": np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)})
+    assert cut_views(first, np.load(tmp_path / "shapes" / f"{first['id']}.npz")) == {0}
+    second = (tmp_path / "shapes" / f"{entries[1]['id']}.npz").read_bytes()
+
+    stats = reframe(tmp_path, workers=1, progress=False)
+    in_view = [k for k, s in enumerate(first["sketches"]) if s["view"] == 0]
+    assert (stats["checked"], stats["shapes"], stats["sketches"]) == (2, 1, len(in_view))
+    after = read_manifest(tmp_path)
+    assert all(e.pop("framed_whole") for e in after) and after == entries   # same views, styles and parts
+    arrays = np.load(tmp_path / "shapes" / f"{first['id']}.npz")
+    assert not cut_views(first, arrays)
+    assert all(np.array_equal(arrays[k], built[first["id"]][k]) for k in arrays.files if not k.startswith("sketch"))
+    for k, (s, image) in enumerate(zip(first["sketches"], decode_sketches(arrays))):
+        if s["view"] != 0 or s["style"] == "shaded":   # the other views as they were; shading draws no random numbers
+            assert np.array_equal(image, images[k]), (k, s)
+        else:
+            assert (image < 200).any() and not np.array_equal(image, old[k])
+    assert (tmp_path / "shapes" / f"{entries[1]['id']}.npz").read_bytes() == second   # nothing cut, not rewritten
+    assert reframe(tmp_path, workers=1, progress=False)["checked"] == 0   # each shape is looked at once
+
+
 def test_cli_build_prints_throughput(tmp_path, capsys):
     assert main(["data", "build", "--config", "quick", "--categories", "airplane", "--count", "1",
                  "--out", str(tmp_path), "--workers", "1", "--quiet"]) == 0
@@ -146,6 +180,8 @@ def test_cli_add_style_rejects_an_unknown_style_and_a_folder_without_a_corpus(tm
         main(["data", "add-style", "outline", str(tmp_path), "--quiet"])
     with pytest.raises(SystemExit, match="corpus.json"):
         main(["data", "add-style", "see_through", str(tmp_path), "--quiet"])
+    with pytest.raises(SystemExit, match="reframe: .*corpus.json"):
+        main(["data", "reframe", str(tmp_path), "--quiet"])
 
 
 def test_import_meshes_skips_broken_files(tmp_path):

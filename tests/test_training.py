@@ -11,13 +11,13 @@ import torch
 import torch.nn.functional as Fn
 
 from model.data import sketch as S
-from model.data.build import CorpusConfig, build_corpus
+from model.data.build import CorpusConfig, build_corpus, cut_views
 from model.decoder import ShapeDecoderConfig
 from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
 from model.sketch_net import SketchNetConfig
 from model.train_shape import ShapeModel, ShapeTrainConfig, batch_rows, start_from, train_shape
-from model.train_sketch import SketchSet, SketchTrainConfig, cut_views, draw_batch, draw_weights, soft_iou, train_sketch
+from model.train_sketch import SketchSet, SketchTrainConfig, draw_batch, draw_weights, soft_iou, train_sketch
 from model.weights import load_weights, save_weights
 
 DECODER = ShapeDecoderConfig(latent=16, width=32, heads=2, hidden=32)

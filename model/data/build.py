@@ -145,33 +145,37 @@ def sketch_view(mesh: Mesh, camera: Camera, styles: list[str], n_parts: int, rng
     framed = framed_render(mesh, camera, size) if framed is None else framed
     if framed is None:
         return
-    r, window = framed
     everything = np.ones(n_parts, bool)
     for style in styles:
-        present = everything
-        if style == "shaded":
-            image = S.shaded(r)
-        elif style == "outline":
-            image = S.outline(r, width=rng.uniform(1.0, 2.0))
-        elif style == "partial":
-            present = _parts_to_keep(n_parts, rng)
-            image = S.partial(mesh, camera, present, width=rng.uniform(1.0, 2.0), size=size, window=window)[0]
-        elif style == "abstract":
-            image = S.abstract(r, rng)[0]
-        elif style == "freehand":
-            image = S.freehand(r, rng)[0]
-        elif style == "stick":
-            image = S.stick(r, rng)[0]
-        elif style == "see_through":
-            image = S.see_through(mesh, camera, width=rng.uniform(1.0, 2.0), size=size, window=window)
-        elif style == "bold":   # a test style: the outline drawn with a marker (training thickens lines in augment)
-            image = S.outline(r, width=rng.uniform(3.0, 4.5))
-        elif style == "thin":   # a test style: the outline in 1-pixel lines at 4 times the size, as a vector tool draws it
-            image = S.outline(framed_render(mesh, camera, 4 * size)[0], width=1.0)
-        else:
-            raise ValueError(f"unknown sketch style {style!r}")
+        present = _parts_to_keep(n_parts, rng) if style == "partial" else everything
+        image = draw_style(style, mesh, camera, framed, present, rng, size)
         if (image < 200).any():
             yield style, image, present
+
+
+def draw_style(style: str, mesh: Mesh, camera: Camera, framed, present: np.ndarray, rng, size: int) -> np.ndarray:
+    """One sketch of a view in `style`, normalized like every style of that view (`framed` is
+    its framed_render); "partial" draws the parts `present` (P,) bool."""
+    r, window = framed
+    if style == "shaded":
+        return S.shaded(r)
+    if style == "outline":
+        return S.outline(r, width=rng.uniform(1.0, 2.0))
+    if style == "partial":
+        return S.partial(mesh, camera, present, width=rng.uniform(1.0, 2.0), size=size, window=window)[0]
+    if style == "abstract":
+        return S.abstract(r, rng)[0]
+    if style == "freehand":
+        return S.freehand(r, rng)[0]
+    if style == "stick":
+        return S.stick(r, rng)[0]
+    if style == "see_through":
+        return S.see_through(mesh, camera, width=rng.uniform(1.0, 2.0), size=size, window=window)
+    if style == "bold":   # a test style: the outline drawn with a marker (training thickens lines in augment)
+        return S.outline(r, width=rng.uniform(3.0, 4.5))
+    if style == "thin":   # a test style: the outline in 1-pixel lines at 4 times the size, as a vector tool draws it
+        return S.outline(framed_render(mesh, camera, 4 * size)[0], width=1.0)
+    raise ValueError(f"unknown sketch style {style!r}")
 
 
 def _parts_to_keep(n_parts: int, rng) -> np.ndarray:
@@ -473,6 +477,87 @@ def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True
     finally:
         _write_manifest(out, entries)
     return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
+
+
+def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
+    """The views of a corpus shape (its manifest entry and shape file) whose sketches were cut
+    at the view's edge: a full sketch (not a partial one, which may draw only parts inside) with
+    ink within `edge` pixels of the image's border, where a whole shape's framing leaves the
+    normalization margin. Corpora built before session 52 have them: framed_render then framed
+    a shape that left a close, narrow camera's field by its part in sight (`reframe` draws them
+    again whole)."""
+    cut = set()
+    for k, s in enumerate(entry["sketches"]):
+        if s["style"] == "partial" or s["view"] in cut:
+            continue
+        ink = decode_sketch(arrays, k) < 128
+        if ink[:edge].any() or ink[-edge:].any() or ink[:, :edge].any() or ink[:, -edge:].any():
+            cut.add(s["view"])
+    return cut
+
+
+def _reframe_work(job):
+    """One shape's cut views drawn again: {sketch index: PNG bytes} (empty when none is cut).
+    Each sketch keeps its style and, if partial, its parts; its random numbers (a line's width,
+    a freehand wobble) are drawn anew, the same on every run."""
+    out, entry, config = job
+    arrays = np.load(out / "shapes" / f"{entry['id']}.npz")
+    cut = cut_views(entry, arrays)
+    if not cut:
+        return {}
+    mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
+    redrawn = {}
+    for view in sorted(cut):
+        camera = Camera(**entry["views"][view])
+        framed = framed_render(mesh, camera, config.render_size)
+        if framed is None:
+            continue
+        for k, s in enumerate(entry["sketches"]):
+            if s["view"] == view:
+                present = np.isin(np.arange(len(entry["labels"])), s["present"])
+                image = draw_style(s["style"], mesh, camera, framed, present, _style_rng(entry, f"reframe {k}"),
+                                   config.render_size)
+                if (image < 200).any():
+                    redrawn[k] = encode_png(image)
+    return redrawn
+
+
+def _with_replaced_sketches(arrays: dict, pngs: dict[int, bytes]) -> dict:
+    """A shape file's arrays with sketch k replaced by pngs[k] (PNG bytes) for each k given."""
+    old = arrays["sketch_offsets"]
+    parts = [pngs.get(k, arrays["sketch_png"][old[k]:old[k + 1]].tobytes()) for k in range(len(old) - 1)]
+    return {**arrays, "sketch_offsets": np.cumsum([0] + [len(p) for p in parts]).astype(np.int64),
+            "sketch_png": np.frombuffer(b"".join(parts), np.uint8)}
+
+
+def reframe(out: Path, workers: int = 2, progress: bool = True) -> dict:
+    """Draw again, framed whole, every view of the corpus in `out` whose sketches were cut at
+    the view's edge (`cut_views`), in the same styles and, for partial sketches, with the same
+    parts; every other sketch stays byte for byte. A shape checked gets "framed_whole" in its
+    manifest entry, so a second run (or an interrupted one, resumed) does not look at it
+    again; the manifest is written every 100 shapes and at the end, each file atomically
+    before it. Imported meshes (no generator to draw them from) are left as they are."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    config = CorpusConfig.load(out / "corpus.json")
+    entries = read_manifest(out)
+    jobs = [(out, e, config) for e in entries if e["seed"] is not None and not e.get("framed_whole")]
+    start, shapes, sketches = time.time(), 0, 0
+    try:
+        with _mapped(_reframe_work, jobs, workers, ordered=True) as results:
+            for k, ((_, entry, _), pngs) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
+                                                        disable=not progress, desc="reframe", unit="shape")):
+                if pngs:
+                    save_entry(out, entry, _with_replaced_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")),
+                                                                   pngs))
+                    shapes, sketches = shapes + 1, sketches + len(pngs)
+                entry["framed_whole"] = True
+                if k % 100 == 99:
+                    _write_manifest(out, entries)
+    finally:
+        _write_manifest(out, entries)
+    return {"checked": len(jobs), "shapes": shapes, "sketches": sketches, "seconds": time.time() - start}
 
 
 def drawn_strokes(category: str, seed: int, style: str = "freehand", camera: Camera | None = None,
