@@ -24,7 +24,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from .data import sketch as S
-from .data.build import AddedView, CorpusConfig, framed_render, read_manifest, sketch_view, view_cameras
+from .data.build import AddedView, CorpusConfig, decode_png, framed_render, read_manifest, sketch_view, stored_pngs, view_cameras
 from .data.shapes import generate, shape_rng
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
@@ -79,10 +79,8 @@ class PixelRetrieval:
                 if entry["id"] not in row_of:
                     continue
                 data = np.load(corpus / "shapes" / f"{entry['id']}.npz")
-                blob, off = data["sketch_png"], data["sketch_offsets"]
-                for k in range(min(per_shape, len(off) - 1)):
-                    image = cv2.imdecode(blob[off[k]:off[k + 1]], cv2.IMREAD_GRAYSCALE)
-                    images.append(self.key(image))
+                for png in stored_pngs(data)[:per_shape]:
+                    images.append(self.key(decode_png(png)))
                     rows.append(row_of[entry["id"]])
         self.keys, self.rows, self.latents = np.stack(images), np.array(rows), latents
 

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import torch
 
-from .data.build import read_manifest
+from .data.build import read_manifest, stored_pngs
 from .sketch_net import SketchNet
 from .weights import load_weights, save_weights
 
@@ -96,9 +96,9 @@ def corpus_sketches(corpora: list[Path], shapes: int, per_shape: int, seed: int 
             raise ValueError(f"no corpus at {corpus}")
         for e in (entries[i] for i in rng.choice(len(entries), min(shapes, len(entries)), replace=False)):
             data = np.load(Path(corpus) / "shapes" / f"{e['id']}.npz")
-            blob, off = data["sketch_png"], data["sketch_offsets"]
+            pngs = stored_pngs(data)
             for k in rng.choice(len(e["sketches"]), min(per_shape, len(e["sketches"])), replace=False):
-                yield blob[off[k]:off[k + 1]], e["category"]
+                yield pngs[k], e["category"]
 
 
 def train_router(net_path: Path, corpora: list[Path], shapes: int = 800, per_shape: int = 3, batch: int = 64,

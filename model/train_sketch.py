@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from .data import sketch as S
-from .data.build import cut_views, read_manifest
+from .data.build import cut_views, read_manifest, stored_pngs
 from .hardware import bfloat16_step
 from .pipeline import ink
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
@@ -152,7 +152,7 @@ class SketchSet:
                 if row is None or (categories and entry["category"] not in categories):
                     continue
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
-                blob, off = data["sketch_png"], data["sketch_offsets"]
+                pngs = stored_pngs(data)
                 left_out = {i for name, i in entry.get("added_views", {}).items() if views is not None and name not in views}
                 if whole_views:
                     left_out |= cut_views(entry, data)
@@ -160,7 +160,7 @@ class SketchSet:
                     if s["style"] not in styles or s["view"] in left_out:
                         continue
                     self.rows.append(row)
-                    self.pngs.append(blob[off[k]:off[k + 1]].copy())
+                    self.pngs.append(pngs[k].copy())
                     self.present.append(np.isin(slot_part[row], s["present"]))
                     self.styles.append(s["style"])
                     self.corpora.append(str(corpus))

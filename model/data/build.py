@@ -194,15 +194,21 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def decode_sketch(arrays, k: int) -> np.ndarray:
-    """Sketch k stored in a shape file, as a uint8 (256, 256) image."""
-    off = arrays["sketch_offsets"]
-    return cv2.imdecode(arrays["sketch_png"][off[k]:off[k + 1]], cv2.IMREAD_GRAYSCALE)
+def stored_pngs(arrays) -> list[np.ndarray]:
+    """The sketches stored in a shape file (its arrays, or the opened .npz: its blob is read
+    once), each as its PNG bytes: a uint8 view of the blob (copy one to keep it alone)."""
+    blob, off = arrays["sketch_png"], arrays["sketch_offsets"]
+    return [blob[off[k]:off[k + 1]] for k in range(len(off) - 1)]
+
+
+def decode_png(png: np.ndarray) -> np.ndarray:
+    """A stored sketch's PNG bytes -> uint8 (256, 256) image."""
+    return cv2.imdecode(png, cv2.IMREAD_GRAYSCALE)
 
 
 def decode_sketches(arrays) -> list[np.ndarray]:
     """The sketches stored in a shape file, as uint8 (256, 256) images."""
-    return [decode_sketch(arrays, k) for k in range(len(arrays["sketch_offsets"]) - 1)]
+    return [decode_png(png) for png in stored_pngs(arrays)]
 
 
 def build_entry(sid: str, category: str, seed: int | None, family: str, labels: list[str], instances: list[int],
@@ -487,10 +493,10 @@ def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
     a shape that left a close, narrow camera's field by its part in sight (`reframe` draws them
     again whole)."""
     cut = set()
-    for k, s in enumerate(entry["sketches"]):
+    for s, png in zip(entry["sketches"], stored_pngs(arrays)):
         if s["style"] == "partial" or s["view"] in cut:
             continue
-        ink = decode_sketch(arrays, k) < 128
+        ink = decode_png(png) < 128
         if ink[:edge].any() or ink[-edge:].any() or ink[:, :edge].any() or ink[:, -edge:].any():
             cut.add(s["view"])
     return cut
@@ -524,8 +530,7 @@ def _reframe_work(job):
 
 def _with_replaced_sketches(arrays: dict, pngs: dict[int, bytes]) -> dict:
     """A shape file's arrays with sketch k replaced by pngs[k] (PNG bytes) for each k given."""
-    old = arrays["sketch_offsets"]
-    parts = [pngs.get(k, arrays["sketch_png"][old[k]:old[k + 1]].tobytes()) for k in range(len(old) - 1)]
+    parts = [pngs.get(k, png.tobytes()) for k, png in enumerate(stored_pngs(arrays))]
     return {**arrays, "sketch_offsets": np.cumsum([0] + [len(p) for p in parts]).astype(np.int64),
             "sketch_png": np.frombuffer(b"".join(parts), np.uint8)}
 
