@@ -46,7 +46,8 @@ class SketchTrainConfig:
     views: list[str] | None = None
     # leave out the views whose sketches the corpus cut at the view's edge: a shape that left a
     # close, narrow camera's view was framed by its visible part before session 52
-    # (model.data.build.framed_render; 13 % of the classic chairs' sketches, 28 % of the lounge chairs')
+    # (model.data.build.framed_render; 13 % of the classic chairs' sketches, 28 % of the lounge
+    # chairs'). A corpus drawn again with `sens data reframe` has none left to leave out.
     whole_views: bool = False
     out: str = "runs/sketch"
     init: str | None = None   # weights to start from (the multi-class network, to fine-tune on chairs; or one with fewer layers, to grow)
