@@ -8,7 +8,7 @@ import trimesh
 from backend.cli import main
 from model.data import sketch as S
 from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
-                              encode_png, read_manifest, reframe, save_entry, view_cameras)
+                              encode_png, read_manifest, reframe, save_entry, sketch_arrays, view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.shapes import generate
 
@@ -144,9 +144,7 @@ def test_reframe_draws_a_cut_view_again_whole_and_leaves_every_other_sketch_as_i
     images = decode_sketches(built[first["id"]])
     old = [np.concatenate([im[:, 80:], np.full((256, 80), 255, np.uint8)], 1) if s["view"] == 0 else im
            for s, im in zip(first["sketches"], images)]
-    pngs = [encode_png(im) for im in old]
-    save_entry(tmp_path, first, {**built[first["id"]], "sketch_png": np.frombuffer(b"".join(pngs), np.uint8),
-                                 "sketch_offsets": np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)})
+    save_entry(tmp_path, first, {**built[first["id"]], **sketch_arrays([encode_png(im) for im in old])})
     assert cut_views(first, np.load(tmp_path / "shapes" / f"{first['id']}.npz")) == {0}
     second = (tmp_path / "shapes" / f"{entries[1]['id']}.npz").read_bytes()
 

@@ -194,6 +194,13 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def sketch_arrays(pngs: list[bytes]) -> dict:
+    """A shape file's sketch arrays holding `pngs` (PNG bytes) in turn: the blob and where each
+    one starts (stored_pngs reads them back)."""
+    return {"sketch_png": np.frombuffer(b"".join(pngs), np.uint8),
+            "sketch_offsets": np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)}
+
+
 def stored_pngs(arrays) -> list[np.ndarray]:
     """The sketches stored in a shape file (its arrays, or the opened .npz: its blob is read
     once), each as its PNG bytes: a uint8 view of the blob (copy one to keep it alone)."""
@@ -224,10 +231,7 @@ def build_entry(sid: str, category: str, seed: int | None, family: str, labels: 
         for style, image, present in sketch_view(mesh, camera, styles, len(labels), rng, config.render_size):
             pngs.append(encode_png(image))
             entries.append({"view": v, "style": str(style), "present": np.nonzero(present)[0].tolist()})
-    offsets = np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)
-    arrays = samples.arrays()
-    arrays["sketch_png"] = np.frombuffer(b"".join(pngs), np.uint8)
-    arrays["sketch_offsets"] = offsets
+    arrays = {**samples.arrays(), **sketch_arrays(pngs)}
     entry = {"id": sid, "category": category, "seed": seed, "family": family, "labels": labels,
              "instances": instances, "views": [asdict(c) for c in cameras], "sketches": entries}
     return entry, arrays
@@ -530,9 +534,7 @@ def _reframe_work(job):
 
 def _with_replaced_sketches(arrays: dict, pngs: dict[int, bytes]) -> dict:
     """A shape file's arrays with sketch k replaced by pngs[k] (PNG bytes) for each k given."""
-    parts = [pngs.get(k, png.tobytes()) for k, png in enumerate(stored_pngs(arrays))]
-    return {**arrays, "sketch_offsets": np.cumsum([0] + [len(p) for p in parts]).astype(np.int64),
-            "sketch_png": np.frombuffer(b"".join(parts), np.uint8)}
+    return {**arrays, **sketch_arrays([pngs.get(k, png) for k, png in enumerate(stored_pngs(arrays))])}
 
 
 def reframe(out: Path, workers: int = 2, progress: bool = True) -> dict:
