@@ -217,6 +217,32 @@ def test_the_stroke_width_of_lines_and_of_a_filled_shape():
     assert S.stroke_width(blob < 200) > 20
 
 
+def test_the_stroke_width_floor_is_under_the_width_and_the_shortcut_grows_what_thinning_would():
+    """Lines of every width (1-5 pixels) and angle on pages of 256-768 pixels: the floor never
+    reads wider than the skeleton's measure, reads as wide along the axes, and even_strokes, which
+    skips the thinning when the floor is wide enough, grows exactly the pages that the thinning's
+    width says are too thin."""
+    rng = np.random.default_rng(54)
+    grown = kept = 0
+    for _ in range(60):
+        n = int(rng.choice([256, 512, 768]))
+        page = np.full((n, n), 255, np.uint8)
+        for _ in range(int(rng.integers(1, 5))):
+            a, b = (tuple(int(v) for v in rng.integers(0, n, 2)) for _ in range(2))
+            cv2.line(page, a, b, 0, int(rng.integers(1, 6)), cv2.LINE_AA if rng.random() < 0.5 else cv2.LINE_8)
+        ink = page < 200
+        assert S.stroke_width_floor(ink) <= S.stroke_width(ink) * 1.001
+        width, scale = S.normalized_stroke_width(ink)
+        too_thin = width < S.THIN_STROKE and round((S.STROKE - width) / scale) >= 1
+        out = S.even_strokes(page)
+        assert (out is not page) == too_thin
+        grown, kept = grown + too_thin, kept + (not too_thin)
+    assert grown > 5 and kept > 5                                    # both branches were taken
+    level = np.full((64, 256), 255, np.uint8)
+    level[30:33, 20:230] = 0                                           # 3 pixels wide, along x
+    assert S.stroke_width_floor(level < 200) == pytest.approx(S.stroke_width(level < 200), rel=0.05)
+
+
 def test_normalization_is_invariant_to_position_and_scale():
     rng = np.random.default_rng(4)
     strokes = [np.cumsum(rng.normal(0, 6, (30, 2)), 0).astype(F) for _ in range(6)]

@@ -79,22 +79,43 @@ def stroke_width(ink: np.ndarray) -> float:
     return float(np.count_nonzero(mask)) / max(length, 1)
 
 
+def stroke_width_floor(ink: np.ndarray) -> float:
+    """A floor of `stroke_width` for line drawings, without thinning (which takes most of
+    `prepare`'s time): the ink's area over half its boundary, the ink-paper edges between
+    4-neighbours. A stroke w pixels wide at angle a to the axes has 2 (|cos a| + |sin a|)
+    boundary edges per pixel of its length and max(|cos a|, |sin a|) skeleton pixels, so this
+    reads w / (|cos a| + |sin a|) where `stroke_width` reads w / max(|cos a|, |sin a|): the
+    same along the axes, 0.71 of it at 45 degrees."""
+    ink = np.pad(ink, 1)
+    edges = np.count_nonzero(ink[:, 1:] != ink[:, :-1]) + np.count_nonzero(ink[1:] != ink[:-1])
+    return 2.0 * np.count_nonzero(ink) / max(edges, 1)
+
+
+def _ink_crop(ink: np.ndarray, size: int) -> tuple[np.ndarray, float]:
+    """(the part of a bool ink mask inside its normalization window, the window's scale to
+    size x size); raises on a blank page. The window holds all the ink, so widths measured
+    on the crop are the page's; a smaller image to thin is faster."""
+    box = ink_box(ink)
+    x0, y0 = max(int(box.x0), 0), max(int(box.y0), 0)
+    return ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1], size / box.side
+
+
 def normalized_stroke_width(ink: np.ndarray, size: int = SIZE) -> tuple[float, float]:
     """(mean stroke width once the sketch is normalized to size x size, that scale) of a
     bool ink mask; raises on a blank page."""
-    box = ink_box(ink)
-    x0, y0 = max(int(box.x0), 0), max(int(box.y0), 0)
-    # the window holds all the ink, so the width is the page's; a smaller image to thin is faster
-    crop = ink[y0:int(box.y0 + box.side) + 1, x0:int(box.x0 + box.side) + 1]
-    scale = size / box.side
+    crop, scale = _ink_crop(ink, size)
     return stroke_width(crop) * scale, scale
 
 
 def even_strokes(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     """A grayscale sketch whose strokes would be thinner than THIN_STROKE once normalized to
     size x size, with every stroke grown to about STROKE there (each pixel takes the darkest
-    ink around it, so a stroke keeps its own darkness); any other sketch as it is."""
-    width, scale = normalized_stroke_width(image < 200, size)
+    ink around it, so a stroke keeps its own darkness); any other sketch as it is. Strokes
+    whose `stroke_width_floor` is wide enough already are not thinned to be measured."""
+    crop, scale = _ink_crop(image < 200, size)
+    if stroke_width_floor(crop) * scale >= THIN_STROKE:
+        return image
+    width = stroke_width(crop) * scale
     grow = int(round((STROKE - width) / scale))
     if width >= THIN_STROKE or grow < 1:
         return image
