@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as Fn
 
 from model.data import sketch as S
-from model.data.build import CorpusConfig, build_corpus, cut_views, sketch_arrays
+from model.data.build import CorpusConfig, build_corpus, cut_views, encode_png, sketch_arrays
 from model.decoder import ShapeDecoderConfig
 from model.shape_set import ShapeSet
 from model.shape_space import ShapeSpace
@@ -430,7 +430,7 @@ def test_a_view_whose_full_sketches_reach_the_border_is_a_cut_one():
     cv2.rectangle(whole, (40, 20), (200, 236), 0, 2)
     cv2.line(cut, (0, 100), (120, 100), 0, 2)                     # leaves the image on the left
     sketches = [("outline", whole), ("abstract", cut), ("outline", whole), ("partial", cut), ("stick", whole)]
-    pngs = [cv2.imencode(".png", image)[1].tobytes() for _, image in sketches]
+    pngs = [encode_png(image) for _, image in sketches]
     entry = {"sketches": [{"view": v, "style": style} for v, (style, _) in zip((0, 0, 1, 1, 2), sketches)]}
     # view 0: one of its full sketches is cut; view 1: only a partial one reaches the border
     # (it may draw a part near the margin of its full sketch's window); view 2: whole

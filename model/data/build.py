@@ -194,9 +194,9 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def sketch_arrays(pngs: list[bytes]) -> dict:
-    """A shape file's sketch arrays holding `pngs` (PNG bytes) in turn: the blob and where each
-    one starts (stored_pngs reads them back)."""
+def sketch_arrays(pngs: list) -> dict:
+    """A shape file's sketch arrays holding `pngs` (PNG bytes, or stored_pngs' uint8 views) in
+    turn: the blob and where each one starts (stored_pngs reads them back)."""
     return {"sketch_png": np.frombuffer(b"".join(pngs), np.uint8),
             "sketch_offsets": np.cumsum([0] + [len(p) for p in pngs]).astype(np.int64)}
 
