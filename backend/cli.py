@@ -93,11 +93,12 @@ def _data_reframe(args) -> int:
 
 
 def _data_add_view(args) -> int:
-    from model.data.build import PLAN_VIEW, AddedView, add_view
+    from model.data.build import ADDED_VIEWS, PLAN_VIEW, AddedView, add_view
 
+    known = ADDED_VIEWS.get(args.name, PLAN_VIEW)   # a named view's ranges, the plan view's for a new name
     try:
-        view = AddedView(args.name, tuple(args.azimuth or PLAN_VIEW.azimuth), tuple(args.elevation or PLAN_VIEW.elevation),
-                         tuple(args.styles.split(",")) if args.styles else PLAN_VIEW.styles)
+        view = AddedView(args.name, tuple(args.azimuth or known.azimuth), tuple(args.elevation or known.elevation),
+                         tuple(args.styles.split(",")) if args.styles else known.styles)
     except ValueError as exc:
         raise SystemExit(f"sens data add-view: {exc}")
     for corpus in args.corpora:
@@ -229,7 +230,7 @@ def network_options(parser, model: str) -> None:
 
 def _eval_sketch(args) -> int:
     from model.eval_shape import HELDOUT_SEED
-    from model.data.build import PLAN_VIEW
+    from model.data.build import ADDED_VIEWS
     from model.eval_sketch import evaluate_sketch, markdown
 
     pipe, flags = _eval_pipeline(args)
@@ -238,12 +239,12 @@ def _eval_sketch(args) -> int:
     try:
         results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
                                   args.points, Path(args.gallery) if args.gallery else None, first_seed,
-                                  view=PLAN_VIEW if args.plan else None, iou_only=args.iou_only, alter=args.alter)
+                                  view=ADDED_VIEWS.get(args.view), iou_only=args.iou_only, alter=args.alter)
     except ValueError as exc:   # options that do not go together
         raise SystemExit(f"sens eval sketch: {exc}")
     seeds = "" if args.first_seed is None else f" --first-seed {args.first_seed}"
     print(f"command: sens eval sketch {flags} --categories {args.categories} --shapes {args.shapes} "
-          f"--views {args.views} --points {args.points}{seeds}" + (" --plan" if args.plan else "")
+          f"--views {args.views} --points {args.points}{seeds}" + (f" --{args.view}" if args.view else "")
           + (" --iou-only" if args.iou_only else f" --corpora {args.corpora}")
           + (f" --alter {shlex.quote(args.alter)}" if args.alter else ""))
     print(markdown(results))
@@ -263,6 +264,7 @@ def _eval_drawn(args) -> int:
 
 
 def _eval_foreign(args) -> int:
+    from model.data.build import REAR_VIEW
     from model.data.foreign import DESIGNS
     from model.eval_foreign import GENERATED, evaluate_foreign, markdown
 
@@ -276,13 +278,13 @@ def _eval_foreign(args) -> int:
     pipe, flags = _eval_pipeline(args)
     try:
         rows = evaluate_foreign(pipe, designs, args.views, generated, args.points, styles,
-                                Path(args.gallery) if args.gallery else None)
+                                Path(args.gallery) if args.gallery else None, REAR_VIEW if args.rear else None)
     except ValueError as exc:
         raise SystemExit(f"sens eval foreign: {exc}")
     chosen = f" --designs {args.designs}" if args.designs else ""
     counts = "".join(f" --{option} {n}" for option, n in generated.items())
     print(f"command: sens eval foreign {flags}{chosen} --views {args.views}{counts} --points {args.points} "
-          f"--styles {args.styles}")
+          f"--styles {args.styles}" + (" --rear" if args.rear else ""))
     print(markdown(rows, styles))
     return 0
 
@@ -553,9 +555,10 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("name", help="the view's name: a shape gets each named view once")
     w.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/airplane")
     w.add_argument("--azimuth", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="degrees, 0 = front, 180 = behind (default: the plan view's 160 200, nose up the page)")
+                   help="degrees, 0 = front, 180 = behind (default: the named view's, plan 160 200 (nose up the "
+                        "page) and rear 100 260; a new name's the plan view's)")
     w.add_argument("--elevation", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="degrees above the horizon (default: the plan view's 70 90)")
+                   help="degrees above the horizon (default: the named view's, plan 70 90 and rear 0 45)")
     w.add_argument("--styles", help="comma-separated whole-shape styles (default: outline,freehand)")
     w.add_argument("--workers", type=int, default=2)
     w.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -643,9 +646,13 @@ def parser() -> argparse.ArgumentParser:
     es.add_argument("--first-seed", type=int,
                     help="the test shapes' first seed (default: the held-out range; 0: training shapes, to tell "
                          "underfitting from overfitting)")
-    es.add_argument("--plan", action="store_true",
-                    help="sketch each shape from --views plan views instead (from behind and high above, outline "
-                         "and freehand: the view `sens data add-view plan` adds)")
+    seen_from = es.add_mutually_exclusive_group()
+    seen_from.add_argument("--plan", dest="view", action="store_const", const="plan",
+                           help="sketch each shape from --views plan views instead (from behind and high above, "
+                                "outline and freehand: the view `sens data add-view plan` adds)")
+    seen_from.add_argument("--rear", dest="view", action="store_const", const="rear",
+                           help="sketch each shape from --views rear views instead (azimuth 100 to 260, outline and "
+                                "freehand: the view `sens data add-view rear` adds)")
     es.add_argument("--iou-only", action="store_true",
                     help="the network's IoU alone: no CD, EMD, F-score, baselines or novelty (a tenth of the time "
                          "per sketch, to compare two networks on more shapes)")
@@ -674,6 +681,8 @@ def parser() -> argparse.ArgumentParser:
     ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
     ef.add_argument("--styles", default="outline,thin,see_through,freehand")
     ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")
+    ef.add_argument("--rear", action="store_true",
+                    help="draw every shape from --views rear views instead (azimuth 100 to 260: from behind)")
     ef.set_defaults(run=_eval_foreign)
 
     ea = evaluate.add_parser("paper", help="the same drawings as photos, scans, in pencil: how far their shapes move")

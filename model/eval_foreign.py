@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from .data import sketch as S
-from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
+from .data.build import AddedView, CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.foreign import ROUNDS, foreign_chair
 from .data.shapes import generate, shape_rng
 from .data.shapes.chairs import LOUNGE_HELDOUT_SEED, VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
@@ -47,10 +47,12 @@ def shapes_to_sketch(designs, generated: dict[str, int]):
 
 
 def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: dict[str, int] | None = None,
-                     points: int = 20_000, styles=STYLES, gallery: Path | None = None, log=print) -> list[dict]:
+                     points: int = 20_000, styles=STYLES, gallery: Path | None = None, view: AddedView | None = None,
+                     log=print) -> list[dict]:
     """One row per (shape, view, style, method): set, name, style, method ("sens" or "mean"),
     cd, emd, iou, f, and for "sens" with `auto` whether the sketch was read as a chair.
-    `generated`: how many held-out chairs of each set of GENERATED (default 10 classic ones)."""
+    `generated`: how many held-out chairs of each set of GENERATED (default 10 classic ones).
+    `view`: the cameras are that added view's (from behind, say) instead of the corpus's."""
     unknown = [s for s in styles if s not in STYLES]
     if unknown:
         raise ValueError(f"unknown style {unknown[0]!r}; choose from {', '.join(STYLES)}")
@@ -62,7 +64,9 @@ def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: d
     for kind, name, shape, vrng in shapes_to_sketch(designs, {"generated": 10} if generated is None else generated):
         mesh = shape_mesh(shape, 129, 16000)
         ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
-        for v, camera in enumerate(view_cameras(CorpusConfig(views=views), vrng)):
+        cameras = (view_cameras(CorpusConfig(views=views), vrng) if view is None
+                   else [view.camera(vrng, CorpusConfig()) for _ in range(views)])
+        for v, camera in enumerate(cameras):
             for style, image, _ in sketch_view(mesh, camera, list(styles), len(shape.parts), vrng, 256):
                 result = pipe.infer(image)
                 for method, z in (("sens", result.z), ("mean", mean_chair)):

@@ -10,6 +10,7 @@ from model.data import sketch as S
 from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
                               encode_png, read_manifest, reframe, save_entry, sketch_arrays, view_cameras)
 from model.data.import_meshes import import_meshes
+from model.data.render import Camera
 from model.data.shapes import generate
 
 SMALL = dict(views=2, styles_per_view=len(S.STYLES), uniform_samples=512, near_samples=1024, surface_samples=512)
@@ -131,6 +132,21 @@ def test_an_added_view_is_added_once_and_an_interrupted_shape_is_drawn_again_the
     assert add_view(tmp_path, plan, workers=1, progress=False)["sketches"] == 4
     assert (tmp_path / "manifest.jsonl").read_text() == after
     assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
+
+
+def test_the_cli_adds_a_named_view_with_its_own_ranges(tmp_path):
+    """`sens data add-view rear` draws the chair from behind (the corpus's views turn from -90 to
+    90 degrees and stay in front), unless --azimuth says otherwise."""
+    build_corpus(tmp_path, CorpusConfig(counts={"chair": 2}, **SMALL), workers=1, progress=False)
+    assert main(["data", "add-view", "rear", str(tmp_path), "--workers", "1", "--quiet"]) == 0
+    assert main(["data", "add-view", "side", str(tmp_path), "--azimuth", "85", "95", "--elevation", "0", "5",
+                 "--styles", "outline", "--workers", "1", "--quiet"]) == 0
+    for entry in read_manifest(tmp_path):
+        rear, side = (entry["views"][entry["added_views"][name]] for name in ("rear", "side"))
+        assert 100 <= rear["azimuth"] <= 260 and 0 <= rear["elevation"] <= 45
+        assert Camera(**rear).eye[2] < 0 < min(Camera(**v).eye[2] for v in entry["views"][:SMALL["views"]]) + 1e-6
+        assert 85 <= side["azimuth"] <= 95 and 0 <= side["elevation"] <= 5
+        assert [s["style"] for s in entry["sketches"] if s["view"] == entry["added_views"]["side"]] == ["outline"]
 
 
 def test_reframe_draws_a_cut_view_again_whole_and_leaves_every_other_sketch_as_it_was(tmp_path):

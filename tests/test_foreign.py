@@ -44,6 +44,13 @@ def test_sens_eval_foreign_scores_the_designs_beside_generated_chairs(tmp_path, 
     image = cv2.imread(str(gallery), cv2.IMREAD_GRAYSCALE)
     assert image.shape == (160, 2 * 3 * 160) and image[:, :480].min() < 100   # sketch, output, truth; one design
     assert image[:, 480:].min() == 255                                        # and an empty cell beside it
+    # --rear: the same design drawn from behind, a view the corpus's cameras never take
+    assert main(["eval", "foreign", "--designs", "three_legged_stool", "--views", "1", "--generated", "0",
+                 "--styles", "outline", "--points", "2000", "--rear"]) == 0
+    out = capsys.readouterr().out
+    assert "--styles outline --rear" in out
+    behind = [line.split(" | ")[1:] for line in out.splitlines() if line.startswith("| three_legged_stool")]
+    assert len(behind) == 1 and behind[0] != rows["three_legged_stool"]
 
 
 @pytest.mark.parametrize("flags, message", [

@@ -291,6 +291,19 @@ def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weig
         quick("underwater")
 
 
+def test_the_sketch_evaluation_from_behind_scores_the_rear_views_styles(weights, capsys):
+    """`sens eval sketch --rear`: each chair sketched from rear views (outline and freehand),
+    not the corpus's views in every style; --plan and --rear do not go together."""
+    args = ["eval", "sketch", "--model", "multi", "--weights", str(weights), "--categories", "chair",
+            "--shapes", "1", "--views", "1", "--iou-only"]
+    assert main(args + ["--rear"]) == 0
+    out = capsys.readouterr().out
+    assert "--views 1 --points 100000 --rear --iou-only" in out
+    assert {row.split("|")[2].strip() for row in out.splitlines() if row.startswith("| chair |")} == {"outline", "freehand"}
+    with pytest.raises(SystemExit):
+        main(args + ["--rear", "--plan"])
+
+
 def test_the_nearest_training_shapes_are_found_through_a_coarse_shortlist():
     from model.eval_sketch import TrainingShapes, output_points
 

@@ -439,6 +439,11 @@ class AddedView:
 
 
 PLAN_VIEW = AddedView("plan", (160.0, 200.0), (70.0, 90.0))   # the airplanes' fifth view (session 23)
+# the back half of the circle the corpus's views leave out (they turn from -90 to 90 degrees),
+# at their elevations: a chair drawn from behind, or its outline put back on the canvas from
+# a view turned round it (session 55)
+REAR_VIEW = AddedView("rear", (100.0, 260.0), (0.0, 45.0))
+ADDED_VIEWS = {view.name: view for view in (PLAN_VIEW, REAR_VIEW)}
 
 
 def _view_work(job):
