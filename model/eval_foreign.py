@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from .data import sketch as S
-from .data.build import AddedView, CorpusConfig, framed_render, sketch_view, view_cameras
+from .data.build import AddedView, CorpusConfig, framed_render, sketch_view, eval_cameras, view_cameras
 from .data.foreign import ROUNDS, foreign_chair
 from .data.shapes import generate, shape_rng
 from .data.shapes.chairs import LOUNGE_HELDOUT_SEED, VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED
@@ -64,9 +64,7 @@ def evaluate_foreign(pipe: SketchPipeline, designs, views: int = 3, generated: d
     for kind, name, shape, vrng in shapes_to_sketch(designs, {"generated": 10} if generated is None else generated):
         mesh = shape_mesh(shape, 129, 16000)
         ref = Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], shape.sdf(grid) < 0)
-        cameras = (view_cameras(CorpusConfig(views=views), vrng) if view is None
-                   else [view.camera(vrng, CorpusConfig()) for _ in range(views)])
-        for v, camera in enumerate(cameras):
+        for v, camera in enumerate(eval_cameras(views, vrng, view)):
             for style, image, _ in sketch_view(mesh, camera, list(styles), len(shape.parts), vrng, 256):
                 result = pipe.infer(image)
                 for method, z in (("sens", result.z), ("mean", mean_chair)):

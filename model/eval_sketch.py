@@ -24,7 +24,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from .data import sketch as S
-from .data.build import AddedView, CorpusConfig, decode_png, framed_render, read_manifest, sketch_view, stored_pngs, view_cameras
+from .data.build import (AddedView, CorpusConfig, decode_png, framed_render, read_manifest, sketch_view, stored_pngs,
+                         eval_cameras, view_cameras)
 from .data.shapes import generate, shape_rng
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
@@ -125,9 +126,7 @@ def evaluate_sketch(pipe: SketchPipeline, corpora: list[Path], categories, shape
             inside = shape.sdf(grid) < 0
             ref = None if iou_only else Reference(surface_samples(mesh, points, rng)[0], surface_samples(mesh, 1000, rng)[0], inside)
             vrng = np.random.default_rng(shape_rng(category, seed).integers(2 ** 63))
-            cameras = (view_cameras(CorpusConfig(views=views), vrng) if view is None
-                       else [view.camera(vrng, CorpusConfig()) for _ in range(views)])
-            for camera in cameras:
+            for camera in eval_cameras(views, vrng, view):
                 for style, image, _ in sketch_view(mesh, camera, FULL_STYLES if view is None else list(view.styles),
                                                    len(shape.parts), vrng, 256):
                     if alter is not None:

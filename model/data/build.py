@@ -446,6 +446,13 @@ REAR_VIEW = AddedView("rear", (100.0, 260.0), (0.0, 45.0))
 ADDED_VIEWS = {view.name: view for view in (PLAN_VIEW, REAR_VIEW)}
 
 
+def eval_cameras(views: int, rng: np.random.Generator, view: AddedView | None = None) -> list[Camera]:
+    """An evaluation's `views` cameras of one shape: the corpus's (`view_cameras`), or with
+    `view` that added view's."""
+    config = CorpusConfig(views=views)
+    return view_cameras(config, rng) if view is None else [view.camera(rng, config) for _ in range(views)]
+
+
 def _view_work(job):
     """One shape's added view: (camera, [PNG bytes of each style that draws something])."""
     entry, view, config = job
