@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from .data import sketch as S
-from .data.build import AddedView, CorpusConfig, framed_render, sketch_view, eval_cameras, view_cameras
+from .data.build import AddedView, CorpusConfig, eval_cameras, framed_render, sketch_view, view_cameras
 from .data.foreign import ROUNDS, foreign_chair
 from .data.shapes import generate, shape_rng
 from .data.shapes.chairs import LOUNGE_HELDOUT_SEED, VARIED_HELDOUT_SEED, WIDE_HELDOUT_SEED

@@ -24,8 +24,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from .data import sketch as S
-from .data.build import (AddedView, CorpusConfig, decode_png, framed_render, read_manifest, sketch_view, stored_pngs,
-                         eval_cameras, view_cameras)
+from .data.build import (AddedView, CorpusConfig, decode_png, eval_cameras, framed_render, read_manifest, sketch_view,
+                         stored_pngs, view_cameras)
 from .data.shapes import generate, shape_rng
 from .data.surface import Mesh, shape_mesh, surface_samples
 from .eval_shape import HELDOUT_SEED, chamfer, iou, voxel_centres
