@@ -9,6 +9,10 @@
   Also over the slots whose part is in sight in the full sketch's view (at least SEEN_PIXELS
   pixels of its render): leaving out a part that nothing shows (a bulb inside its shade, a
   landing gear behind an engine) leaves the sketch as it was, so no network can tell.
+  And over the slots judged by the part they decode to (the part of the true shape nearest
+  most of the slot's faces in the output's live mesh): what the app shows, where a part that
+  the network completed is coloured apart. The other figures judge a slot by the part the
+  latent table gives it, which the network's slot need not decode to.
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,
@@ -20,6 +24,7 @@ from collections import Counter
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.shapes import shape_rng
@@ -28,10 +33,30 @@ from .pipeline import SketchPipeline
 from .slots import assign_slots
 
 
+DECODED_FACES = 5   # a slot with fewer faces in the output's mesh is not judged by the part it decodes to
+DECODED_RES = 65    # the live mesh's grid (the app's)
+
+
 def slot_owners(shape, samples, config) -> np.ndarray:
     """(m,) the shape's part index behind each slot, in the decoder `config`'s layout."""
     return assign_slots(samples.surface_points, samples.surface_part, shape.labels,
                         [p.instance for p in shape.parts], config.parts, config.slot_layout)[1]
+
+
+def decoded_owners(mesh, surface_points: np.ndarray, surface_part: np.ndarray, slots: int,
+                   least_faces: int = DECODED_FACES) -> np.ndarray:
+    """(m,) the true shape's part that each slot of an output `mesh` decodes to: the part of
+    the surface point nearest most of the slot's face centroids; -1 for a slot with fewer than
+    `least_faces` faces (it shows nothing to judge)."""
+    owner = np.full(slots, -1, np.int64)
+    if not len(mesh.faces):
+        return owner
+    nearest = surface_part[cKDTree(surface_points).query(mesh.vertices[mesh.faces].mean(1))[1]]
+    for s in range(slots):
+        mine = nearest[mesh.face_part == s]
+        if len(mine) >= least_faces:
+            owner[s] = np.bincount(mine).argmax()
+    return owner
 
 
 SEEN_PIXELS = 16   # a part in sight covers at least this many pixels of the 256 x 256 view (a 4 x 4 patch)
@@ -55,7 +80,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
         raise ValueError(f"held-out shapes are numbered from 0, got first {first}")
     out = {}
     for category in categories:
-        right = total = seen_right = seen = 0
+        right = total = seen_right = seen = decoded_right = decoded = 0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
         for k in range(first, first + shapes):
             shape, mesh, samples = heldout_shape(category, k)
@@ -66,12 +91,18 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                 sight = parts_in_sight(framed, len(shape.parts))
                 for _, image, present in sketch_view(mesh, camera, ["partial"], len(shape.parts), rng, 256, framed):
                     truth = np.isin(owner, np.nonzero(present)[0])
-                    guess = pipe.infer(image, reframe).presence > 0.5
+                    result = pipe.infer(image, reframe)
+                    guess = result.presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
                     decidable = (owner < 0) | sight[np.maximum(owner, 0)]   # a slot without a part is decidable
                     seen_right += int((guess == truth)[decidable].sum())
                     seen += int(decidable.sum())
+                    shown = decoded_owners(pipe.mesh(result, DECODED_RES), samples.surface_points,
+                                           samples.surface_part, len(truth))
+                    judged = shown >= 0
+                    decoded_right += int((guess == present[np.maximum(shown, 0)])[judged].sum())
+                    decoded += int(judged.sum())
                     for slot in np.nonzero(~truth)[0]:
                         label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
                         dropped[label] += 1
@@ -79,6 +110,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
             log(f"presence {category} {k + 1 - first}/{shapes}")
         out[category] = {"accuracy": right / max(total, 1), "in_sight_accuracy": seen_right / max(seen, 1),
                          "in_sight_slots": seen,
+                         "decoded_accuracy": decoded_right / max(decoded, 1), "decoded_slots": decoded,
                          "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,
                          "left_out_by_label": {label: (dropped_right[label], n) for label, n in sorted(dropped.items())}}
     return out
@@ -115,12 +147,14 @@ def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, tria
 
 
 def markdown(presence: dict, refinement: dict) -> str:
-    lines = ["| category | presence accuracy | on left-out slots | slots | on parts in sight (slots) | refined L1 |"
-             " mean-latent L1 | ratio | category-mean L1 | ratio |", "|" + "---|" * 10]
+    lines = ["| category | presence accuracy | on left-out slots | slots | on parts in sight (slots) |"
+             " by the parts the slots decode to (slots) | refined L1 | mean-latent L1 | ratio | category-mean L1 | ratio |",
+             "|" + "---|" * 11]
     for c in sorted(presence.keys() | refinement.keys()):
         p, r = presence.get(c), refinement.get(c)
         left = (f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']} | "
-                f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']})") if p else " | | | "
+                f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']}) | "
+                f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']})") if p else " | | | | "
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
                  f"{r['ratio_category']:.2f}") if r else " | | | | "
         lines.append(f"| {c} | {left} | {right} |")

@@ -247,6 +247,28 @@ def test_sens_eval_paper_scores_each_condition_against_the_clean_drawing(tmp_pat
     assert light.split(" | ")[1:5] == ["1.000", "1.000", "0.0000", "0 of 1 |"]   # exactly the drawing again
 
 
+def test_a_slot_is_judged_by_the_true_part_nearest_most_of_its_faces():
+    from model.data.surface import Mesh
+    from model.eval_parts import decoded_owners
+
+    surface = np.array([[-0.5, 0, 0], [-0.5, 0.1, 0], [0.5, 0, 0], [0.5, 0.1, 0]], np.float32)
+    surface_part = np.array([0, 0, 1, 1])
+
+    def faces_at(*centres):   # one small triangle at each centre, and the slot of each
+        vertices = np.concatenate([np.array(c, np.float32) + np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0]], np.float32)
+                                   for c, _ in centres])
+        faces = np.arange(len(vertices), dtype=np.int32).reshape(-1, 3)
+        return Mesh(vertices, faces, np.array([slot for _, slot in centres], np.int16))
+
+    # slot 0: five faces at part 0; slot 1: four faces (too few to judge); slot 2: six faces at
+    # part 1 and one at part 0; slot 3: none
+    mesh = faces_at(*[((-0.5, 0, 0), 0)] * 5, *[((0.5, 0, 0), 1)] * 4, *[((0.5, 0.1, 0), 2)] * 6, ((-0.5, 0, 0), 2))
+    assert decoded_owners(mesh, surface, surface_part, 4).tolist() == [0, -1, 1, -1]
+    assert decoded_owners(mesh, surface, surface_part, 4, least_faces=4).tolist() == [0, 1, 1, -1]
+    empty = Mesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.int16))
+    assert decoded_owners(empty, surface, surface_part, 4).tolist() == [-1] * 4
+
+
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     from model.eval_parts import evaluate_presence, markdown
 
@@ -260,6 +282,8 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert sum(k for k, _ in by_label.values()) == round(chair["left_out_accuracy"] * dropped)
     assert "left-out slots right, by the label" in markdown(result, {})
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
+    assert 0 < chair["decoded_slots"] <= 16 and 0 <= chair["decoded_accuracy"] <= 1
+    assert "by the parts the slots decode to" in markdown(result, {})
     # `first`: a later set of held-out shapes; the two sets' counts add up to the set of both
     later = evaluate_presence(pipe, ["chair"], shapes=1, views=1, first=1, log=lambda _: None)["chair"]
     both = evaluate_presence(pipe, ["chair"], shapes=2, views=1, log=lambda _: None)["chair"]
