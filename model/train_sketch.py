@@ -44,6 +44,10 @@ class SketchTrainConfig:
     # the views added to a corpus after it was built (`sens data add-view NAME`) to train on, by
     # name: None every one the corpora have, [] none (the corpus's own views only)
     views: list[str] | None = None
+    # the same by corpus, as `corpora` names it, in place of `views` for that corpus:
+    # {"data/airplane": ["plan", "rear"]} with views [] trains on the airplanes' added views
+    # and on no chair's (the chairs' rear views read a lamp drawn by hand as a chair: session 56)
+    corpus_views: dict[str, list[str]] | None = None
     # leave out the views whose sketches the corpus cut at the view's edge: a shape that left a
     # close, narrow camera's view was framed by its visible part before session 52
     # (model.data.build.framed_render; 13 % of the classic chairs' sketches, 28 % of the lounge
@@ -126,6 +130,10 @@ class SketchTrainConfig:
             for key, weight in (weights or {}).items():
                 if key not in names or not (isinstance(weight, (int, float)) and 0 < weight < float("inf")):
                     raise ValueError(f"{name} wants one of {', '.join(names)} with a positive weight, got {key!r}: {weight!r}")
+        for key, names in (self.corpus_views or {}).items():
+            if key not in self.corpora or not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+                raise ValueError(f"corpus_views wants one of {', '.join(self.corpora)} with a list of view names, "
+                                 f"got {key!r}: {names!r}")
         if not 0 < self.iou_sharpness < float("inf"):
             raise ValueError(f"iou_sharpness scales the logits of the soft IoU: a positive number, got {self.iou_sharpness}")
         if not 0.0 <= self.degrade <= 1.0:
@@ -142,19 +150,22 @@ class SketchSet:
     """Every corpus sketch of the shapes that have latents, with its targets."""
 
     def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES, views=None,
-                 whole_views: bool = False):
+                 whole_views: bool = False, corpus_views: dict | None = None):
+        """`views`: the added views to train on (SketchTrainConfig.views); `corpus_views` the
+        same for the corpora it names, by their path as `corpora` gives it."""
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
         self.rows, self.pngs, self.present, self.styles, self.corpora = [], [], [], [], []
         for corpus in corpora:
+            wanted = (corpus_views or {}).get(str(corpus), views)
             for entry in read_manifest(Path(corpus)):
                 row = row_of.get(entry["id"])
                 if row is None or (categories and entry["category"] not in categories):
                     continue
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
                 pngs = stored_pngs(data)
-                left_out = {i for name, i in entry.get("added_views", {}).items() if views is not None and name not in views}
+                left_out = {i for name, i in entry.get("added_views", {}).items() if wanted is not None and name not in wanted}
                 if whole_views:
                     left_out |= cut_views(entry, data)
                 for k, s in enumerate(entry["sketches"]):
@@ -305,7 +316,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     torch.set_num_threads(config.threads)
     rank, world, device = distributed()
     data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles,
-                     config.views, config.whole_views)
+                     config.views, config.whole_views, config.corpus_views)
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
     if config.init:

@@ -470,3 +470,11 @@ def test_the_sketches_of_an_added_view_train_only_where_the_config_names_it(tmp_
     assert len(SketchSet(tmp_path / "latents", [folder], views=["elevation"])) == 1   # a name the corpus lacks adds nothing
     with pytest.raises(ValueError, match="views"):
         SketchSet(tmp_path / "latents", [folder], styles=("freehand",), views=[])
+    # by corpus: the named corpus takes its own list, the others `views`
+    assert len(SketchSet(tmp_path / "latents", [folder], views=[], corpus_views={str(folder): ["plan"]})) == 3
+    assert len(SketchSet(tmp_path / "latents", [folder], corpus_views={str(folder): []})) == 1
+    assert len(SketchSet(tmp_path / "latents", [folder], views=[], corpus_views={"data/elsewhere": ["plan"]})) == 1
+    with pytest.raises(ValueError, match="corpus_views wants one of"):
+        SketchTrainConfig(corpora=["data/airplane"], corpus_views={"data/lamp": ["plan"]})
+    with pytest.raises(ValueError, match="corpus_views wants one of"):
+        SketchTrainConfig(corpora=["data/airplane"], corpus_views={"data/airplane": "plan"})
