@@ -46,7 +46,7 @@ class SketchTrainConfig:
     views: list[str] | None = None
     # the same by corpus, as `corpora` names it, in place of `views` for that corpus:
     # {"data/airplane": ["plan", "rear"]} with views [] trains on the airplanes' added views
-    # and on no chair's (the chairs' rear views read a lamp drawn by hand as a chair: session 56)
+    # and on none of the other corpora's (configs/sketch_multi_rear_airplane.json, session 56)
     corpus_views: dict[str, list[str]] | None = None
     # leave out the views whose sketches the corpus cut at the view's edge: a shape that left a
     # close, narrow camera's view was framed by its visible part before session 52
