@@ -13,7 +13,10 @@ COPY model model
 COPY backend backend
 COPY weights weights
 COPY configs configs
-RUN pip install --no-cache-dir ".[postgres]"
+# meshoptimizer (decimation) is built from source: a compiler for that step only
+RUN apt-get update && apt-get install -y --no-install-recommends g++ \
+ && pip install --no-cache-dir ".[postgres]" \
+ && apt-get purge -y g++ && apt-get autoremove -y && rm -rf /var/lib/apt/lists/*
 COPY frontend frontend
 COPY --from=frontend /app/frontend/node_modules frontend/node_modules
 ENV SENS_HOST=0.0.0.0 SENS_PORT=8000 SENS_LOG_FORMAT=json

@@ -229,8 +229,9 @@ def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ..
     how many meshes have exactly the dense mesh's face count (a sliver that Chamfer on 50k
     points cannot tell from sampling noise still changes it)."""
     rows = []
+    dense_mesher = LatentMesher(space.decoder, bfloat16=bfloat16)   # the settings' own network, every node asked
     for category, zs in latents.items():
-        dense = [space.mesher.mesh(z, res, max_faces=None, dense=True) for z in zs]
+        dense = [dense_mesher.mesh(z, res, max_faces=None, dense=True) for z in zs]
         for coarsest, bands in settings:
             mesher = LatentMesher(space.decoder, bfloat16=bfloat16, band=bands, coarsest=coarsest)
             mesher.mesh(zs[0], res, max_faces=None)   # warm-up, not counted
@@ -245,8 +246,7 @@ def compare_meshers(space: ShapeSpace, settings: list[tuple[int, tuple[float, ..
             rows.append({"category": category, "coarsest": coarsest, "band": ",".join(f"{b:g}" for b in bands),
                          "points": mesher.points_asked / len(zs), "p50_ms": 1000 * float(np.median(times)),
                          "cd_median": float(np.median(cds)), "cd_max": max(cds),
-                         # a bfloat16 mesh never has exactly the float32 dense mesh's faces
-                         "dense_faces": "-" if bfloat16 else f"{same}/{len(zs)}"})
+                         "dense_faces": f"{same}/{len(zs)}"})
             log(rows[-1])
     return rows
 

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from .data.surface import BOX, Mesh, decimate, field_mesh, grid_levels, grid_points, upsample
+from .data.surface import BOX, Mesh, field_mesh, grid_levels, grid_points, simplify, upsample
 from .watertight import decimate_closed
 
 F = np.float32
@@ -178,12 +178,6 @@ LIVE_COARSEST = 17
 LIVE_BAND = (3.0, 0.0)
 
 
-# decimation's aggressiveness for decoded meshes (fast-simplification's default, 7, stays for
-# the corpus's meshes, which the sketches are rendered from): decimation CD 5.1e-5 -> 5.3e-5 on
-# chairs, mesh p50 a few to 20 % lower (docs/shape_decoder.md, "Session 14")
-DECIMATION_AGG = 9.0
-
-
 class LatentMesher:
     """Meshes latents with a decoder; one instance per decoder, reused across calls.
 
@@ -285,7 +279,7 @@ class LatentMesher:
         verts, faces = field_mesh(off_the_level(-field))  # field_mesh expects negative inside
         clock.lap("marching cubes")
         if max_faces is not None and len(faces) > max_faces:
-            verts, faces = (decimate_closed if closed else decimate)(verts, faces, max_faces, DECIMATION_AGG)
+            verts, faces = (decimate_closed if closed else simplify)(verts, faces, max_faces)
         clock.lap("decimation")
         # a face's part: with grid_parts, that of the grid node nearest its centroid (the
         # decoder was asked there already); the decoder is asked at the centroids otherwise

@@ -21,6 +21,7 @@ import torch.nn.functional as Fn
 
 from .data.surface import Mesh
 from .decoder import ShapeDecoder, ShapeDecoderConfig
+from .hardware import bfloat16_is_fast
 from .meshing import LatentMesher
 from .part_encoder import PartEncoder
 from .slots import assign_slots, slot_moments
@@ -93,7 +94,11 @@ class ShapeSpace:
     def __init__(self, decoder: ShapeDecoder, encoder: PartEncoder, latents: Latents | None = None):
         self.decoder, self.encoder, self.latents = decoder.eval(), encoder.eval(), latents
         self.config: ShapeDecoderConfig = decoder.config
-        self.mesher = LatentMesher(self.decoder)
+        # meshes in bfloat16 where the CPU has bfloat16 units: about 1.5x faster, and the surface
+        # moves less than two samplings of one mesh differ (docs/shape_decoder.md, "Session 57");
+        # occupancy, which the evaluations and latent fitting read, stays float32
+        self.mesher = LatentMesher(self.decoder, bfloat16=bfloat16_is_fast())
+        self.exact_mesher = LatentMesher(self.decoder)
 
     @classmethod
     def load(cls, path: Path = WEIGHTS / "shape_decoder", latents: Path | None = None) -> "ShapeSpace":
@@ -122,7 +127,7 @@ class ShapeSpace:
     @torch.no_grad()
     def occupancy(self, z: torch.Tensor, points: np.ndarray, present=None) -> np.ndarray:
         """Occupancy logits (N,) of part latents z (m, d) at points (N, 3)."""
-        return self.mesher.occupancy(torch.as_tensor(z), points, None if present is None else torch.as_tensor(present))
+        return self.exact_mesher.occupancy(torch.as_tensor(z), points, None if present is None else torch.as_tensor(present))
 
     @torch.no_grad()
     def gaussians(self, z: torch.Tensor):

@@ -1,6 +1,6 @@
 """Decimated meshes made watertight again.
 
-Quadric decimation (`decimate`) collapses edges without regard to the topology, so where it
+Decimation (`simplify`, edge collapses) does not keep the topology everywhere, so where it
 closes a thin gap (between a chair's seat and a stretcher under it, across a thin leg) it
 leaves fins and sheets that touch along an edge or at a vertex: still closed, but not
 manifold, which trimesh and 3D printers read as "not watertight". `split_pinches` parts them;
@@ -10,21 +10,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from .data.surface import F, Mesh, decimate
+from .data.surface import F, Mesh, simplify
 
 
 # how far `split_pinches` moves a pinch's copies apart: a hundredth of the 129-grid's step
 PINCH_GAP = 1e-4
 
 
-def decimate_closed(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: float = 7.0,
-                    tries: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """`decimate`, then `split_pinches`, so that a closed mesh stays watertight. Where sheets
+def decimate_closed(verts: np.ndarray, faces: np.ndarray, max_faces: int, tries: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """`simplify`, then `split_pinches`, so that a closed mesh stays watertight. Where sheets
     touch all around both ends of an edge, splitting cannot part them; such a mesh is decimated
     again, to 5 % fewer faces each time (its pinches fall elsewhere); so is one that the
     splits took past `max_faces`. The last try is kept whatever it is."""
     for i in range(tries):
-        small, triangles = split_pinches(*decimate(verts, faces, int(max_faces * 0.95 ** i), agg))
+        small, triangles = split_pinches(*simplify(verts, faces, int(max_faces * 0.95 ** i)))
         if is_closed(triangles) and len(triangles) <= max_faces:
             break
     return small, triangles
@@ -145,8 +144,11 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def _pairs_across_solid(verts: np.ndarray, faces: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """(k/2, 2) of `edges` (face edge rows, 3 x face + its first corner) that all lie on one
     edge of 2k faces: each face and the next around the edge, where the wedge between them is
-    inside the solid (the faces' normals point out of it). Empty where the faces do not
-    alternate in and out, as a closed, consistently oriented surface's must."""
+    inside the solid (the faces' normals point out of it). Where they do not alternate in and
+    out, as they must where the surface does not pass through itself, the decimated surface
+    crosses itself by the edge: then each face is paired with a neighbour around the edge that
+    runs it the other way (`_pairs_of_opposite_runs`). Empty where the faces do not run the edge
+    as often one way as the other (not a consistently oriented surface)."""
     face, first = edges // 3, edges % 3
     tri = verts[faces[face]].astype(np.float64)                # (n, 3 corners, 3)
     n = len(edges)
@@ -159,11 +161,29 @@ def _pairs_across_solid(verts: np.ndarray, faces: np.ndarray, edges: np.ndarray)
     order = np.argsort(np.arctan2(out @ np.cross(axis, u), out @ u))
     normal = _face_normals(verts, faces[face])
     inside_after = np.einsum("ij,ij->i", normal, np.cross(axis, out))[order] < 0   # the wedge turning on is solid
-    if n % 2 or not (inside_after[::2].all() and not inside_after[1::2].any()
-                     or inside_after[1::2].all() and not inside_after[::2].any()):
+    if n % 2:
         return np.zeros((0, 2), np.int64)
+    if not (inside_after[::2].all() and not inside_after[1::2].any()
+            or inside_after[1::2].all() and not inside_after[::2].any()):
+        forward = faces[face, first] == faces[face[0], first[0]]   # runs the edge as the first face does
+        return _pairs_of_opposite_runs(edges[order], forward[order])
     order = np.roll(order, -int(not inside_after[0]))          # start at a face with solid after it
     return edges[order].reshape(-1, 2)
+
+
+def _pairs_of_opposite_runs(edges: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """`edges` (face edge rows of one edge, in angle order around it) in pairs of a face that
+    runs the edge forward and one that runs it back, neighbours in that order (taken round
+    and round, each pair out of the ring once made); empty unless as many run it each way."""
+    if 2 * int(forward.sum()) != len(edges):
+        return np.zeros((0, 2), np.int64)
+    ring, pairs = list(range(len(edges))), []
+    while ring:
+        j = next(j for j in range(len(ring)) if forward[ring[j]] != forward[ring[(j + 1) % len(ring)]])
+        a, b = ring[j], ring[(j + 1) % len(ring)]
+        pairs.append((edges[a], edges[b]))
+        ring = [k for k in ring if k not in (a, b)]
+    return np.array(pairs, np.int64)
 
 
 def _without_fins(faces: np.ndarray) -> np.ndarray:

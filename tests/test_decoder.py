@@ -10,7 +10,7 @@ from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, g
 from model.meshing import Cancelled, LatentMesher, export_mesh, off_the_level, refine_occupancy
 from model.data.surface import BOX, field_mesh, grid_points
 from model.slots import assign_slots, slot_moments
-from model.watertight import split_shared_edges, is_closed, split_pinches
+from model.watertight import _pairs_across_solid, is_closed, split_pinches, split_shared_edges
 
 TINY = ShapeDecoderConfig(parts=4, latent=16, width=32, heads=2, frequencies=3, hidden=32, hidden_layers=2)
 
@@ -223,6 +223,21 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
         export_mesh(small, tmp_path / "out.fbx")
 
 
+def test_decimation_keeps_marching_cubes_vertices_and_a_closed_surface():
+    """`simplify` collapses edges onto their ends: the vertices left are marching cubes' own,
+    within a grid step of the sphere, and a closed surface stays closed."""
+    from model.data.surface import simplify
+
+    ball = np.linalg.norm(grid_points(65), axis=1).reshape(65, 65, 65) - 0.6
+    verts, faces = field_mesh(ball)
+    small_verts, small_faces = simplify(verts, faces, 1000)
+    assert 900 <= len(small_faces) <= 1000 < len(faces)
+    assert len(np.unique(small_faces)) == len(small_verts)              # no vertex left unused
+    assert {tuple(v) for v in small_verts} <= {tuple(v) for v in verts}
+    assert np.abs(np.linalg.norm(small_verts, axis=1) - 0.6).max() < 2 * BOX / 64
+    assert is_closed(small_faces)
+
+
 def _touching_boxes(*bounds) -> trimesh.Trimesh:
     """Boxes as one mesh, the vertices they share merged (as decimation leaves them)."""
     boxes = [trimesh.creation.box(bounds=b) for b in bounds]
@@ -267,6 +282,39 @@ def test_sheets_that_touch_along_an_edge_or_at_a_vertex_come_apart_watertight():
     verts, faces = split_shared_edges(edge.vertices.astype(np.float32), edge.faces.astype(np.int32))
     assert is_closed(faces) and len(faces) == 24 + 4 and len(verts) == 14 + 2
     assert abs(trimesh.Trimesh(verts, faces, process=False).volume - 2.0) < 1e-3
+
+
+def _outward(verts: np.ndarray, faces: list[list[int]], inside: np.ndarray) -> np.ndarray:
+    """`faces` each wound counter-clockwise seen from outside a convex solid around `inside`."""
+    out = []
+    for face in faces:
+        a, b, c = verts[face]
+        out.append(face if np.cross(b - a, c - a) @ (a - inside) > 0 else face[::-1])
+    return np.array(out, np.int32)
+
+
+def test_solids_that_cross_each_other_on_a_shared_edge_come_apart_watertight():
+    """Decimation can leave two solids on one edge that pass through each other there: around
+    the edge their faces do not alternate in and out, so no two neighbours enclose a wedge of
+    solid between them. Faces that run the edge opposite ways are paired instead."""
+    at = lambda degrees: [np.cos(np.radians(degrees)), np.sin(np.radians(degrees)), 0.5]
+    # two tetrahedra on the edge from vertex 0 to vertex 1, over the wedges 0-90 and 30-150 degrees
+    verts = np.array([[0, 0, 0], [0, 0, 1], at(0), at(90), at(30), at(150)], np.float32)
+    faces = []
+    for a, b in ((2, 3), (4, 5)):
+        corners = [0, 1, a, b]
+        faces.append(_outward(verts, [[0, 1, a], [0, 1, b], [0, a, b], [1, a, b]], verts[corners].mean(0)))
+    faces = np.vstack(faces)
+    assert not is_closed(faces)                                        # four faces on one edge
+    on = [(f, c) for f in range(len(faces)) for c in range(3) if {faces[f, c], faces[f, (c + 1) % 3]} == {0, 1}]
+    edge = np.array([3 * f + c for f, c in on])                        # each face's edge 0-1 (a row of 3 x face + corner)
+    pairs = _pairs_across_solid(verts, faces, edge)
+    assert len(pairs) == 2                                             # none, by the wedges alone
+    runs = lambda row: tuple(faces[row // 3, [row % 3, (row % 3 + 1) % 3]])
+    assert all(runs(a) == runs(b)[::-1] for a, b in pairs)
+    out_verts, out_faces = split_pinches(verts, faces)
+    assert is_closed(out_faces)
+    assert _reloaded_stl(out_verts, out_faces).is_watertight          # merged by position too
 
 
 def test_a_fin_goes_and_a_closed_mesh_stays_as_it_is():

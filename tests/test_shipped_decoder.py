@@ -54,12 +54,30 @@ def test_the_bfloat16_mesher_keeps_the_float32_field(space):
     fast = LatentMesher(space.decoder, bfloat16=True, band=LIVE_BAND, coarsest=LIVE_COARSEST)
     assert all(p.dtype == torch.float32 for p in space.decoder.parameters())   # a copy went to bfloat16
     points = np.random.default_rng(0).uniform(-0.9, 0.9, (20000, 3)).astype(np.float32)
-    exact, rough = space.mesher.occupancy(z, points), fast.occupancy(z, points)
+    exact, rough = space.exact_mesher.occupancy(z, points), fast.occupancy(z, points)
     near = np.abs(exact) < 8
     assert near.sum() > 1000 and np.abs(rough - exact)[near].max() < 0.5
     assert ((rough > 0) != (exact > 0)).mean() < 2e-3
     mesh = fast.mesh(z, 65)
     assert 0 < len(mesh.faces) <= 8000 and mesh.face_part.min() >= 0
+
+
+def test_an_export_mesh_in_bfloat16_lies_on_the_float32_surface(space):
+    """Exports mesh in bfloat16 where the CPU has bfloat16 units; the surface moves by a
+    small fraction of the grid's step, and the mesh stays watertight."""
+    from model.eval_shape import mesh_chamfer
+    from model.hardware import bfloat16_is_fast
+    from model.meshing import LatentMesher
+    from model.watertight import is_closed
+
+    fast = space.mesher if bfloat16_is_fast() else LatentMesher(space.decoder, bfloat16=True)
+    assert fast.network is not fast.decoder and space.exact_mesher.network is space.decoder
+    for z in (space.latents.of("chair")[0], space.latents.of("lamp")[0]):
+        exact, rough = space.exact_mesher.mesh(z, 65, max_faces=None), fast.mesh(z, 65, max_faces=None)
+        assert abs(len(rough.faces) - len(exact.faces)) < 0.02 * len(exact.faces)
+        # two samplings of one such mesh differ by about 1e-4 at 20k points; a 65^3 step is 0.031
+        assert mesh_chamfer(rough, exact, 20_000) < 2e-4
+        assert is_closed(fast.mesh(z, 65, max_faces=2000).faces)
 
 
 def test_a_mesh_says_where_its_time_went(space):

@@ -143,6 +143,22 @@ def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int, agg: float = 
     return v.astype(F), f.astype(np.int32)
 
 
+def simplify(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Edge-collapse decimation to at most `max_faces` faces (meshoptimizer), for decoded
+    meshes: each collapse moves a vertex onto a neighbour, so the vertices left are marching
+    cubes' own. On a chair's 129^3 mesh it is about 3 times faster than `decimate`, as close to
+    the full mesh, and leaves fewer pinches for the watertight repair (docs/shape_decoder.md,
+    "Session 57"). The corpus's meshes keep `decimate`: its sketches are drawn from them."""
+    from meshoptimizer import simplify as collapse
+
+    indices = np.ascontiguousarray(faces, np.uint32).reshape(-1)
+    kept = np.zeros_like(indices)
+    # no error bound (1 is the mesh's whole extent): the face budget alone says when to stop
+    count = collapse(kept, indices, np.ascontiguousarray(verts, F), target_index_count=3 * max_faces, target_error=1.0)
+    used, faces = np.unique(kept[:count], return_inverse=True)
+    return np.ascontiguousarray(verts[used], F), faces.reshape(-1, 3).astype(np.int32)
+
+
 def surface_samples(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Area-uniform surface points (count, 3), their unit normals (count, 3) and part indices (count,)."""
     areas = mesh.face_areas()
