@@ -94,7 +94,7 @@ class ShapeSpace:
     def __init__(self, decoder: ShapeDecoder, encoder: PartEncoder, latents: Latents | None = None):
         self.decoder, self.encoder, self.latents = decoder.eval(), encoder.eval(), latents
         self.config: ShapeDecoderConfig = decoder.config
-        # meshes in bfloat16 where the CPU has bfloat16 units: about 1.5x faster, and the surface
+        # meshes in bfloat16 where the CPU has bfloat16 units: the network 1.5-2x faster, and the surface
         # moves less than two samplings of one mesh differ (docs/shape_decoder.md, "Session 57");
         # occupancy, which the evaluations and latent fitting read, stays float32
         self.mesher = LatentMesher(self.decoder, bfloat16=bfloat16_is_fast())
