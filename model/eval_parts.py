@@ -10,8 +10,8 @@
   pixels of its render): leaving out a part that nothing shows (a bulb inside its shade, a
   landing gear behind an engine) leaves the sketch as it was, so no network can tell.
   And over the slots judged by the part they decode to (the part of the true shape nearest
-  most of the slot's faces in the output's live mesh): what the app shows, where a part that
-  the network completed is coloured apart. The other figures judge a slot by the part the
+  most of the slot's faces in the output's mesh at the app's live grid, 65^3): what the app
+  shows, where a part that the network completed is coloured apart. The other figures judge a slot by the part the
   latent table gives it, which the network's slot need not decode to.
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
@@ -34,7 +34,7 @@ from .slots import assign_slots
 
 
 DECODED_FACES = 5   # a slot with fewer faces in the output's mesh is not judged by the part it decodes to
-DECODED_RES = 65    # the live mesh's grid (the app's)
+DECODED_RES = 65    # the app's live grid (the mesh itself is `pipe.mesh`'s: the export mesher's bands and repair)
 
 
 def slot_owners(shape, samples, config) -> np.ndarray:
