@@ -6,6 +6,9 @@
   ink fills the window), or with --window as the corpus stores it (its full sketch's window).
   Accuracy over all slots, and over the slots that were left out of the drawing (the harder
   half), also per label of the part behind them (a chair's left-out leg is one of four).
+  Also per part, as the issue words it ("parts classified right"): a part is called drawn
+  when the mean score of its slots is above 0.5. A seat or back split over several slots
+  counts once, so this weighs legs and bases, the hard parts, more than the slot figure does.
   Also over the slots whose part is in sight in the full sketch's view (at least SEEN_PIXELS
   pixels of its render): leaving out a part that nothing shows (a bulb inside its shade, a
   landing gear behind an engine) leaves the sketch as it was, so no network can tell.
@@ -80,7 +83,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
         raise ValueError(f"held-out shapes are numbered from 0, got first {first}")
     out = {}
     for category in categories:
-        right = total = seen_right = seen = decoded_right = decoded = 0
+        right = total = seen_right = seen = decoded_right = decoded = part_right = parts = 0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
         for k in range(first, first + shapes):
             shape, mesh, samples = heldout_shape(category, k)
@@ -95,6 +98,9 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     guess = result.presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
+                    for p in np.unique(owner[owner >= 0]):
+                        part_right += int((result.presence[owner == p].mean() > 0.5) == present[p])
+                        parts += 1
                     decidable = (owner < 0) | sight[np.maximum(owner, 0)]   # a slot without a part is decidable
                     seen_right += int((guess == truth)[decidable].sum())
                     seen += int(decidable.sum())
@@ -108,7 +114,8 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                         dropped[label] += 1
                         dropped_right[label] += int(not guess[slot])
             log(f"presence {category} {k + 1 - first}/{shapes}")
-        out[category] = {"accuracy": right / max(total, 1), "in_sight_accuracy": seen_right / max(seen, 1),
+        out[category] = {"accuracy": right / max(total, 1), "part_accuracy": part_right / max(parts, 1), "parts": parts,
+                         "in_sight_accuracy": seen_right / max(seen, 1),
                          "in_sight_slots": seen,
                          "decoded_accuracy": decoded_right / max(decoded, 1), "decoded_slots": decoded,
                          "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,
@@ -147,14 +154,15 @@ def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, tria
 
 
 def markdown(presence: dict, refinement: dict) -> str:
-    lines = ["| category | presence accuracy | on left-out slots | slots | on parts in sight (slots) |"
+    lines = ["| category | presence accuracy | on left-out slots | slots | per part (parts) | on parts in sight (slots) |"
              " by the parts the slots decode to (slots) | refined L1 | mean-latent L1 | ratio | category-mean L1 | ratio |",
-             "|" + "---|" * 11]
+             "|" + "---|" * 12]
     for c in sorted(presence.keys() | refinement.keys()):
         p, r = presence.get(c), refinement.get(c)
         left = (f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']} | "
+                f"{p['part_accuracy']:.3f} ({p['parts']}) | "
                 f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']}) | "
-                f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']})") if p else " | | | | "
+                f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']})") if p else " | | | | | "
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
                  f"{r['ratio_category']:.2f}") if r else " | | | | "
         lines.append(f"| {c} | {left} | {right} |")

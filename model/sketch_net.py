@@ -34,6 +34,9 @@ class SketchNetConfig:
     # decoder layers of a presence branch: the part tokens attend to the sketch again before
     # the presence MLP, beside the latent MLP (0: the paper's network, both MLPs on one token)
     presence_layers: int = 0
+    # a grounding head: each part token also says where its part lies in the sketch (training's
+    # ground_weight; inference reads only the latents and presence)
+    ground: bool = False
 
     def save(self, path: Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))
@@ -82,6 +85,7 @@ class SketchNet(nn.Module):
         self.to_latent = _mlp(c.width, c.latent)
         self.presence_branch = nn.TransformerDecoder(dec, c.presence_layers) if c.presence_layers else None
         self.to_presence = _mlp(c.width, 1)
+        self.to_ground = _mlp(c.width, 2) if c.ground else None
 
     def presence_parameters(self) -> list[nn.Parameter]:
         """The weights that only the presence scores depend on: the presence branch and MLP."""
@@ -96,13 +100,14 @@ class SketchNet(nn.Module):
         and training goes on from there with more capacity."""
         c = self.config
         depths = ("encoder_layers", "decoder_layers", "presence_layers")
-        same = replace(trained, **{d: getattr(c, d) for d in depths}) == c
-        if not same or any(getattr(trained, d) > getattr(c, d) for d in depths):
-            raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers can be added")
+        same = replace(trained, ground=c.ground, **{d: getattr(c, d) for d in depths}) == c
+        if not same or any(getattr(trained, d) > getattr(c, d) for d in depths) or trained.ground > c.ground:
+            raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers and heads can be added")
         stacks = [("encoder", self.encoder, trained.encoder_layers), ("decoder", self.decoder, trained.decoder_layers)]
         if self.presence_branch is not None:
             stacks.append(("presence_branch", self.presence_branch, trained.presence_layers))
         new = tuple(f"{name}.layers.{i}." for name, stack, first in stacks for i in range(first, len(stack.layers)))
+        new += ("to_ground.",) if c.ground and not trained.ground else ()
         missing, unexpected = self.load_state_dict(tensors, strict=False)
         if unexpected or any(not key.startswith(new) for key in missing):
             raise ValueError(f"the weights do not match the network: {(unexpected + missing)[:3]}")
@@ -113,14 +118,17 @@ class SketchNet(nn.Module):
                     nn.init.zeros_(out.weight)
                     nn.init.zeros_(out.bias)
 
-    def forward(self, sketch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """sketch (B, 1, H, W) float, ink 1 on paper 0 -> part latents (B, m, d), presence logits (B, m)."""
+    def forward(self, sketch: torch.Tensor, ground: bool = False):
+        """sketch (B, 1, H, W) float, ink 1 on paper 0 -> part latents (B, m, d), presence logits
+        (B, m); with `ground` (a network with the head) also where each part lies in the
+        sketch, (B, m, 2) in [-1, 1] across the image (x right, y down)."""
         tokens = self.patches(sketch).flatten(2).transpose(1, 2) + self.position   # (B, T, w)
         memory = self.encoder(tokens)
         queries = self.part_queries.expand(len(sketch), -1, -1)
         h = self.norm(self.decoder(queries, memory))                                # (B, m, w)
         seen = h if self.presence_branch is None else self.presence_branch(h, memory)
-        return self.to_latent(h), self.to_presence(seen).squeeze(-1)
+        out = self.to_latent(h), self.to_presence(seen).squeeze(-1)
+        return (*out, self.to_ground(h)) if ground else out
 
 
 def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0,

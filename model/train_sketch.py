@@ -20,8 +20,12 @@ import torch.nn as nn
 
 from .data import sketch as S
 from .data.build import cut_views, read_manifest, stored_pngs
+from .data.render import Camera, project
+from .decoder import ShapeDecoderConfig
 from .hardware import bfloat16_step
 from .pipeline import ink
+from .shape_space import WEIGHTS
+from .slots import assign_slots, slot_moments
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
 from .training import TrainingRun, distributed
 from .weights import load_weights, save_weights
@@ -106,6 +110,12 @@ class SketchTrainConfig:
     # the branch) on L_cls; every other weight is frozen, so the part latents stay bit for bit
     # what `init` predicts and no shape figure needs measuring again
     trained: str = "all"
+    # the weight of a grounding loss on partial sketches (0: none; needs net.ground): each part
+    # query also says where in the sketch its slot's part lies (the projection of the slot's
+    # surface centroid, framed as the network sees the sketch), drawn or not, so that a query
+    # knows where to look for its part's ink; presence is then a question of ink there
+    ground_weight: float = 0.0
+    ground_lr: float | None = None   # the grounding head's learning rate (None: `lr`), for a head new to a trained network
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -138,6 +148,8 @@ class SketchTrainConfig:
             raise ValueError(f"iou_sharpness scales the logits of the soft IoU: a positive number, got {self.iou_sharpness}")
         if not 0.0 <= self.degrade <= 1.0:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
+        if self.ground_weight and (not self.net.ground or self.trained == "presence"):
+            raise ValueError("ground_weight trains the network's grounding head and what it reads: set net.ground, and train all")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -150,13 +162,17 @@ class SketchSet:
     """Every corpus sketch of the shapes that have latents, with its targets."""
 
     def __init__(self, latents: Path, corpora: list[Path], categories=None, styles=S.STYLES, views=None,
-                 whole_views: bool = False, corpus_views: dict | None = None):
+                 whole_views: bool = False, corpus_views: dict | None = None, grounding: bool = False,
+                 layout: str = "split"):
         """`views`: the added views to train on (SketchTrainConfig.views); `corpus_views` the
-        same for the corpora it names, by their path as `corpora` gives it."""
+        same for the corpora it names, by their path as `corpora` gives it. `grounding`: also
+        where each slot's part lies in each sketch (`ground_targets`; `layout` is the decoder's
+        slot layout, which places the slots on the shape's surface)."""
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
         self.rows, self.pngs, self.present, self.styles, self.corpora = [], [], [], [], []
+        self.ground, self.grounded = [], []
         for corpus in corpora:
             wanted = (corpus_views or {}).get(str(corpus), views)
             for entry in read_manifest(Path(corpus)):
@@ -165,6 +181,8 @@ class SketchSet:
                     continue
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
                 pngs = stored_pngs(data)
+                if grounding:
+                    where, known = ground_targets(entry, data, slot_part[row], layout)
                 left_out = {i for name, i in entry.get("added_views", {}).items() if wanted is not None and name not in wanted}
                 if whole_views:
                     left_out |= cut_views(entry, data)
@@ -176,11 +194,16 @@ class SketchSet:
                     self.present.append(np.isin(slot_part[row], s["present"]))
                     self.styles.append(s["style"])
                     self.corpora.append(str(corpus))
+                    if grounding:
+                        self.ground.append(where[s["view"]])
+                        self.grounded.append(known)
         if not self.rows:
             raise ValueError("no sketches match the latents, categories, styles and views asked for")
         self.rows = torch.tensor(self.rows)
         self.present = torch.from_numpy(np.stack(self.present))
         self.partial = torch.tensor([style == "partial" for style in self.styles])
+        if grounding:
+            self.ground, self.grounded = np.stack(self.ground), np.stack(self.grounded)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -199,16 +222,71 @@ class SketchSet:
         """Sketches `index`, augmented (`degrade` as SketchTrainConfig.degrade says), framed as
         SketchTrainConfig.reframe says, with their targets."""
         check_reframe(reframe)
-        images = []
+        grounding = len(self.ground) > 0
+        images, where, known = [], [], []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
+            moved = np.eye(3)   # a stored pixel -> the same point of the image the network sees
             if augment:
-                image = S.augment(image, rng, degrade=degrade, **self.augmentation(i))
+                image, moved = S.augment(image, rng, degrade=degrade, with_warp=True, **self.augmentation(i))
             if reframe is True or (reframe == "partial" and self.partial[i]):
+                box = S.ink_box(image < 200)   # the box S.prepare's normalize frames (to a pixel or two)
+                k = len(image) / box.side
+                moved = np.array([[k, 0, -box.x0 * k], [0, k, -box.y0 * k], [0, 0, 1]]) @ moved
                 image = S.prepare(image, len(image))
             images.append(ink(image))
-        return {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
-                "partial": self.partial[index], "row": self.rows[index]}
+            if grounding:
+                # only partial sketches: a flipped full sketch shows each slot's mirror partner there
+                where.append(cv2.perspectiveTransform(self.ground[i][None].astype(np.float64), moved)[0] * (2 / len(image)) - 1)
+                known.append(self.grounded[i] & bool(self.partial[i]))
+        out = {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
+               "partial": self.partial[index], "row": self.rows[index]}
+        if grounding:
+            out["ground"] = torch.from_numpy(np.stack(where).astype(np.float32))
+            out["grounded"] = torch.from_numpy(np.stack(known))
+        return out
+
+
+def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
+    """Smooth L1 (a 20th of the image: a pixel's error counts linearly beyond 6 px at 256)
+    between where the part tokens place their parts and where they lie, (B, m, 2) in [-1, 1]
+    across the image, over the slots `known` (B, m); 0 when there are none."""
+    if not known.any():
+        return where.new_zeros(())
+    return nn.functional.smooth_l1_loss(where[known], target[known], beta=0.05)
+
+
+def _slot_layout(config: SketchTrainConfig) -> str:
+    """The slot layout of the decoder whose latents the run predicts (`decoder`, or the shipped one)."""
+    path = Path(config.decoder) if config.decoder else WEIGHTS / "shape_decoder"
+    return ShapeDecoderConfig(**load_weights(path)[1]["decoder"]).slot_layout
+
+
+GROUND_POINTS = 1024   # surface points per shape that frame a view as framed_render's silhouette does
+
+
+def ground_targets(entry: dict, data, slot_part: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """Where each slot's part lies in each view's stored sketches: (views, m, 2) pixels (the
+    projection of the slot's surface centroid), and (m,) which slots that says something of:
+    those with surface whose part is the one the latent table gives the slot (a shape whose
+    slots came out otherwise than the table's gets none). Each view is framed as the corpus
+    framed it (S.SIZE pixels), by the square round the whole shape's projection with the
+    sketches' margin."""
+    surface = data["surface_points"].astype(np.float32)
+    slot, owner = assign_slots(surface, data["surface_part"].astype(np.int64), entry["labels"],
+                               entry["instances"], len(slot_part), layout)
+    mean, _, share = slot_moments(surface, slot, len(slot_part))
+    known = (share > 0) & (owner == slot_part).all()
+    outline = surface[np.linspace(0, len(surface) - 1, GROUND_POINTS).astype(int)]
+    where = []
+    for view in entry["views"]:
+        camera = Camera(**{**view, "target": tuple(view["target"])})
+        px = project(outline, camera, S.SIZE)
+        lo, hi = px.min(0), px.max(0) + 1
+        side = (hi - lo).max() / (1 - 2 * S.MARGIN)
+        x0, y0 = (lo + hi - side) / 2
+        where.append(project(mean, camera, S.SIZE, (float(x0), float(y0), float(side))))
+    return np.stack(where).astype(np.float32), known
 
 
 def draw_weights(data: SketchSet, styles: dict[str, float] | None, corpora: dict[str, float] | None) -> torch.Tensor | None:
@@ -306,8 +384,8 @@ class Joint(nn.Module):
         super().__init__()
         self.net, self.decoder = net, decoder
 
-    def forward(self, sketch):
-        return self.net(sketch)
+    def forward(self, sketch, ground: bool = False):
+        return self.net(sketch, ground)
 
 
 def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
@@ -316,7 +394,8 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     torch.set_num_threads(config.threads)
     rank, world, device = distributed()
     data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles,
-                     config.views, config.whole_views, config.corpus_views)
+                     config.views, config.whole_views, config.corpus_views, grounding=config.ground_weight > 0,
+                     layout=_slot_layout(config))
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
     if config.init:
@@ -330,8 +409,13 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     score = OccupancyScore(Path(config.decoder), Path(config.latents), [Path(c) for c in config.corpora], config.points,
                            device, config.bfloat16, fields=config.decoder_lr > 0,
                            sharpness=config.iou_sharpness) if config.decoder and not presence_only else None
-    optimizers = {"opt": torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.01)}
+    head = {id(p) for p in net.to_ground.parameters()} if net.to_ground is not None and config.ground_lr else set()
+    body = [p for p in net.parameters() if p.requires_grad and id(p) not in head]
+    optimizers = {"opt": torch.optim.AdamW(body, lr=config.lr, weight_decay=0.01)}
     schedule = {"opt": config.lr}
+    if head:
+        optimizers["ground_opt"] = torch.optim.AdamW(net.to_ground.parameters(), lr=config.ground_lr, weight_decay=0.01)
+        schedule["ground_opt"] = config.ground_lr
     trained = net
     if config.decoder_lr:
         trained = Joint(net, score.decoder)
@@ -352,10 +436,13 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         index = draw_batch(data.partial, config.batch, config.partial_share, generator, weights)
         batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe, degrade=config.degrade).items()}
         with bfloat16_step(device, config.bfloat16):
-            z, presence = model(batch["sketch"])
+            z, presence, *where = model(batch["sketch"], ground=True) if config.ground_weight else model(batch["sketch"])
         z, presence = z.float(), presence.float()
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
                               config.full_presence, config.presence_weight)
+        if config.ground_weight:
+            terms["ground"] = ground_loss(where[0].float(), batch["ground"], batch["grounded"])
+            terms["loss"] = terms["loss"] + config.ground_weight * terms["ground"]
         if presence_only:
             terms["loss"] = terms["cls"]
         if score is not None:

@@ -270,7 +270,8 @@ def test_a_slot_is_judged_by_the_true_part_nearest_most_of_its_faces():
 
 
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
-    from model.eval_parts import evaluate_presence, markdown
+    from model.eval_parts import evaluate_presence, markdown, slot_owners
+    from model.eval_shape import heldout_shape
 
     pipe = SketchPipeline.load("multi", weights)
     result = evaluate_presence(pipe, ["chair"], shapes=1, views=1, log=lambda _: None)
@@ -284,11 +285,18 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
     assert 0 < chair["decoded_slots"] <= 16 and 0 <= chair["decoded_accuracy"] <= 1
     assert "by the parts the slots decode to" in markdown(result, {})
+    # per part: each part with a slot counts once, however many slots it has
+    shape, _, samples = heldout_shape("chair", 0)
+    owner = slot_owners(shape, samples, pipe.space.config)
+    assert chair["parts"] == len(np.unique(owner[owner >= 0])) and 0 <= chair["part_accuracy"] <= 1
+    assert "per part (parts)" in markdown(result, {})
     # `first`: a later set of held-out shapes; the two sets' counts add up to the set of both
     later = evaluate_presence(pipe, ["chair"], shapes=1, views=1, first=1, log=lambda _: None)["chair"]
     both = evaluate_presence(pipe, ["chair"], shapes=2, views=1, log=lambda _: None)["chair"]
     right = lambda r: round(r["accuracy"] * r["slots"])
     assert both["slots"] == 32 and right(both) == right(chair) + right(later)
+    part_right = lambda r: round(r["part_accuracy"] * r["parts"])
+    assert both["parts"] == chair["parts"] + later["parts"] and part_right(both) == part_right(chair) + part_right(later)
     with pytest.raises(ValueError, match="numbered from 0"):
         evaluate_presence(pipe, ["chair"], shapes=1, first=-1, log=lambda _: None)
     with pytest.raises(SystemExit, match="sens eval parts: held-out shapes are numbered from 0"):

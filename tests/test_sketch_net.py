@@ -122,6 +122,28 @@ def test_a_grown_network_starts_as_the_trained_one_and_its_new_layers_learn():
         SketchNet(small).load_grown(broken, small)
 
 
+def test_a_grounding_head_places_each_part_and_grows_onto_a_network_without_one():
+    from model.train_sketch import ground_loss
+
+    torch.manual_seed(3)
+    trained = SketchNet(TINY)
+    grounded = SketchNet(replace(TINY, ground=True))
+    grounded.load_grown(trained.state_dict(), TINY)
+    sketch = torch.rand(2, 1, TINY.image, TINY.image)
+    z, presence, where = grounded(sketch, ground=True)
+    assert where.shape == (2, TINY.parts, 2)
+    for a, b in zip(trained(sketch), (z, presence)):   # the head changes nothing else
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="cannot grow"):   # a head is not taken away
+        SketchNet(TINY).load_grown(grounded.state_dict(), replace(TINY, ground=True))
+    # smooth L1 at beta 0.05 over the known slots only: |0.5| -> 0.5 - 0.025, and 0
+    target = torch.zeros(1, 2, 2)
+    guess = torch.tensor([[[0.5, 0.0], [9.0, 9.0]]])
+    known = torch.tensor([[True, False]])
+    assert ground_loss(guess, target, known).item() == pytest.approx((0.5 - 0.025) / 2)
+    assert ground_loss(guess, target, torch.zeros_like(known)).item() == 0.0
+
+
 def test_sens_average_writes_the_mean_network_and_refuses_networks_of_other_configs(tmp_path):
     from dataclasses import asdict
 

@@ -387,7 +387,8 @@ def test_augmentation_never_mirrors_a_partial_sketch_nor_thickens_a_shaded_one(t
     data.batch(torch.arange(6), np.random.default_rng(0), degrade=0.25)
     # outlines: the defaults (a chance of a flip and of a marker); partial: no flip; shaded: no
     # marker; every style the camera's artefacts at the chance asked
-    assert asked == [{"degrade": 0.25, **({"flip": 0.0} if style == "partial" else {"bold": 0.0} if style == "shaded" else {})}
+    assert asked == [{"degrade": 0.25, "with_warp": True,
+                      **({"flip": 0.0} if style == "partial" else {"bold": 0.0} if style == "shaded" else {})}
                      for style in data.styles]
     asked.clear()
     data.batch(torch.arange(6), np.random.default_rng(0), augment=False)
@@ -423,6 +424,63 @@ def test_reframed_training_sketches_are_framed_as_inference_frames_its_input(tmp
         SketchTrainConfig.from_dict({"reframe": "full"})
     with pytest.raises(ValueError, match="degrade"):
         SketchTrainConfig.from_dict({"degrade": 1.5})
+
+
+def test_the_augmentation_says_where_each_pixel_went():
+    image = np.full((256, 256), 255, np.uint8)
+    cv2.circle(image, (60, 90), 3, 0, -1)
+    for flip in (0.0, 1.0):
+        out, moved = S.augment(image, np.random.default_rng(1), flip=flip, bold=0.0, width=(0, 0), with_warp=True)
+        ys, xs = np.nonzero(out < 128)
+        went = cv2.perspectiveTransform(np.array([[[60.0, 90.0]]]), moved)[0, 0]
+        assert np.hypot(xs.mean() - went[0], ys.mean() - went[1]) < 1.5
+    assert (went[0] > 128) == (60 < 128)   # the flipped one went to the other side
+
+
+def test_grounding_targets_lie_on_their_parts_in_each_sketch_as_the_network_sees_it(tmp_path):
+    from model.data.build import framed_render
+    from model.data.render import Camera
+    from model.data.shapes import generate
+    from model.data.surface import shape_mesh
+    from model.slots import assign_slots
+
+    folder = tmp_path / "corpus"
+    build_corpus(folder, CorpusConfig(counts={"chair": 1}, views=2, styles=("outline", "partial"), styles_per_view=2,
+                                      uniform_samples=64, near_samples=64, surface_samples=2048), workers=1, progress=False)
+    entry = json.loads((folder / "manifest.jsonl").read_text().splitlines()[0])
+    arrays = np.load(folder / "shapes" / f"{entry['id']}.npz")
+    _, owner = assign_slots(arrays["surface_points"].astype(np.float32), arrays["surface_part"].astype(np.int64),
+                            entry["labels"], entry["instances"], 16)
+    latents = {"latents": torch.zeros(1, 16, 8), "slot_part": torch.from_numpy(owner)[None]}
+    save_weights(latents, {"ids": [entry["id"]], "categories": ["chair"]}, tmp_path / "latents")
+    data = SketchSet(tmp_path / "latents", [folder], grounding=True)
+    assert data.grounded.all()
+    # in the corpus's framing: each slot's target lies in the box of its part's pixels in the
+    # render the sketches were drawn from (framed by the renderer, not by the targets' code)
+    mesh = shape_mesh(generate("chair", entry["seed"]), 129)
+    kept = data.batch(torch.arange(len(data)), np.random.default_rng(0), augment=False)
+    checked = 0
+    for i, s in enumerate(entry["sketches"]):
+        render = framed_render(mesh, Camera(**{**entry["views"][s["view"]], "target": (0.0, 0.0, 0.0)}), 256)[0]
+        for slot, part in enumerate(owner):
+            ys, xs = np.nonzero(render.part == part)
+            if len(xs) < 50:   # hidden from this view
+                continue
+            x, y = (kept["ground"][i, slot].numpy() + 1) * 128
+            assert xs.min() - 6 <= x <= xs.max() + 6 and ys.min() - 6 <= y <= ys.max() + 6
+            checked += 1
+    assert checked >= len(entry["sketches"]) * len(set(owner)) // 2
+    # partial sketches framed as inference frames them: the targets of the drawn parts move
+    # with the ink, into the box of the reframed sketch's ink; full sketches give no target
+    framed = data.batch(torch.arange(len(data)), np.random.default_rng(0), augment=False, reframe="partial")
+    p = data.styles.index("partial")
+    ys, xs = np.nonzero(framed["sketch"][p, 0].numpy() > 0.3)
+    drawn = framed["ground"][p][framed["present"][p]].numpy()
+    x, y = (drawn[:, 0] + 1) * 128, (drawn[:, 1] + 1) * 128
+    assert (x >= xs.min() - 6).all() and (x <= xs.max() + 6).all() and (y >= ys.min() - 6).all() and (y <= ys.max() + 6).all()
+    assert framed["grounded"][p].all() and not framed["grounded"][1 - p].any()
+    with pytest.raises(ValueError, match="set net.ground"):
+        SketchTrainConfig(ground_weight=1.0)
 
 
 def test_a_view_whose_full_sketches_reach_the_border_is_a_cut_one():

@@ -95,20 +95,39 @@ def render(mesh: Mesh, camera: Camera, size: int = 256, smooth: bool = True, two
         return _render(mesh, camera, size, smooth, two_sided, window)
 
 
+def _intrinsics(camera: Camera, size: int, window) -> tuple[float, float, float]:
+    """(focal length, principal point x, y) in pixels of the size x size view, or of its `window`
+    (x0, y0, side) magnified to size x size."""
+    focal = 0.5 * size / np.tan(np.deg2rad(camera.fov) / 2)
+    cx, cy = size / 2, size / 2  # principal point, continuous pixel coordinates
+    if window is not None:
+        x0, y0, side = window
+        zoom = size / side
+        focal, cx, cy = focal * zoom, (cx - x0) * zoom, (cy - y0) * zoom
+    return focal, cx, cy
+
+
+def _pixels(cam: torch.Tensor, focal: float, cx: float, cy: float) -> torch.Tensor:
+    """Camera coordinates (N, 3) -> pixel coordinates (N, 2), x right and y down."""
+    zc = (-cam[:, 2]).clamp_min(1e-4)
+    return torch.stack([cx + focal * cam[:, 0] / zc - 0.5, cy - focal * cam[:, 1] / zc - 0.5], -1)
+
+
+def project(points: np.ndarray, camera: Camera, size: int = 256, window=None) -> np.ndarray:
+    """World points (N, 3) -> their pixels (N, 2) in the view that `render` draws (x right, y down)."""
+    view = torch.from_numpy(camera.world_to_camera())
+    cam = torch.from_numpy(np.ascontiguousarray(points, F)) @ view[:3, :3].T + view[:3, 3]
+    return _pixels(cam, *_intrinsics(camera, size, window)).numpy()
+
+
 def _render(mesh: Mesh, camera: Camera, size: int, smooth: bool, two_sided: bool, window) -> Render:
     H = W = size
     view = torch.from_numpy(camera.world_to_camera())
     verts = torch.from_numpy(np.ascontiguousarray(mesh.vertices, F))
     cam = verts @ view[:3, :3].T + view[:3, 3]
     z = -cam[:, 2]  # positive in front of the camera
-    focal = 0.5 * H / np.tan(np.deg2rad(camera.fov) / 2)
-    cx, cy = W / 2, H / 2  # principal point, continuous pixel coordinates
-    if window is not None:
-        x0, y0, side = window
-        zoom = size / side
-        focal, cx, cy = focal * zoom, (cx - x0) * zoom, (cy - y0) * zoom
-    zc = z.clamp_min(1e-4)
-    px = torch.stack([cx + focal * cam[:, 0] / zc - 0.5, cy - focal * cam[:, 1] / zc - 0.5], -1)
+    focal, cx, cy = _intrinsics(camera, size, window)
+    px = _pixels(cam, focal, cx, cy)
 
     faces = torch.from_numpy(mesh.faces.astype(np.int64))
     keep = (z[faces] > 1e-3).all(1)

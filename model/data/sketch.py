@@ -600,19 +600,22 @@ def _break(pts: np.ndarray, rng) -> list[np.ndarray]:
 
 def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.08, flip: float = 0.5,
             width: tuple[int, int] = (-1, 1), bold: float = 0.3, bold_radius: tuple[int, int] = (1, 3),
-            degrade: float = 0.0) -> np.ndarray:
+            degrade: float = 0.0, with_warp: bool = False):
     """Training-time augmentation of a normalized sketch: random perspective warp,
     horizontal flip, stroke width change. The ink is eroded or dilated by up to one pixel,
     or, with chance `bold`, thickened by a disc of radius `bold_radius` pixels: a marker or
     a thick pen, whose lines are about 2 to 6 px wider than the corpus's 1-5 px. With chance
     `degrade` the sketch then goes through `camera_artefacts` and the ink steps of `prepare`,
-    as a photographed or rescaled drawing reaches the network."""
+    as a photographed or rescaled drawing reaches the network. `with_warp`: also the (3, 3)
+    homography that takes a pixel of `image` to the same point of the result (warp and flip)."""
     h, w = image.shape
     src = np.array([[0, 0], [w, 0], [w, h], [0, h]], F)
     dst = (src + rng.uniform(-perspective, perspective, (4, 2)) * [w, h]).astype(F)
-    out = cv2.warpPerspective(image, cv2.getPerspectiveTransform(src, dst), (w, h), borderValue=255)
+    moved = cv2.getPerspectiveTransform(src, dst)
+    out = cv2.warpPerspective(image, moved, (w, h), borderValue=255)
     if rng.random() < flip:
         out = out[:, ::-1]
+        moved = np.array([[-1, 0, w - 1], [0, 1, 0], [0, 0, 1]]) @ moved
     # eroding the paper dilates the ink
     if rng.random() < bold:
         r = int(rng.integers(bold_radius[0], bold_radius[1] + 1))
@@ -627,7 +630,8 @@ def augment(image: np.ndarray, rng: np.random.Generator, perspective: float = 0.
         degraded = darken_faint_ink(camera_artefacts(out, rng))
         if np.count_nonzero(degraded < 200):   # a few faint dots can blur away: then the sketch stays as it was
             out = even_strokes(degraded)
-    return np.ascontiguousarray(out)
+    out = np.ascontiguousarray(out)
+    return (out, moved) if with_warp else out
 
 
 def camera_artefacts(image: np.ndarray, rng: np.random.Generator, scale: tuple[float, float] = (0.3, 0.8),
