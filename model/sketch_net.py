@@ -35,7 +35,9 @@ class SketchNetConfig:
     # the presence MLP, beside the latent MLP (0: the paper's network, both MLPs on one token)
     presence_layers: int = 0
     # a grounding head: each part token also says where its part lies in the sketch (training's
-    # ground_weight; inference reads only the latents and presence)
+    # ground_weight; inference reads only the latents and presence). It reads the presence
+    # branch's tokens where there is a branch: the latent tokens are trained to be the same from
+    # every view (a part latent is), so what they keep of where a part lies in this sketch is little
     ground: bool = False
 
     def save(self, path: Path) -> None:
@@ -88,8 +90,9 @@ class SketchNet(nn.Module):
         self.to_ground = _mlp(c.width, 2) if c.ground else None
 
     def presence_parameters(self) -> list[nn.Parameter]:
-        """The weights that only the presence scores depend on: the presence branch and MLP."""
-        heads = [self.to_presence] + ([self.presence_branch] if self.presence_branch is not None else [])
+        """The weights that only the presence scores depend on: the presence branch and MLP (and
+        the grounding head, which reads the branch)."""
+        heads = [self.to_presence] + [m for m in (self.presence_branch, self.to_ground) if m is not None]
         return [p for head in heads for p in head.parameters()]
 
     def load_grown(self, tensors: dict[str, torch.Tensor], trained: SketchNetConfig) -> None:
@@ -121,14 +124,15 @@ class SketchNet(nn.Module):
     def forward(self, sketch: torch.Tensor, ground: bool = False):
         """sketch (B, 1, H, W) float, ink 1 on paper 0 -> part latents (B, m, d), presence logits
         (B, m); with `ground` (a network with the head) also where each part lies in the
-        sketch, (B, m, 2) in [-1, 1] across the image (x right, y down)."""
+        sketch, (B, m, 2) in [-1, 1] across the image (x right, y down), read off the presence
+        branch's tokens (or the latent tokens, without a branch)."""
         tokens = self.patches(sketch).flatten(2).transpose(1, 2) + self.position   # (B, T, w)
         memory = self.encoder(tokens)
         queries = self.part_queries.expand(len(sketch), -1, -1)
         h = self.norm(self.decoder(queries, memory))                                # (B, m, w)
         seen = h if self.presence_branch is None else self.presence_branch(h, memory)
         out = self.to_latent(h), self.to_presence(seen).squeeze(-1)
-        return (*out, self.to_ground(h)) if ground else out
+        return (*out, self.to_ground(seen)) if ground else out
 
 
 def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0,

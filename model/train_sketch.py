@@ -148,8 +148,8 @@ class SketchTrainConfig:
             raise ValueError(f"iou_sharpness scales the logits of the soft IoU: a positive number, got {self.iou_sharpness}")
         if not 0.0 <= self.degrade <= 1.0:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
-        if self.ground_weight and (not self.net.ground or self.trained == "presence"):
-            raise ValueError("ground_weight trains the network's grounding head and what it reads: set net.ground, and train all")
+        if self.ground_weight and not self.net.ground:
+            raise ValueError("ground_weight trains the network's grounding head: set net.ground")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -440,11 +440,11 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         z, presence = z.float(), presence.float()
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
                               config.full_presence, config.presence_weight)
+        if presence_only:
+            terms["loss"] = terms["cls"]
         if config.ground_weight:
             terms["ground"] = ground_loss(where[0].float(), batch["ground"], batch["grounded"])
             terms["loss"] = terms["loss"] + config.ground_weight * terms["ground"]
-        if presence_only:
-            terms["loss"] = terms["cls"]
         if score is not None:
             full = ~batch["partial"]
             if not full.any():
