@@ -315,6 +315,17 @@ def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tm
     after, _ = load_weights(tmp_path / "presence" / "sketch_net")
     moved = {k for k in after if k not in before or not torch.equal(after[k], before[k])}
     assert moved and all(k.startswith(("presence_branch.", "to_presence.")) for k in moved)
+    # with a grounding head on the branch: the head trains too (at its own rate), and its loss
+    # joins L_cls; the latents still do not move
+    last = train_sketch(SketchTrainConfig(out=str(tmp_path / "grounded"), init=str(tmp_path / "base" / "sketch_net"),
+                                          net=SketchNetConfig(**{**vars(net), "presence_layers": 1, "ground": True}),
+                                          trained="presence", ground_weight=0.5, ground_lr=1e-2, partial_share=0.5,
+                                          lr=1e-2, **common), progress=False)
+    assert last["ground"] > 0 and last["loss"] == pytest.approx(last["cls"] + 0.5 * last["ground"])
+    after, _ = load_weights(tmp_path / "grounded" / "sketch_net")
+    moved = {k for k in after if k not in before or not torch.equal(after[k], before[k])}
+    assert any(k.startswith("to_ground.") for k in moved)
+    assert all(k.startswith(("presence_branch.", "to_presence.", "to_ground.")) for k in moved)
 
 
 def test_batches_draw_the_asked_share_of_partial_sketches():
