@@ -37,7 +37,7 @@ class SketchNetConfig:
     # a grounding head: each part token also says where its part lies in the sketch (training's
     # ground_weight; inference reads only the latents and presence). It reads the presence
     # branch's tokens where there is a branch: the latent tokens are trained to be the same from
-    # every view (a part latent is), so what they keep of where a part lies in this sketch is little
+    # every view (a part latent is), so they may keep little of where a part lies in this sketch
     ground: bool = False
 
     def save(self, path: Path) -> None:
@@ -90,8 +90,8 @@ class SketchNet(nn.Module):
         self.to_ground = _mlp(c.width, 2) if c.ground else None
 
     def presence_parameters(self) -> list[nn.Parameter]:
-        """The weights that only the presence scores depend on: the presence branch and MLP (and
-        the grounding head, which reads the branch)."""
+        """The weights a presence run trains (`"trained": "presence"`): the presence branch and
+        MLP, which only the presence scores depend on, and the grounding head, which reads the branch."""
         heads = [self.to_presence] + [m for m in (self.presence_branch, self.to_ground) if m is not None]
         return [p for head in heads for p in head.parameters()]
 

@@ -248,9 +248,9 @@ class SketchSet:
 
 
 def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
-    """Smooth L1 (a 20th of the image: a pixel's error counts linearly beyond 6 px at 256)
-    between where the part tokens place their parts and where they lie, (B, m, 2) in [-1, 1]
-    across the image, over the slots `known` (B, m); 0 when there are none."""
+    """Smooth L1 (beta 0.05: an error counts linearly beyond 6.4 px of a 256 px sketch) between
+    where the part tokens place their parts and where they lie, (B, m, 2) in [-1, 1] across the
+    image, over the slots `known` (B, m); 0 when there are none."""
     if not known.any():
         return where.new_zeros(())
     return nn.functional.smooth_l1_loss(where[known], target[known], beta=0.05)
