@@ -14,8 +14,8 @@
   landing gear behind an engine) leaves the sketch as it was, so no network can tell.
   And over the slots judged by the part they decode to (the part of the true shape nearest
   most of the slot's faces in the output's mesh at the app's live grid, 65^3): what the app
-  shows, where a part that the network completed is coloured apart. The other figures judge a slot by the part the
-  latent table gives it, which the network's slot need not decode to.
+  shows, where a part that the network completed is coloured apart. The other figures judge
+  a slot by the part the latent table gives it, which the network's slot need not decode to.
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,

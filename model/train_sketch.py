@@ -10,6 +10,7 @@ network learns to regenerate masked part latents from the others, on the same la
 """
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -226,18 +227,19 @@ class SketchSet:
         images, where, known = [], [], []
         for i in index.tolist():
             image = cv2.imdecode(self.pngs[i], cv2.IMREAD_GRAYSCALE)
-            moved = np.eye(3)   # a stored pixel -> the same point of the image the network sees
+            moved, box = np.eye(3), None   # a stored pixel -> the same point of the augmented sketch, then of the reframed one
             if augment:
                 image, moved = S.augment(image, rng, degrade=degrade, with_warp=True, **self.augmentation(i))
             if reframe is True or (reframe == "partial" and self.partial[i]):
-                box = S.ink_box(image < 200)   # the box S.prepare's normalize frames (to a pixel or two)
-                k = len(image) / box.side
-                moved = np.array([[k, 0, -box.x0 * k], [0, k, -box.y0 * k], [0, 0, 1]]) @ moved
+                if grounding:
+                    box = S.ink_box(image < 200)   # the box S.prepare's normalize frames (to a pixel or two)
                 image = S.prepare(image, len(image))
             images.append(ink(image))
             if grounding:
+                px = cv2.perspectiveTransform(self.ground[i][None].astype(np.float64), moved)[0]
+                px = px if box is None else box.points(px, len(image))
+                where.append(px * (2 / len(image)) - 1)
                 # only partial sketches: a flipped full sketch shows each slot's mirror partner there
-                where.append(cv2.perspectiveTransform(self.ground[i][None].astype(np.float64), moved)[0] * (2 / len(image)) - 1)
                 known.append(self.grounded[i] & bool(self.partial[i]))
         out = {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
                "partial": self.partial[index], "row": self.rows[index]}
@@ -257,9 +259,10 @@ def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) 
 
 
 def _slot_layout(config: SketchTrainConfig) -> str:
-    """The slot layout of the decoder whose latents the run predicts (`decoder`, or the shipped one)."""
+    """The slot layout of the decoder whose latents the run predicts (`decoder`, or the shipped
+    one), from its config alone."""
     path = Path(config.decoder) if config.decoder else WEIGHTS / "shape_decoder"
-    return ShapeDecoderConfig(**load_weights(path)[1]["decoder"]).slot_layout
+    return ShapeDecoderConfig(**json.loads(path.with_suffix(".json").read_text())["decoder"]).slot_layout
 
 
 GROUND_POINTS = 1024   # surface points per shape that frame a view as framed_render's silhouette does
@@ -280,12 +283,11 @@ def ground_targets(entry: dict, data, slot_part: np.ndarray, layout: str) -> tup
     outline = surface[np.linspace(0, len(surface) - 1, GROUND_POINTS).astype(int)]
     where = []
     for view in entry["views"]:
-        camera = Camera(**{**view, "target": tuple(view["target"])})
+        camera = Camera(**view)
         px = project(outline, camera, S.SIZE)
-        lo, hi = px.min(0), px.max(0) + 1
-        side = (hi - lo).max() / (1 - 2 * S.MARGIN)
-        x0, y0 = (lo + hi - side) / 2
-        where.append(project(mean, camera, S.SIZE, (float(x0), float(y0), float(side))))
+        (x0, y0), (x1, y1) = px.min(0), px.max(0) + 1
+        box = S.square_box(x0, x1, y0, y1)
+        where.append(project(mean, camera, S.SIZE, (box.x0, box.y0, box.side)))
     return np.stack(where).astype(np.float32), known
 
 
@@ -395,7 +397,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     rank, world, device = distributed()
     data = SketchSet(Path(config.latents), [Path(c) for c in config.corpora], config.categories, config.styles,
                      config.views, config.whole_views, config.corpus_views, grounding=config.ground_weight > 0,
-                     layout=_slot_layout(config))
+                     layout=_slot_layout(config) if config.ground_weight else "split")
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
     if config.init:
@@ -436,7 +438,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         index = draw_batch(data.partial, config.batch, config.partial_share, generator, weights)
         batch = {k: v.to(device) for k, v in data.batch(index, rng, reframe=config.reframe, degrade=config.degrade).items()}
         with bfloat16_step(device, config.bfloat16):
-            z, presence, *where = model(batch["sketch"], ground=True) if config.ground_weight else model(batch["sketch"])
+            z, presence, *where = model(batch["sketch"], ground=config.ground_weight > 0)
         z, presence = z.float(), presence.float()
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
                               config.full_presence, config.presence_weight)

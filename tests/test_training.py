@@ -472,7 +472,7 @@ def test_grounding_targets_lie_on_their_parts_in_each_sketch_as_the_network_sees
     kept = data.batch(torch.arange(len(data)), np.random.default_rng(0), augment=False)
     checked = 0
     for i, s in enumerate(entry["sketches"]):
-        render = framed_render(mesh, Camera(**{**entry["views"][s["view"]], "target": (0.0, 0.0, 0.0)}), 256)[0]
+        render = framed_render(mesh, Camera(**entry["views"][s["view"]]), 256)[0]
         for slot, part in enumerate(owner):
             ys, xs = np.nonzero(render.part == part)
             if len(xs) < 50:   # hidden from this view

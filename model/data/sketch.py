@@ -45,7 +45,11 @@ def ink_box(ink: np.ndarray, margin: float = MARGIN) -> Box:
     ys, xs = np.nonzero(ink)
     if len(xs) == 0:
         raise ValueError("the sketch is blank: there is no ink to normalize")
-    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    return square_box(xs.min(), xs.max() + 1, ys.min(), ys.max() + 1, margin)
+
+
+def square_box(x0: float, x1: float, y0: float, y1: float, margin: float = MARGIN) -> Box:
+    """The square centred on the box [x0, x1) x [y0, y1) that holds it with `margin` to spare."""
     side = max(x1 - x0, y1 - y0, 1) / (1 - 2 * margin)
     return Box(float((x0 + x1 - side) / 2), float((y0 + y1 - side) / 2), float(side))
 
