@@ -66,30 +66,38 @@ def _data_build(args) -> int:
     return 0
 
 
+def _each_corpus(args, command: str, change, report) -> int:
+    """`sens data COMMAND` on each of args.corpora: `change(corpus path, workers=, progress=)`
+    returns its stats, printed by `report(stats)`; a corpus that cannot take it exits with why."""
+    for corpus in args.corpora:
+        try:
+            stats = change(Path(corpus), workers=args.workers, progress=not args.quiet)
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"sens data {command}: {corpus}: {exc}")
+        print(f"{corpus}: {report(stats)} in {stats['seconds']:.1f} s")
+    return 0
+
+
 def _data_add_style(args) -> int:
     from model.data.build import add_style
 
-    for corpus in args.corpora:
-        try:
-            stats = add_style(Path(corpus), args.style, workers=args.workers, progress=not args.quiet)
-        except (ValueError, FileNotFoundError) as exc:
-            raise SystemExit(f"sens data add-style: {corpus}: {exc}")
-        print(f"{corpus}: added {stats['sketches']} {args.style} sketches to {stats['shapes']} shapes "
-              f"in {stats['seconds']:.1f} s")
-    return 0
+    return _each_corpus(args, "add-style", lambda corpus, **kw: add_style(corpus, args.style, **kw),
+                        lambda st: f"added {st['sketches']} {args.style} sketches to {st['shapes']} shapes")
+
+
+def _data_add_partials(args) -> int:
+    from model.data.build import add_partials
+
+    return _each_corpus(args, "add-partials", lambda corpus, **kw: add_partials(corpus, args.per_view, **kw),
+                        lambda st: f"added {st['sketches']} partial sketches to {st['shapes']} shapes")
 
 
 def _data_reframe(args) -> int:
     from model.data.build import reframe
 
-    for corpus in args.corpora:
-        try:
-            stats = reframe(Path(corpus), workers=args.workers, progress=not args.quiet)
-        except (ValueError, FileNotFoundError) as exc:
-            raise SystemExit(f"sens data reframe: {corpus}: {exc}")
-        print(f"{corpus}: {stats['sketches']} sketches of {stats['shapes']} shapes drawn again framed whole "
-              f"({stats['checked']} shapes checked) in {stats['seconds']:.1f} s")
-    return 0
+    return _each_corpus(args, "reframe", reframe,
+                        lambda st: f"{st['sketches']} sketches of {st['shapes']} shapes drawn again framed whole "
+                                   f"({st['checked']} shapes checked)")
 
 
 def _data_add_view(args) -> int:
@@ -101,14 +109,8 @@ def _data_add_view(args) -> int:
                          tuple(args.styles.split(",")) if args.styles else known.styles)
     except ValueError as exc:
         raise SystemExit(f"sens data add-view: {exc}")
-    for corpus in args.corpora:
-        try:
-            stats = add_view(Path(corpus), view, workers=args.workers, progress=not args.quiet)
-        except (ValueError, FileNotFoundError) as exc:
-            raise SystemExit(f"sens data add-view: {corpus}: {exc}")
-        print(f"{corpus}: added view {view.name!r} with {stats['sketches']} sketches to {stats['shapes']} shapes "
-              f"in {stats['seconds']:.1f} s")
-    return 0
+    return _each_corpus(args, "add-view", lambda corpus, **kw: add_view(corpus, view, **kw),
+                        lambda st: f"added view {view.name!r} with {st['sketches']} sketches to {st['shapes']} shapes")
 
 
 def _data_preview(args) -> int:
@@ -308,14 +310,15 @@ def _eval_parts(args) -> int:
     categories = args.categories.split(",")
     try:
         presence = evaluate_presence(pipe, categories, args.shapes, args.views, reframe=not args.window,
-                                     first=args.first_shape)
+                                     first=args.first_shape, ceiling=args.ceiling)
     except ValueError as exc:   # a --first-shape before the held-out shapes
         raise SystemExit(f"sens eval parts: {exc}")
     refinement = (evaluate_refinement(pipe, categories, args.shapes, args.trials, invert_steps=args.invert_steps)
                   if args.trials else {})
     print(f"command: sens eval parts {flags} --categories {args.categories} --shapes {args.shapes} "
           f"--views {args.views} --trials {args.trials} --invert-steps {args.invert_steps}"
-          + (" --window" if args.window else "") + (f" --first-shape {args.first_shape}" if args.first_shape else ""))
+          + (" --window" if args.window else "") + (f" --first-shape {args.first_shape}" if args.first_shape else "")
+          + (" --ceiling" if args.ceiling else ""))
     print(markdown(presence, refinement))
     return 0
 
@@ -544,6 +547,13 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(run=_data_add_style)
 
+    pa = data.add_parser("add-partials", help="add partial sketches to every view of every shape of built corpora")
+    pa.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair")
+    pa.add_argument("--per-view", type=int, default=4, help="partial sketches added to each view (default 4)")
+    pa.add_argument("--workers", type=int, default=2)
+    pa.add_argument("--quiet", action="store_true", help="no progress bar")
+    pa.set_defaults(run=_data_add_partials)
+
     r = data.add_parser("reframe", help="draw again, framed whole, the views of built corpora whose sketches were cut "
                                          "at the view's edge (corpora built before session 52)")
     r.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair data/chair_lounge")
@@ -701,6 +711,10 @@ def parser() -> argparse.ArgumentParser:
                     help="partial sketches in their full sketch's window, as training sees them (default: framed as any input)")
     ep.add_argument("--first-shape", type=int, default=0,
                     help="presence on held-out shapes from this one on (default 0; refinement always starts at 0)")
+    ep.add_argument("--ceiling", action="store_true",
+                    help="also the best per-part presence any network could score: parts whose presence the "
+                         "sketch does not show (its other subsets of as many parts of each label draw alike) "
+                         "count by the best guess's odds (a few seconds a shape)")
     ep.set_defaults(run=_eval_parts)
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")

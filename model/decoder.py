@@ -167,6 +167,7 @@ class PartFields(nn.Module):
 
 EMPTY = -12.0   # logit of a point that no part's window holds: outside, without asking any network
 UNREACHED = -1e4  # part score where the part's window does not reach (less the squared distance to it)
+GAUSSIAN = 3 + 6 + 3 + 1   # a part's raw Gaussian: mean, two axis vectors, eigenvalues, mixture weight
 PAIRS = 512    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
@@ -192,7 +193,7 @@ class ShapeDecoder(nn.Module):
     def __init__(self, config: ShapeDecoderConfig):
         super().__init__()
         c = self.config = config
-        self.to_gaussian = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, 3 + 6 + 3 + 1))
+        self.to_gaussian = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, GAUSSIAN))
         self.fields = PartFields(c)
 
     def gaussians(self, z: torch.Tensor, present: torch.Tensor | None = None) -> Gaussians:

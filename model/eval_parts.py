@@ -16,6 +16,9 @@
   most of the slot's faces in the output's mesh at the app's live grid, 65^3): what the app
   shows, where a part that the network completed is coloured apart. The other figures judge
   a slot by the part the latent table gives it, which the network's slot need not decode to.
+  With `ceiling`, also the best per-part figure any network could reach: some partial sketches
+  draw alike whichever of a chair's legs they leave out (three lone legs, framed to fill the
+  window), so which one is missing is not in the sketch (`alike_subsets`, `best_rates`).
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,
@@ -23,12 +26,15 @@
 """
 from __future__ import annotations
 
-from collections import Counter
+import itertools
+from collections import Counter, defaultdict
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
+from .data import sketch as S
 from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
 from .data.shapes import shape_rng
 from .eval_shape import HELDOUT_SEED, heldout_shape, invert_samples
@@ -74,16 +80,70 @@ def parts_in_sight(framed, n_parts: int) -> np.ndarray:
     return np.bincount(part[part >= 0], minlength=n_parts)[:n_parts] >= SEEN_PIXELS
 
 
+ALIKE_PX = 2.0      # two partial sketches whose ink lies within this mean distance of the other's, both ways, read alike
+ALIKE_SUBSETS = 40  # the most other part subsets tried for one partial sketch
+
+
+def ink_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric mean distance in pixels between two ink masks: each ink pixel's distance to
+    the other's nearest, averaged over both (inf when either is blank)."""
+    if not a.any() or not b.any():
+        return float("inf")
+    return 0.5 * float(distance_transform_edt(~b)[a].mean() + distance_transform_edt(~a)[b].mean())
+
+
+def _same_counts(present: np.ndarray, labels: list[str], limit: int):
+    """The part subsets with as many parts of each label as `present` (which legs, which arms),
+    `present` itself left out, at most `limit` of them."""
+    groups = defaultdict(list)
+    for i, label in enumerate(labels):
+        groups[label].append(i)
+    choices = [itertools.combinations(idx, int(present[idx].sum())) for idx in groups.values()]
+    for combo in itertools.islice(itertools.product(*map(list, choices)), limit + 1):
+        subset = np.zeros(len(labels), bool)
+        subset[[i for chosen in combo for i in chosen]] = True
+        if (subset != present).any():
+            yield subset
+
+
+def alike_subsets(mesh, camera, window, present: np.ndarray, labels: list[str],
+                  px: float = ALIKE_PX, limit: int = ALIKE_SUBSETS) -> list[np.ndarray]:
+    """The other part subsets of as many parts of each label whose partial sketch, framed as
+    inference frames any input, lies within `px` of the one `present` draws (both drawn at one
+    line width in the view's `window`): sketches that no network can tell from this one."""
+    def drawn(keep):
+        return S.prepare(S.partial(mesh, camera, keep, size=S.SIZE, window=window)[0]) < 128
+
+    mine, alike = drawn(present), []
+    for subset in _same_counts(present, labels, limit):
+        try:
+            if ink_distance(mine, drawn(subset)) < px:
+                alike.append(subset)
+        except ValueError:   # the subset draws nothing in this view: not alike
+            pass
+    return alike
+
+
+def best_rates(subsets: list[np.ndarray]) -> np.ndarray:
+    """(P,) the best chance of calling each part right when the sketch is any of `subsets`
+    (bool (P,) each, equally likely): the share of the majority's answer."""
+    drawn = np.stack(subsets).mean(0)
+    return np.maximum(drawn, 1 - drawn)
+
+
 def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views: int = 3, reframe: bool = True,
-                      first: int = 0, log=print) -> dict:
+                      first: int = 0, ceiling: bool = False, log=print) -> dict:
     """`reframe` False: each partial sketch goes to the network in its full sketch's window, as
     the corpus trains it (True: framed as any input is, `SketchPipeline.infer`). `first`: the
-    held-out shapes are `first` to `first + shapes - 1` (a second set to check a first one's finding)."""
+    held-out shapes are `first` to `first + shapes - 1` (a second set to check a first one's finding).
+    `ceiling`: also the per-part figure of a network that calls right every part the sketch shows
+    (framed as any input; `alike_subsets`)."""
     if first < 0:
         raise ValueError(f"held-out shapes are numbered from 0, got first {first}")
     out = {}
     for category in categories:
         right = total = seen_right = seen = decoded_right = decoded = part_right = parts = 0
+        best = 0.0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
         for k in range(first, first + shapes):
             shape, mesh, samples = heldout_shape(category, k)
@@ -98,9 +158,13 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     guess = result.presence > 0.5
                     right += int((guess == truth).sum())
                     total += len(truth)
-                    for p in np.unique(owner[owner >= 0]):
+                    judged_parts = np.unique(owner[owner >= 0])
+                    for p in judged_parts:
                         part_right += int((result.presence[owner == p].mean() > 0.5) == present[p])
                         parts += 1
+                    if ceiling:
+                        alike = alike_subsets(mesh, camera, framed[1], present, shape.labels)
+                        best += float(best_rates([present] + alike)[judged_parts].sum())
                     decidable = (owner < 0) | sight[np.maximum(owner, 0)]   # a slot without a part is decidable
                     seen_right += int((guess == truth)[decidable].sum())
                     seen += int(decidable.sum())
@@ -115,6 +179,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                         dropped_right[label] += int(not guess[slot])
             log(f"presence {category} {k + 1 - first}/{shapes}")
         out[category] = {"accuracy": right / max(total, 1), "part_accuracy": part_right / max(parts, 1), "parts": parts,
+                         **({"part_ceiling": best / max(parts, 1)} if ceiling else {}),
                          "in_sight_accuracy": seen_right / max(seen, 1),
                          "in_sight_slots": seen,
                          "decoded_accuracy": decoded_right / max(decoded, 1), "decoded_slots": decoded,
@@ -160,7 +225,8 @@ def markdown(presence: dict, refinement: dict) -> str:
     for c in sorted(presence.keys() | refinement.keys()):
         p, r = presence.get(c), refinement.get(c)
         left = (f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']} | "
-                f"{p['part_accuracy']:.3f} ({p['parts']}) | "
+                f"{p['part_accuracy']:.3f} ({p['parts']})"
+                + (f", ceiling {p['part_ceiling']:.3f}" if "part_ceiling" in p else "") + " | "
                 f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']}) | "
                 f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']})") if p else " | | | | | "
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "

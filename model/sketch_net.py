@@ -19,6 +19,8 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from .decoder import GAUSSIAN
+
 
 @dataclass
 class SketchNetConfig:
@@ -39,9 +41,18 @@ class SketchNetConfig:
     # branch's tokens where there is a branch: the latent tokens are trained to be the same from
     # every view (a part latent is), so they may keep little of where a part lies in this sketch
     ground: bool = False
+    # the presence branch also asks each part token about a place on the shape: the Gaussian of
+    # the latent the token predicts (through a frozen copy of the shape decoder's Gaussian MLP,
+    # whose hidden width this is; its mean Fourier-encoded), added to the token before the branch.
+    # In the "split" slot layout a slot's index names no fixed part (a chair's legs sit in slots
+    # 10-13 of one chair and 5-8 of the next), so the place is what tells which leg is missing (0: none)
+    geometry: int = 0
 
     def save(self, path: Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1))
+
+
+FREQUENCIES = 6             # octaves of a Gaussian mean's encoding (pi to 32 pi across [-1, 1])
 
 
 def _mlp(width: int, out: int) -> nn.Sequential:
@@ -88,11 +99,38 @@ class SketchNet(nn.Module):
         self.presence_branch = nn.TransformerDecoder(dec, c.presence_layers) if c.presence_layers else None
         self.to_presence = _mlp(c.width, 1)
         self.to_ground = _mlp(c.width, 2) if c.ground else None
+        if c.geometry and not c.presence_layers:
+            raise ValueError("geometry is read by the presence branch: give presence_layers")
+        self.part_gaussian = nn.Sequential(nn.Linear(c.latent, c.geometry), nn.GELU(),
+                                           nn.Linear(c.geometry, GAUSSIAN)) if c.geometry else None
+        self.from_geometry = nn.Sequential(nn.Linear(GAUSSIAN + 6 * FREQUENCIES, c.width), nn.GELU(),
+                                           nn.Linear(c.width, c.width)) if c.geometry else None
+        if c.geometry:
+            self.part_gaussian.requires_grad_(False)     # the decoder's, loaded with `load_gaussian`
+            nn.init.zeros_(self.from_geometry[-1].weight)   # a new branch input starts as nothing
+            nn.init.zeros_(self.from_geometry[-1].bias)
+
+    def load_gaussian(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Copy the shape decoder's Gaussian MLP (the state of ShapeDecoder.to_gaussian) into the
+        geometry input."""
+        if tensors["0.weight"].shape[0] != self.config.geometry:
+            raise ValueError(f"the decoder's Gaussian MLP is {tensors['0.weight'].shape[0]} wide, "
+                             f"the network's geometry {self.config.geometry}")
+        self.part_gaussian.load_state_dict(tensors)
+
+    def geometry_features(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, m, d) predicted latents -> (B, m, GAUSSIAN + 6 FREQUENCIES): each part's raw
+        Gaussian (mean, axes, eigenvalues, weight before the decoder's normalization) with its
+        mean's sines and cosines at FREQUENCIES octaves."""
+        with torch.autocast(z.device.type, enabled=False):
+            raw = self.part_gaussian(z.detach().float())
+            angle = raw[..., :3, None] * (torch.pi * 2.0 ** torch.arange(FREQUENCIES, device=z.device))
+            return torch.cat([raw, angle.sin().flatten(-2), angle.cos().flatten(-2)], -1)
 
     def presence_parameters(self) -> list[nn.Parameter]:
         """The weights a presence run trains (`"trained": "presence"`): the presence branch and
         MLP, which only the presence scores depend on, and the grounding head, which reads the branch."""
-        heads = [self.to_presence] + [m for m in (self.presence_branch, self.to_ground) if m is not None]
+        heads = [self.to_presence] + [m for m in (self.presence_branch, self.to_ground, self.from_geometry) if m is not None]
         return [p for head in heads for p in head.parameters()]
 
     def load_grown(self, tensors: dict[str, torch.Tensor], trained: SketchNetConfig) -> None:
@@ -103,14 +141,16 @@ class SketchNet(nn.Module):
         and training goes on from there with more capacity."""
         c = self.config
         depths = ("encoder_layers", "decoder_layers", "presence_layers")
-        same = replace(trained, ground=c.ground, **{d: getattr(c, d) for d in depths}) == c
-        if not same or any(getattr(trained, d) > getattr(c, d) for d in depths) or trained.ground > c.ground:
+        same = replace(trained, ground=c.ground, geometry=c.geometry, **{d: getattr(c, d) for d in depths}) == c
+        if (not same or any(getattr(trained, d) > getattr(c, d) for d in depths) or trained.ground > c.ground
+                or trained.geometry not in (0, c.geometry)):
             raise ValueError(f"a network {asdict(trained)} cannot grow into {asdict(c)}: only layers and heads can be added")
         stacks = [("encoder", self.encoder, trained.encoder_layers), ("decoder", self.decoder, trained.decoder_layers)]
         if self.presence_branch is not None:
             stacks.append(("presence_branch", self.presence_branch, trained.presence_layers))
         new = tuple(f"{name}.layers.{i}." for name, stack, first in stacks for i in range(first, len(stack.layers)))
         new += ("to_ground.",) if c.ground and not trained.ground else ()
+        new += ("part_gaussian.", "from_geometry.") if c.geometry and not trained.geometry else ()
         missing, unexpected = self.load_state_dict(tensors, strict=False)
         if unexpected or any(not key.startswith(new) for key in missing):
             raise ValueError(f"the weights do not match the network: {(unexpected + missing)[:3]}")
@@ -130,8 +170,10 @@ class SketchNet(nn.Module):
         memory = self.encoder(tokens)
         queries = self.part_queries.expand(len(sketch), -1, -1)
         h = self.norm(self.decoder(queries, memory))                                # (B, m, w)
-        seen = h if self.presence_branch is None else self.presence_branch(h, memory)
-        out = self.to_latent(h), self.to_presence(seen).squeeze(-1)
+        z = self.to_latent(h)
+        asked = h if self.from_geometry is None else h + self.from_geometry(self.geometry_features(z)).to(h.dtype)
+        seen = h if self.presence_branch is None else self.presence_branch(asked, memory)
+        out = z, self.to_presence(seen).squeeze(-1)
         return (*out, self.to_ground(seen)) if ground else out
 
 

@@ -258,11 +258,22 @@ def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) 
     return nn.functional.smooth_l1_loss(where[known], target[known], beta=0.05)
 
 
+def _decoder_path(config: SketchTrainConfig) -> Path:
+    """The decoder whose latents the run predicts: `decoder`, or the shipped one."""
+    return Path(config.decoder) if config.decoder else WEIGHTS / "shape_decoder"
+
+
+def _decoder_gaussian(config: SketchTrainConfig) -> dict[str, torch.Tensor]:
+    """That decoder's Gaussian MLP (ShapeDecoder.to_gaussian), for SketchNetConfig.geometry."""
+    tensors, _ = load_weights(_decoder_path(config))
+    prefix = "decoder.to_gaussian."
+    return {k[len(prefix):]: v.float() for k, v in tensors.items() if k.startswith(prefix)}
+
+
 def _slot_layout(config: SketchTrainConfig) -> str:
     """The slot layout of the decoder whose latents the run predicts (`decoder`, or the shipped
     one), from its config alone."""
-    path = Path(config.decoder) if config.decoder else WEIGHTS / "shape_decoder"
-    return ShapeDecoderConfig(**json.loads(path.with_suffix(".json").read_text())["decoder"]).slot_layout
+    return ShapeDecoderConfig(**json.loads(_decoder_path(config).with_suffix(".json").read_text())["decoder"]).slot_layout
 
 
 GROUND_POINTS = 1024   # surface points per shape that frame a view as framed_render's silhouette does
@@ -400,9 +411,13 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
                      layout=_slot_layout(config) if config.ground_weight else "split")
     torch.manual_seed(config.seed)
     net = SketchNet(config.net).to(device)
+    start = None
     if config.init:
         tensors, meta = load_weights(Path(config.init))
-        net.load_grown(tensors, SketchNetConfig(**meta["net"]))   # the same network, or one with fewer layers
+        start = SketchNetConfig(**meta["net"])
+        net.load_grown(tensors, start)   # the same network, or one with fewer layers
+    if config.net.geometry and not (start and start.geometry):
+        net.load_gaussian(_decoder_gaussian(config))
     presence_only = config.trained == "presence"
     if presence_only:
         net.requires_grad_(False)

@@ -7,7 +7,7 @@ import trimesh
 
 from backend.cli import main
 from model.data import sketch as S
-from model.data.build import (AddedView, CorpusConfig, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
+from model.data.build import (AddedView, CorpusConfig, add_partials, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
                               encode_png, read_manifest, reframe, save_entry, sketch_arrays, view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.render import Camera
@@ -132,6 +132,37 @@ def test_an_added_view_is_added_once_and_an_interrupted_shape_is_drawn_again_the
     assert add_view(tmp_path, plan, workers=1, progress=False)["sketches"] == 4
     assert (tmp_path / "manifest.jsonl").read_text() == after
     assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
+
+
+def test_partial_sketches_are_added_to_each_own_view_once_and_an_interrupted_shape_is_drawn_again_the_same(tmp_path):
+    build_corpus(tmp_path, CorpusConfig(counts={"chair": 2}, **SMALL), workers=1, progress=False)
+    add_view(tmp_path, AddedView("rear", (100, 260), (0, 45)), workers=1, progress=False)   # not drawn in partially
+    before = {e["id"]: e for e in read_manifest(tmp_path)}
+    with pytest.raises(ValueError, match="at least one"):
+        add_partials(tmp_path, 0, workers=1, progress=False)
+    stats = add_partials(tmp_path, 3, workers=1, progress=False)
+    assert stats["shapes"] == 2 and stats["sketches"] == 2 * SMALL["views"] * 3   # every own view draws some part
+    after = (tmp_path / "manifest.jsonl").read_text()
+    files = {i: (tmp_path / "shapes" / f"{i}.npz").read_bytes() for i in before}
+    for entry in read_manifest(tmp_path):
+        old = before[entry["id"]]["sketches"]
+        new = entry["sketches"][len(old):]
+        assert entry["sketches"][:len(old)] == old and entry["added_partials"] == 3
+        assert sorted(s["view"] for s in new) == [0, 0, 0, 1, 1, 1]            # the rear view (2) gets none
+        parts = len(entry["labels"])
+        assert all(s["style"] == "partial" and 0 < len(s["present"]) < parts for s in new)
+        assert len({tuple(s["present"]) for s in new}) > 1                      # each its own subset
+        images = decode_sketches(np.load(tmp_path / "shapes" / f"{entry['id']}.npz"))
+        assert len(images) == len(entry["sketches"]) and all((im < 128).any() for im in images[len(old):])
+    assert add_partials(tmp_path, 3, workers=1, progress=False)["shapes"] == 0   # once
+    # interrupted after the files got their sketches but before the manifest did: each file is
+    # cut back to its entry and drawn again, to the same bytes
+    (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(e) + "\n" for e in before.values()))
+    assert add_partials(tmp_path, 3, workers=1, progress=False)["sketches"] == stats["sketches"]
+    assert (tmp_path / "manifest.jsonl").read_text() == after
+    assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
+    with pytest.raises(SystemExit, match="add-partials"):
+        main(["data", "add-partials", str(tmp_path / "missing"), "--quiet"])
 
 
 def test_the_cli_adds_a_named_view_with_its_own_ranges(tmp_path):

@@ -269,6 +269,34 @@ def test_a_slot_is_judged_by_the_true_part_nearest_most_of_its_faces():
     assert decoded_owners(empty, surface, surface_part, 4).tolist() == [-1] * 4
 
 
+def test_the_presence_ceiling_counts_parts_the_sketch_does_not_show_at_the_best_guess_odds():
+    from model.data.build import CorpusConfig, framed_render, view_cameras
+    from model.eval_parts import _same_counts, alike_subsets, best_rates, ink_distance
+    from model.eval_shape import heldout_shape
+
+    line = np.zeros((32, 32), bool)
+    line[10, 5:25] = True
+    assert ink_distance(line, line) == 0.0
+    assert ink_distance(line, np.roll(line, 3, axis=0)) == pytest.approx(3.0)   # the same line 3 px lower
+    assert ink_distance(line, np.zeros_like(line)) == float("inf")
+    labels = ["seat", "leg", "leg", "leg"]
+    present = np.array([True, True, True, False])
+    others = sorted(tuple(map(bool, s)) for s in _same_counts(present, labels, 40))
+    assert others == [(True, False, True, True), (True, True, False, True)]   # another leg left out, the seat kept
+    assert len(list(_same_counts(present, labels, 1))) == 1
+    # two subsets alike: the legs they differ on are a coin toss, the rest certain
+    assert best_rates([present, np.array([True, True, False, True])]).tolist() == [1.0, 1.0, 0.5, 0.5]
+    shape, mesh, _ = heldout_shape("chair", 0)
+    camera = view_cameras(CorpusConfig(views=1), np.random.default_rng(0))[0]
+    window = framed_render(mesh, camera, 256)[1]
+    legs = [i for i, label in enumerate(shape.labels) if label == "leg"]
+    keep = np.ones(len(shape.labels), bool)
+    keep[legs[0]] = False
+    everything = alike_subsets(mesh, camera, window, keep, shape.labels, px=float("inf"))
+    assert len(everything) == len(legs) - 1 and all((~s).sum() == 1 and s[legs].sum() == len(legs) - 1 for s in everything)
+    assert alike_subsets(mesh, camera, window, keep, shape.labels, px=0.0) == []
+
+
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     from model.eval_parts import evaluate_presence, markdown, slot_owners
     from model.eval_shape import heldout_shape
@@ -297,6 +325,10 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert both["slots"] == 32 and right(both) == right(chair) + right(later)
     part_right = lambda r: round(r["part_accuracy"] * r["parts"])
     assert both["parts"] == chair["parts"] + later["parts"] and part_right(both) == part_right(chair) + part_right(later)
+    # the ceiling: the same scores, and a best figure no lower than a network's could be wrong
+    ceiling = evaluate_presence(pipe, ["chair"], shapes=1, views=1, ceiling=True, log=lambda _: None)
+    assert ceiling["chair"]["part_accuracy"] == chair["part_accuracy"] and "part_ceiling" not in chair
+    assert 0.5 <= ceiling["chair"]["part_ceiling"] <= 1 and ", ceiling " in markdown(ceiling, {})
     with pytest.raises(ValueError, match="numbered from 0"):
         evaluate_presence(pipe, ["chair"], shapes=1, first=-1, log=lambda _: None)
     with pytest.raises(SystemExit, match="sens eval parts: held-out shapes are numbered from 0"):

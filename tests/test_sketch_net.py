@@ -144,6 +144,34 @@ def test_a_grounding_head_places_each_part_and_grows_onto_a_network_without_one(
     assert ground_loss(guess, target, torch.zeros_like(known)).item() == 0.0
 
 
+def test_the_presence_branch_asks_each_part_token_about_its_gaussian_from_the_decoder():
+    from model.decoder import ShapeDecoder, ShapeDecoderConfig
+
+    torch.manual_seed(4)
+    decoder = ShapeDecoder(ShapeDecoderConfig(parts=TINY.parts, latent=TINY.latent, width=24))
+    trained = SketchNet(TINY)
+    asking = SketchNet(replace(TINY, presence_layers=1, geometry=24))
+    asking.load_grown(trained.state_dict(), TINY)
+    asking.load_gaussian(decoder.to_gaussian.state_dict())
+    sketch = torch.rand(2, 1, TINY.image, TINY.image)
+    for a, b in zip(trained(sketch), asking(sketch)):   # the new branch and input start as nothing
+        torch.testing.assert_close(a, b)
+    z, presence = asking(sketch)
+    features = asking.geometry_features(z)
+    torch.testing.assert_close(features[..., :3], decoder.gaussians(z).mean)   # the decoder's part means
+    torch.testing.assert_close(features[..., 13 + 5], torch.sin(32 * torch.pi * features[..., 0]))
+    presence.sum().backward()
+    assert asking.from_geometry[-1].weight.grad.abs().sum() > 0          # the branch input learns ...
+    assert all(not p.requires_grad for p in asking.part_gaussian.parameters())   # ... the decoder's MLP stays
+    trainable = {id(p) for p in asking.presence_parameters()}
+    assert not any(id(p) in trainable for p in asking.part_gaussian.parameters())
+    with pytest.raises(ValueError, match="16 wide"):
+        SketchNet(replace(TINY, presence_layers=1, geometry=24)).load_gaussian(
+            ShapeDecoder(ShapeDecoderConfig(parts=TINY.parts, latent=TINY.latent, width=16)).to_gaussian.state_dict())
+    with pytest.raises(ValueError, match="presence_layers"):
+        SketchNet(replace(TINY, geometry=24))
+
+
 def test_sens_average_writes_the_mean_network_and_refuses_networks_of_other_configs(tmp_path):
     from dataclasses import asdict
 

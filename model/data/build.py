@@ -501,6 +501,57 @@ def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True
     return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
 
 
+def _partials_work(job):
+    """One shape's added partial sketches: [(view, present part indices, PNG bytes)], `per_view`
+    drawn in each of the corpus's own views (not the added ones), as the corpus draws its own."""
+    entry, per_view, config = job
+    rng = _style_rng(entry, f"partials {per_view}")
+    mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
+    added = set(entry.get("added_views", {}).values())
+    drawn = []
+    for v, view in enumerate(entry["views"]):
+        if v in added:
+            continue
+        camera = Camera(**view)
+        framed = framed_render(mesh, camera, config.render_size)
+        for _, image, present in sketch_view(mesh, camera, ["partial"] * per_view, len(entry["labels"]), rng,
+                                             config.render_size, framed):
+            drawn.append((v, np.nonzero(present)[0].tolist(), encode_png(image)))
+    return drawn
+
+
+def add_partials(out: Path, per_view: int, workers: int = 2, progress: bool = True) -> dict:
+    """Add `per_view` partial sketches (each a random subset of the parts, as the corpus's own)
+    to each view of every generated shape of the corpus in `out` that has none added yet (its
+    entry's "added_partials"): the presence scores learn from one partial sketch in about two
+    views a shape otherwise. Files are rewritten atomically, the manifest every 100 shapes and
+    at the end; a shape file that holds more sketches than its entry is cut back and drawn again,
+    the same way (its random numbers depend on the shape and `per_view` only)."""
+    from tqdm import tqdm
+
+    if per_view < 1:
+        raise ValueError(f"add at least one partial sketch a view, got {per_view}")
+    out = Path(out)
+    config = CorpusConfig.load(out / "corpus.json")
+    entries = read_manifest(out)
+    jobs = [(e, per_view, config) for e in entries if e["seed"] is not None and not e.get("added_partials")]
+    start, added = time.time(), 0
+    try:
+        with _mapped(_partials_work, jobs, workers, ordered=True) as results:
+            for k, ((entry, _, _), drawn) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
+                                                            disable=not progress, desc="partials", unit="shape")):
+                arrays = _cut_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), len(entry["sketches"]))
+                save_entry(out, entry, _with_sketches(arrays, [png for _, _, png in drawn]))
+                entry["sketches"] += [{"view": v, "style": "partial", "present": present} for v, present, _ in drawn]
+                entry["added_partials"] = per_view
+                added += len(drawn)
+                if k % 100 == 99:
+                    _write_manifest(out, entries)
+    finally:
+        _write_manifest(out, entries)
+    return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
+
+
 def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
     """The views of a corpus shape (its manifest entry and shape file) whose sketches were cut
     at the view's edge: a full sketch (not a partial one, which may draw only parts inside) with
