@@ -18,7 +18,8 @@
   a slot by the part the latent table gives it, which the network's slot need not decode to.
   With `ceiling`, also the best per-part figure any network could reach: some partial sketches
   draw alike whichever of a chair's legs they leave out (three lone legs, framed to fill the
-  window), so which one is missing is not in the sketch (`alike_subsets`, `best_rates`).
+  window), or whether a hidden part is left out at all, so that is not in the sketch
+  (`alike_subsets`, `best_rates`).
 - Refinement: part latents of held-out shapes (inverted with the shipped decoder frozen),
   25 % of the slots masked at random; L1 between the refinement network's regenerated slots
   and the true ones, against filling them with the mean training latent of each slot (and,
@@ -80,21 +81,21 @@ def parts_in_sight(framed, n_parts: int) -> np.ndarray:
     return np.bincount(part[part >= 0], minlength=n_parts)[:n_parts] >= SEEN_PIXELS
 
 
-ALIKE_PX = 2.0      # two partial sketches whose ink lies within this mean distance of the other's, both ways, read alike
-ALIKE_SUBSETS = 40  # the most other part subsets tried for one partial sketch
+ALIKE_PX = 2.0      # ink within this distance of the other drawing's counts as drawn by both
+ALIKE_SUBSETS = 40  # the most subsets of as many parts of each label tried for one partial sketch
 
 
-def ink_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric mean distance in pixels between two ink masks: each ink pixel's distance to
-    the other's nearest, averaged over both (inf when either is blank)."""
-    if not a.any() or not b.any():
-        return float("inf")
-    return 0.5 * float(distance_transform_edt(~b)[a].mean() + distance_transform_edt(~a)[b].mean())
+def ink_difference(a: np.ndarray, b: np.ndarray, px: float = ALIKE_PX) -> int:
+    """How many ink pixels of either mask lie farther than `px` from the other's ink (all of
+    them when the other is blank)."""
+    far = lambda x, y: int(x.sum()) if not y.any() else int((distance_transform_edt(~y)[x] > px).sum())
+    return far(a, b) + far(b, a)
 
 
-def _same_counts(present: np.ndarray, labels: list[str], limit: int):
-    """The part subsets with as many parts of each label as `present` (which legs, which arms),
-    `present` itself left out, at most `limit` of them."""
+def _other_subsets(present: np.ndarray, labels: list[str], limit: int):
+    """The part subsets a partial sketch could be mistaken for: those with as many parts of
+    each label as `present` (which legs, which arms; at most `limit` of them), then `present`
+    with one part toggled (a part hidden behind others draws nothing either way)."""
     groups = defaultdict(list)
     for i, label in enumerate(labels):
         groups[label].append(i)
@@ -104,24 +105,24 @@ def _same_counts(present: np.ndarray, labels: list[str], limit: int):
         subset[[i for chosen in combo for i in chosen]] = True
         if (subset != present).any():
             yield subset
+    for i in range(len(labels)):
+        toggled = present.copy()
+        toggled[i] = not toggled[i]
+        if toggled.any():
+            yield toggled
 
 
 def alike_subsets(mesh, camera, window, present: np.ndarray, labels: list[str],
-                  px: float = ALIKE_PX, limit: int = ALIKE_SUBSETS) -> list[np.ndarray]:
-    """The other part subsets of as many parts of each label whose partial sketch, framed as
-    inference frames any input, lies within `px` of the one `present` draws (both drawn at one
-    line width in the view's `window`): sketches that no network can tell from this one."""
+                  pixels: int = SEEN_PIXELS, limit: int = ALIKE_SUBSETS) -> list[np.ndarray]:
+    """The other part subsets (`_other_subsets`) whose partial sketch differs from the one
+    `present` draws by fewer than `pixels` ink pixels (`ink_difference`; both drawn at one line
+    width in the view's `window`; framing them as any input is framed cannot tell them apart
+    either, as it depends on the drawing alone): sketches no network can tell from this one."""
     def drawn(keep):
-        return S.prepare(S.partial(mesh, camera, keep, size=S.SIZE, window=window)[0]) < 128
+        return S.partial(mesh, camera, keep, size=S.SIZE, window=window)[0] < 128
 
-    mine, alike = drawn(present), []
-    for subset in _same_counts(present, labels, limit):
-        try:
-            if ink_distance(mine, drawn(subset)) < px:
-                alike.append(subset)
-        except ValueError:   # the subset draws nothing in this view: not alike
-            pass
-    return alike
+    mine = drawn(present)
+    return [subset for subset in _other_subsets(present, labels, limit) if ink_difference(mine, drawn(subset)) < pixels]
 
 
 def best_rates(subsets: list[np.ndarray]) -> np.ndarray:

@@ -271,19 +271,22 @@ def test_a_slot_is_judged_by_the_true_part_nearest_most_of_its_faces():
 
 def test_the_presence_ceiling_counts_parts_the_sketch_does_not_show_at_the_best_guess_odds():
     from model.data.build import CorpusConfig, framed_render, view_cameras
-    from model.eval_parts import _same_counts, alike_subsets, best_rates, ink_distance
+    from model.data import sketch as S
+    from model.eval_parts import _other_subsets, alike_subsets, best_rates, ink_difference
     from model.eval_shape import heldout_shape
 
     line = np.zeros((32, 32), bool)
     line[10, 5:25] = True
-    assert ink_distance(line, line) == 0.0
-    assert ink_distance(line, np.roll(line, 3, axis=0)) == pytest.approx(3.0)   # the same line 3 px lower
-    assert ink_distance(line, np.zeros_like(line)) == float("inf")
+    assert ink_difference(line, line) == 0 and ink_difference(line, np.roll(line, 2, axis=0)) == 0
+    assert ink_difference(line, np.roll(line, 3, axis=0)) == 40            # 3 px lower: each line's 20 pixels
+    assert ink_difference(line, np.zeros_like(line)) == 20
     labels = ["seat", "leg", "leg", "leg"]
     present = np.array([True, True, True, False])
-    others = sorted(tuple(map(bool, s)) for s in _same_counts(present, labels, 40))
-    assert others == [(True, False, True, True), (True, True, False, True)]   # another leg left out, the seat kept
-    assert len(list(_same_counts(present, labels, 1))) == 1
+    others = [tuple(map(bool, s)) for s in _other_subsets(present, labels, 40)]
+    assert sorted(others[:2]) == [(True, False, True, True), (True, True, False, True)]   # another leg left out
+    assert others[2:] == [(False, True, True, False), (True, False, True, False), (True, True, False, False),
+                          (True, True, True, True)]                                     # then each part toggled
+    assert len(list(_other_subsets(present, labels, 1))) == 1 + 4
     # two subsets alike: the legs they differ on are a coin toss, the rest certain
     assert best_rates([present, np.array([True, True, False, True])]).tolist() == [1.0, 1.0, 0.5, 0.5]
     shape, mesh, _ = heldout_shape("chair", 0)
@@ -292,9 +295,13 @@ def test_the_presence_ceiling_counts_parts_the_sketch_does_not_show_at_the_best_
     legs = [i for i, label in enumerate(shape.labels) if label == "leg"]
     keep = np.ones(len(shape.labels), bool)
     keep[legs[0]] = False
-    everything = alike_subsets(mesh, camera, window, keep, shape.labels, px=float("inf"))
-    assert len(everything) == len(legs) - 1 and all((~s).sum() == 1 and s[legs].sum() == len(legs) - 1 for s in everything)
-    assert alike_subsets(mesh, camera, window, keep, shape.labels, px=0.0) == []
+    everything = alike_subsets(mesh, camera, window, keep, shape.labels, pixels=10 ** 9)
+    moved = everything[:len(legs) - 1]   # another leg left out; then each part toggled (all drawn among them)
+    assert all((~s).sum() == 1 and s[legs].sum() == len(legs) - 1 for s in moved)
+    assert len(everything) == len(legs) - 1 + len(shape.labels) and any(s.all() for s in everything)
+    drawn = lambda k: S.partial(mesh, camera, k, size=S.SIZE, window=window)[0] < 128
+    same = alike_subsets(mesh, camera, window, keep, shape.labels, pixels=1)   # only drawings identical to it
+    assert all(ink_difference(drawn(keep), drawn(s)) == 0 for s in same) and not any(s.all() for s in same)
 
 
 def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
