@@ -713,8 +713,8 @@ def parser() -> argparse.ArgumentParser:
                     help="presence on held-out shapes from this one on (default 0; refinement always starts at 0)")
     ep.add_argument("--ceiling", action="store_true",
                     help="also the best per-part presence any network could score: parts whose presence the "
-                         "sketch does not show (its other subsets of as many parts of each label draw alike) "
-                         "count by the best guess's odds (a few seconds a shape)")
+                         "sketch does not show (another subset of as many parts of each label, or one part "
+                         "toggled, draws alike) count at the best guess's odds (a few seconds a shape)")
     ep.set_defaults(run=_eval_parts)
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")

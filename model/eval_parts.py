@@ -138,7 +138,7 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
     the corpus trains it (True: framed as any input is, `SketchPipeline.infer`). `first`: the
     held-out shapes are `first` to `first + shapes - 1` (a second set to check a first one's finding).
     `ceiling`: also the per-part figure of a network that calls right every part the sketch shows
-    (framed as any input; `alike_subsets`)."""
+    (`alike_subsets`, `best_rates`)."""
     if first < 0:
         raise ValueError(f"held-out shapes are numbered from 0, got first {first}")
     out = {}

@@ -45,7 +45,8 @@ class SketchNetConfig:
     # the latent the token predicts (through a frozen copy of the shape decoder's Gaussian MLP,
     # whose hidden width this is; its mean Fourier-encoded), added to the token before the branch.
     # In the "split" slot layout a slot's index names no fixed part (a chair's legs sit in slots
-    # 10-13 of one chair and 5-8 of the next), so the place is what tells which leg is missing (0: none)
+    # 10-13 of one chair and 5-8 of the next), so the place is what tells which leg is missing (0: none;
+    # on the frozen chair network it gained nothing, docs/eval_sketch.md "Session 59")
     geometry: int = 0
 
     def save(self, path: Path) -> None:
