@@ -171,6 +171,12 @@ GAUSSIAN = 3 + 6 + 3 + 1   # a part's raw Gaussian: mean, two axis vectors, eige
 PAIRS = 512    # (point, part) pairs go to the network in multiples of this (one kernel shape per size)
 
 
+def gaussian_mlp(latent: int, width: int) -> nn.Sequential:
+    """A part latent -> its raw Gaussian (GAUSSIAN numbers): the decoder's, and the sketch
+    network's frozen copy of it (SketchNetConfig.geometry)."""
+    return nn.Sequential(nn.Linear(latent, width), nn.GELU(), nn.Linear(width, GAUSSIAN))
+
+
 def _pairs_logsumexp(f: torch.Tensor, point: torch.Tensor, points: int) -> torch.Tensor:
     """Log-sum-exp (points,) of the pair values f (P,) of each point (`point` (P,) says whose),
     EMPTY for a point without pairs: over the few pairs there are, not a (points, m) table
@@ -193,7 +199,7 @@ class ShapeDecoder(nn.Module):
     def __init__(self, config: ShapeDecoderConfig):
         super().__init__()
         c = self.config = config
-        self.to_gaussian = nn.Sequential(nn.Linear(c.latent, c.width), nn.GELU(), nn.Linear(c.width, GAUSSIAN))
+        self.to_gaussian = gaussian_mlp(c.latent, c.width)
         self.fields = PartFields(c)
 
     def gaussians(self, z: torch.Tensor, present: torch.Tensor | None = None) -> Gaussians:

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
-from .decoder import GAUSSIAN
+from .decoder import GAUSSIAN, gaussian_mlp
 
 
 @dataclass
@@ -102,8 +102,7 @@ class SketchNet(nn.Module):
         self.to_ground = _mlp(c.width, 2) if c.ground else None
         if c.geometry and not c.presence_layers:
             raise ValueError("geometry is read by the presence branch: give presence_layers")
-        self.part_gaussian = nn.Sequential(nn.Linear(c.latent, c.geometry), nn.GELU(),
-                                           nn.Linear(c.geometry, GAUSSIAN)) if c.geometry else None
+        self.part_gaussian = gaussian_mlp(c.latent, c.geometry) if c.geometry else None
         self.from_geometry = nn.Sequential(nn.Linear(GAUSSIAN + 6 * FREQUENCIES, c.width), nn.GELU(),
                                            nn.Linear(c.width, c.width)) if c.geometry else None
         if c.geometry:
@@ -130,7 +129,8 @@ class SketchNet(nn.Module):
 
     def presence_parameters(self) -> list[nn.Parameter]:
         """The weights a presence run trains (`"trained": "presence"`): the presence branch and
-        MLP, which only the presence scores depend on, and the grounding head, which reads the branch."""
+        MLP and the branch's geometry input, which only the presence scores depend on, and the
+        grounding head, which reads the branch."""
         heads = [self.to_presence] + [m for m in (self.presence_branch, self.to_ground, self.from_geometry) if m is not None]
         return [p for head in heads for p in head.parameters()]
 

@@ -469,36 +469,51 @@ def _cut_sketches(arrays: dict, count: int) -> dict:
     return {**arrays, "sketch_offsets": arrays["sketch_offsets"][:count + 1], "sketch_png": arrays["sketch_png"][:end]}
 
 
-def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True) -> dict:
-    """Add `view` and its sketches to every generated shape of the corpus in `out` that has no
-    view of that name yet (the entry's "added_views" maps names to view indices). Files are
-    rewritten atomically, the manifest every 100 shapes and at the end; a shape file that holds
-    more sketches than its manifest entry (saved, then interrupted) is cut back to its entry
-    and drawn again, the same way (its random numbers depend on the shape and the name only)."""
+def _append_to_shapes(out: Path, entries: list[dict], jobs: list[tuple], work, record, workers: int,
+                      progress: bool, desc: str) -> dict:
+    """Draw each job's new sketches in `workers` processes (`work(job)`, the job's first item its
+    manifest entry) and append them to the shape's file: the file is first cut back to its entry
+    (saved, then interrupted before the manifest: drawn again, the same way) and rewritten
+    atomically; `record(entry, result)` notes them in the entry and returns their PNG bytes. The
+    manifest is written every 100 shapes and at the end."""
     from tqdm import tqdm
 
-    out = Path(out)
-    config = CorpusConfig.load(out / "corpus.json")
-    entries = read_manifest(out)
-    jobs = [(e, view, config) for e in entries if e["seed"] is not None and view.name not in e.get("added_views", {})]
     start, added = time.time(), 0
     try:
-        with _mapped(_view_work, jobs, workers, ordered=True) as results:
-            for k, ((entry, _, _), (camera, pngs)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
-                                                                     disable=not progress, desc=view.name, unit="shape")):
+        with _mapped(work, jobs, workers, ordered=True) as results:
+            for k, (job, result) in enumerate(tqdm(zip(jobs, results), total=len(jobs), disable=not progress,
+                                                   desc=desc, unit="shape")):
+                entry = job[0]
                 arrays = _cut_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), len(entry["sketches"]))
-                save_entry(out, entry, _with_sketches(arrays, [png for _, png in pngs]))
-                index = len(entry["views"])
-                entry["views"].append(camera)
-                entry["sketches"] += [{"view": index, "style": style, "present": list(range(len(entry["labels"])))}
-                                      for style, _ in pngs]
-                entry.setdefault("added_views", {})[view.name] = index
+                pngs = record(entry, result)
+                save_entry(out, entry, _with_sketches(arrays, pngs))
                 added += len(pngs)
                 if k % 100 == 99:
                     _write_manifest(out, entries)
     finally:
         _write_manifest(out, entries)
     return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
+
+
+def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True) -> dict:
+    """Add `view` and its sketches to every generated shape of the corpus in `out` that has no
+    view of that name yet (the entry's "added_views" maps names to view indices). Resumable
+    (`_append_to_shapes`): a shape's random numbers depend on the shape and the name only."""
+    out = Path(out)
+    config = CorpusConfig.load(out / "corpus.json")
+    entries = read_manifest(out)
+    jobs = [(e, view, config) for e in entries if e["seed"] is not None and view.name not in e.get("added_views", {})]
+
+    def record(entry, result):
+        camera, pngs = result
+        index = len(entry["views"])
+        entry["views"].append(camera)
+        entry["sketches"] += [{"view": index, "style": style, "present": list(range(len(entry["labels"])))}
+                              for style, _ in pngs]
+        entry.setdefault("added_views", {})[view.name] = index
+        return [png for _, png in pngs]
+
+    return _append_to_shapes(out, entries, jobs, _view_work, record, workers, progress, view.name)
 
 
 def _partials_work(job):
@@ -524,32 +539,21 @@ def add_partials(out: Path, per_view: int, workers: int = 2, progress: bool = Tr
     """Add `per_view` partial sketches (each a random subset of the parts, as the corpus's own)
     to each view of every generated shape of the corpus in `out` that has none added yet (its
     entry's "added_partials"): the presence scores learn from one partial sketch in about two
-    views a shape otherwise. Files are rewritten atomically, the manifest every 100 shapes and
-    at the end; a shape file that holds more sketches than its entry is cut back and drawn again,
-    the same way (its random numbers depend on the shape and `per_view` only)."""
-    from tqdm import tqdm
-
+    views a shape otherwise. Resumable (`_append_to_shapes`): a shape's random numbers depend on
+    the shape and `per_view` only."""
     if per_view < 1:
         raise ValueError(f"add at least one partial sketch a view, got {per_view}")
     out = Path(out)
     config = CorpusConfig.load(out / "corpus.json")
     entries = read_manifest(out)
     jobs = [(e, per_view, config) for e in entries if e["seed"] is not None and not e.get("added_partials")]
-    start, added = time.time(), 0
-    try:
-        with _mapped(_partials_work, jobs, workers, ordered=True) as results:
-            for k, ((entry, _, _), drawn) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
-                                                            disable=not progress, desc="partials", unit="shape")):
-                arrays = _cut_sketches(dict(np.load(out / "shapes" / f"{entry['id']}.npz")), len(entry["sketches"]))
-                save_entry(out, entry, _with_sketches(arrays, [png for _, _, png in drawn]))
-                entry["sketches"] += [{"view": v, "style": "partial", "present": present} for v, present, _ in drawn]
-                entry["added_partials"] = per_view
-                added += len(drawn)
-                if k % 100 == 99:
-                    _write_manifest(out, entries)
-    finally:
-        _write_manifest(out, entries)
-    return {"shapes": len(jobs), "sketches": added, "seconds": time.time() - start}
+
+    def record(entry, drawn):
+        entry["sketches"] += [{"view": v, "style": "partial", "present": present} for v, present, _ in drawn]
+        entry["added_partials"] = per_view
+        return [png for _, _, png in drawn]
+
+    return _append_to_shapes(out, entries, jobs, _partials_work, record, workers, progress, "partials")
 
 
 def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
