@@ -24,7 +24,7 @@ from .data.build import cut_views, read_manifest, stored_pngs
 from .data.render import Camera, project
 from .decoder import ShapeDecoderConfig
 from .hardware import bfloat16_step
-from .pipeline import ink
+from .pipeline import ink, load_sketch_net
 from .shape_space import WEIGHTS
 from .slots import assign_slots, slot_moments
 from .sketch_net import RefineNet, RefineNetConfig, SketchNet, SketchNetConfig, refine_loss, sketch_losses
@@ -117,6 +117,12 @@ class SketchTrainConfig:
     # knows where to look for its part's ink; presence is then a question of ink there
     ground_weight: float = 0.0
     ground_lr: float | None = None   # the grounding head's learning rate (None: `lr`), for a head new to a trained network
+    # sketch network weights whose part latents the network keeps (0: none): `teacher_weight`
+    # times the mean L1 between the two networks' latents on every sketch, full or partial,
+    # is added to the loss. A fine-tune for presence then moves the shapes only as far as it
+    # must; the table's L1 alone lets them drift (docs/eval_sketch.md, "Session 59")
+    teacher: str | None = None
+    teacher_weight: float = 0.0
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -151,6 +157,8 @@ class SketchTrainConfig:
             raise ValueError(f"degrade is a chance, from 0 to 1, got {self.degrade}")
         if self.ground_weight and not self.net.ground:
             raise ValueError("ground_weight trains the network's grounding head: set net.ground")
+        if bool(self.teacher) != (self.teacher_weight > 0):
+            raise ValueError("teacher and teacher_weight go together: the network to keep and how hard to keep it")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -418,6 +426,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         net.load_grown(tensors, start)   # the same network, or one with fewer layers
     if config.net.geometry and not (start and start.geometry):
         net.load_gaussian(_decoder_gaussian(config))
+    teacher = load_sketch_net(Path(config.teacher)).to(device).requires_grad_(False) if config.teacher else None
     presence_only = config.trained == "presence"
     if presence_only:
         net.requires_grad_(False)
@@ -459,6 +468,11 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
                               config.full_presence, config.presence_weight)
         if presence_only:
             terms["loss"] = terms["cls"]
+        if teacher is not None:
+            with torch.no_grad(), bfloat16_step(device, config.bfloat16):
+                kept = teacher(batch["sketch"])[0].float()
+            terms["teacher"] = (z - kept).abs().mean()
+            terms["loss"] = terms["loss"] + config.teacher_weight * terms["teacher"]
         if config.ground_weight:
             terms["ground"] = ground_loss(where[0].float(), batch["ground"], batch["grounded"])
             terms["loss"] = terms["loss"] + config.ground_weight * terms["ground"]

@@ -297,6 +297,31 @@ def test_a_decoder_trained_with_the_sketch_network_keeps_its_gaussians_and_table
         train_sketch(replace(config, decoder=None, out=str(tmp_path / "bad")), progress=False)
 
 
+def test_a_teacher_keeps_the_latents_it_predicts_and_adds_its_l1_to_the_loss(corpus, tmp_path):
+    train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
+    net = SketchNetConfig(image=256, patch=32, width=32, heads=2, encoder_layers=1, decoder_layers=1, parts=16, latent=16)
+    common = dict(latents=str(tmp_path / "shape" / "latents"), corpora=[str(corpus)], batch=4, warmup=1, threads=1, net=net)
+    train_sketch(SketchTrainConfig(out=str(tmp_path / "base"), steps=3, **common), progress=False)
+    base = str(tmp_path / "base" / "sketch_net")
+    with pytest.raises(ValueError, match="teacher"):
+        SketchTrainConfig(teacher=base, **common)
+    last = train_sketch(SketchTrainConfig(out=str(tmp_path / "kept"), init=base, teacher=base, teacher_weight=4.0,
+                                          presence_weight=50.0, steps=1, lr=1e-2, **common), progress=False)
+    # the first step starts at the teacher: nothing to keep yet (the frozen teacher runs
+    # torch's inference kernels, which round otherwise)
+    assert last["teacher"] < 1e-2
+    assert last["loss"] == pytest.approx(last["latent"] + 50 * last["cls"] + 4 * last["teacher"], rel=1e-5)
+    drifts = {}
+    for weight in (0.0, 1e3):   # a strong presence pull, with and without the teacher
+        out = tmp_path / f"kept_{weight}"
+        train_sketch(SketchTrainConfig(out=str(out), init=base, teacher=base if weight else None, teacher_weight=weight,
+                                       presence_weight=50.0, steps=6, lr=1e-2, seed=1, **common), progress=False)
+        last = train_sketch(SketchTrainConfig(out=str(tmp_path / f"probe_{weight}"), init=str(out / "sketch_net"),
+                                              teacher=base, teacher_weight=1.0, steps=1, lr=0.0, seed=2, **common), progress=False)
+        drifts[weight] = last["teacher"]
+    assert 0 <= drifts[1e3] < 0.5 * drifts[0.0]
+
+
 def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
     latents = str(tmp_path / "shape" / "latents")
