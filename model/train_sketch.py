@@ -117,10 +117,10 @@ class SketchTrainConfig:
     # knows where to look for its part's ink; presence is then a question of ink there
     ground_weight: float = 0.0
     ground_lr: float | None = None   # the grounding head's learning rate (None: `lr`), for a head new to a trained network
-    # sketch network weights whose part latents the network keeps (0: none): `teacher_weight`
+    # sketch network weights whose part latents the network keeps (None: none): `teacher_weight`
     # times the mean L1 between the two networks' latents on every sketch, full or partial,
     # is added to the loss. A fine-tune for presence then moves the shapes only as far as it
-    # must; the table's L1 alone lets them drift (docs/eval_sketch.md, "Session 59")
+    # must; the table's L1 alone lets them drift (docs/eval_sketch.md, "Session 59" and "Session 60")
     teacher: str | None = None
     teacher_weight: float = 0.0
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
@@ -159,6 +159,8 @@ class SketchTrainConfig:
             raise ValueError("ground_weight trains the network's grounding head: set net.ground")
         if bool(self.teacher) != (self.teacher_weight > 0):
             raise ValueError("teacher and teacher_weight go together: the network to keep and how hard to keep it")
+        if self.teacher and self.trained == "presence":
+            raise ValueError("a presence run keeps every latent of its init already: it takes no teacher")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":

@@ -305,6 +305,8 @@ def test_a_teacher_keeps_the_latents_it_predicts_and_adds_its_l1_to_the_loss(cor
     base = str(tmp_path / "base" / "sketch_net")
     with pytest.raises(ValueError, match="teacher"):
         SketchTrainConfig(teacher=base, **common)
+    with pytest.raises(ValueError, match="teacher"):
+        SketchTrainConfig(teacher=base, teacher_weight=1.0, init=base, trained="presence", **common)
     last = train_sketch(SketchTrainConfig(out=str(tmp_path / "kept"), init=base, teacher=base, teacher_weight=4.0,
                                           presence_weight=50.0, steps=1, lr=1e-2, **common), progress=False)
     # the first step starts at the teacher: nothing to keep yet (the frozen teacher runs
