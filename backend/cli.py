@@ -88,8 +88,10 @@ def _data_add_style(args) -> int:
 def _data_add_partials(args) -> int:
     from model.data.build import add_partials
 
-    return _each_corpus(args, "add-partials", lambda corpus, **kw: add_partials(corpus, args.per_view, **kw),
-                        lambda st: f"added {st['sketches']} partial sketches to {st['shapes']} shapes")
+    kind = "one-part-out" if args.one_out else "partial"
+    return _each_corpus(args, "add-partials",
+                        lambda corpus, **kw: add_partials(corpus, args.per_view, one_out=args.one_out, **kw),
+                        lambda st: f"added {st['sketches']} {kind} sketches to {st['shapes']} shapes")
 
 
 def _data_reframe(args) -> int:
@@ -550,6 +552,9 @@ def parser() -> argparse.ArgumentParser:
     pa = data.add_parser("add-partials", help="add partial sketches to every view of every shape of built corpora")
     pa.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair")
     pa.add_argument("--per-view", type=int, default=4, help="partial sketches added to each view (default 4)")
+    pa.add_argument("--one-out", action="store_true",
+                    help="each sketch leaves out a single part in sight, a different one each, instead of a random "
+                         "subset (once per corpus, beside the random ones)")
     pa.add_argument("--workers", type=int, default=2)
     pa.add_argument("--quiet", action="store_true", help="no progress bar")
     pa.set_defaults(run=_data_add_partials)

@@ -36,7 +36,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from .data import sketch as S
-from .data.build import CorpusConfig, framed_render, sketch_view, view_cameras
+from .data.build import SEEN_PIXELS, CorpusConfig, framed_render, parts_in_sight, sketch_view, view_cameras
 from .data.shapes import shape_rng
 from .eval_shape import HELDOUT_SEED, heldout_shape, invert_samples
 from .pipeline import SketchPipeline
@@ -67,18 +67,6 @@ def decoded_owners(mesh, surface_points: np.ndarray, surface_part: np.ndarray, s
         if len(mine) >= least_faces:
             owner[s] = np.bincount(mine).argmax()
     return owner
-
-
-SEEN_PIXELS = 16   # a part in sight covers at least this many pixels of the 256 x 256 view (a 4 x 4 patch)
-
-
-def parts_in_sight(framed, n_parts: int) -> np.ndarray:
-    """(P,) bool: which parts a view's full render shows; `framed` is its framed_render (the
-    render the view's sketches are drawn from), None when the shape is out of sight."""
-    if framed is None:
-        return np.zeros(n_parts, bool)
-    part = framed[0].part
-    return np.bincount(part[part >= 0], minlength=n_parts)[:n_parts] >= SEEN_PIXELS
 
 
 ALIKE_PX = 2.0      # ink within this distance of the other drawing's counts as drawn by both

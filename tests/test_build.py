@@ -8,10 +8,12 @@ import trimesh
 from backend.cli import main
 from model.data import sketch as S
 from model.data.build import (AddedView, CorpusConfig, add_partials, add_style, add_view, build_corpus, build_shape, cut_views, decode_sketches,
-                              encode_png, read_manifest, reframe, save_entry, sketch_arrays, view_cameras)
+                              encode_png, framed_render, parts_in_sight, read_manifest, reframe, save_entry, sketch_arrays,
+                              view_cameras)
 from model.data.import_meshes import import_meshes
 from model.data.render import Camera
 from model.data.shapes import generate
+from model.data.surface import shape_mesh
 
 SMALL = dict(views=2, styles_per_view=len(S.STYLES), uniform_samples=512, near_samples=1024, surface_samples=512)
 
@@ -163,6 +165,34 @@ def test_partial_sketches_are_added_to_each_own_view_once_and_an_interrupted_sha
     assert all((tmp_path / "shapes" / f"{i}.npz").read_bytes() == files[i] for i in before)
     with pytest.raises(SystemExit, match="add-partials"):
         main(["data", "add-partials", str(tmp_path / "missing"), "--quiet"])
+
+
+def test_one_part_out_sketches_each_lack_a_different_part_in_sight_beside_the_random_ones(tmp_path):
+    """`sens data add-partials --one-out`: in each own view, sketches of the shape less one part
+    the view shows (a lone leg, the case presence misses most), a different part each; added
+    once, beside the random subsets."""
+    build_corpus(tmp_path, CorpusConfig(counts={"chair": 2}, **SMALL), workers=1, progress=False)
+    add_partials(tmp_path, 1, workers=1, progress=False)
+    before = {e["id"]: e for e in read_manifest(tmp_path)}
+    assert main(["data", "add-partials", str(tmp_path), "--one-out", "--per-view", "3", "--workers", "1",
+                 "--quiet"]) == 0
+    config = CorpusConfig.load(tmp_path / "corpus.json")
+    for entry in read_manifest(tmp_path):
+        old = before[entry["id"]]["sketches"]
+        new = entry["sketches"][len(old):]
+        parts = len(entry["labels"])
+        assert entry["added_one_out"] == 3 and entry["added_partials"] == 1
+        assert len(new) == 3 * SMALL["views"] and all(len(s["present"]) == parts - 1 for s in new)
+        mesh = shape_mesh(generate("chair", entry["seed"]), config.mesh_resolution, config.mesh_faces)
+        images = decode_sketches(np.load(tmp_path / "shapes" / f"{entry['id']}.npz"))[len(old):]
+        for view in range(SMALL["views"]):
+            framed = framed_render(mesh, Camera(**entry["views"][view]), config.render_size)
+            sight = parts_in_sight(framed, parts)
+            left = [(set(range(parts)) - set(s["present"])).pop() for s in new if s["view"] == view]
+            assert len(set(left)) == 3 and all(sight[p] for p in left)
+            inks = [im < 128 for im, s in zip(images, new) if s["view"] == view]
+            assert all(ink.any() for ink in inks) and not (inks[0] == inks[1]).all()
+    assert add_partials(tmp_path, 3, workers=1, progress=False, one_out=True)["shapes"] == 0   # once
 
 
 def test_the_cli_adds_a_named_view_with_its_own_ranges(tmp_path):

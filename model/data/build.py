@@ -187,6 +187,31 @@ def _parts_to_keep(n_parts: int, rng) -> np.ndarray:
     return keep
 
 
+SEEN_PIXELS = 16   # a part in sight covers at least this many pixels of the 256 x 256 view (a 4 x 4 patch)
+
+
+def parts_in_sight(framed, n_parts: int) -> np.ndarray:
+    """(P,) bool: which parts a view's full render shows; `framed` is its framed_render (the
+    render the view's sketches are drawn from), None when the shape is out of sight."""
+    if framed is None:
+        return np.zeros(n_parts, bool)
+    part = framed[0].part
+    return np.bincount(part[part >= 0], minlength=n_parts)[:n_parts] >= SEEN_PIXELS
+
+
+def _one_out_subsets(in_sight: np.ndarray, count: int, rng) -> list[np.ndarray]:
+    """Up to `count` part subsets (P,) bool that each leave out one part in sight, a different
+    one each: a part the view does not show would leave the sketch as it was."""
+    if len(in_sight) < 2:
+        return []
+    subsets = []
+    for part in rng.permutation(np.nonzero(in_sight)[0])[:count]:
+        keep = np.ones(len(in_sight), bool)
+        keep[part] = False
+        subsets.append(keep)
+    return subsets
+
+
 def encode_png(image: np.ndarray) -> bytes:
     ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 6])
     if not ok:
@@ -518,42 +543,54 @@ def add_view(out: Path, view: AddedView, workers: int = 2, progress: bool = True
 
 def _partials_work(job):
     """One shape's added partial sketches: [(view, present part indices, PNG bytes)], `per_view`
-    drawn in each of the corpus's own views (not the added ones), as the corpus draws its own."""
-    entry, per_view, config = job
-    rng = _style_rng(entry, f"partials {per_view}")
+    drawn in each of the corpus's own views (not the added ones): random part subsets as the
+    corpus draws its own, or with `one_out` each leaving out a single part in sight."""
+    entry, per_view, one_out, config = job
+    rng = _style_rng(entry, f"one out {per_view}" if one_out else f"partials {per_view}")
     mesh = shape_mesh(generate(entry["category"], entry["seed"]), config.mesh_resolution, config.mesh_faces)
     added = set(entry.get("added_views", {}).values())
+    n_parts = len(entry["labels"])
     drawn = []
     for v, view in enumerate(entry["views"]):
         if v in added:
             continue
         camera = Camera(**view)
         framed = framed_render(mesh, camera, config.render_size)
-        for _, image, present in sketch_view(mesh, camera, ["partial"] * per_view, len(entry["labels"]), rng,
+        if one_out:
+            for present in _one_out_subsets(parts_in_sight(framed, n_parts), per_view, rng):
+                image = draw_style("partial", mesh, camera, framed, present, rng, config.render_size)
+                if (image < 200).any():
+                    drawn.append((v, np.nonzero(present)[0].tolist(), encode_png(image)))
+            continue
+        for _, image, present in sketch_view(mesh, camera, ["partial"] * per_view, n_parts, rng,
                                              config.render_size, framed):
             drawn.append((v, np.nonzero(present)[0].tolist(), encode_png(image)))
     return drawn
 
 
-def add_partials(out: Path, per_view: int, workers: int = 2, progress: bool = True) -> dict:
-    """Add `per_view` partial sketches (each a random subset of the parts, as the corpus's own)
-    to each view of every generated shape of the corpus in `out` that has none added yet (its
-    entry's "added_partials"): the presence scores learn from one partial sketch in about two
-    views a shape otherwise. Resumable (`_append_to_shapes`): a shape's random numbers depend on
-    the shape and `per_view` only."""
+def add_partials(out: Path, per_view: int, workers: int = 2, progress: bool = True, one_out: bool = False) -> dict:
+    """Add `per_view` partial sketches (each a random subset of the parts, as the corpus's own;
+    with `one_out`, each the shape less one part in sight, a different part each) to each view
+    of every generated shape of the corpus in `out` that has none of that kind added yet (its
+    entry's "added_partials" or "added_one_out"): the presence scores learn from one partial
+    sketch in about two views a shape otherwise, and a lone leg left out is the case they miss
+    most. Resumable (`_append_to_shapes`): a shape's random numbers depend on the shape, the
+    kind and `per_view` only."""
     if per_view < 1:
         raise ValueError(f"add at least one partial sketch a view, got {per_view}")
     out = Path(out)
     config = CorpusConfig.load(out / "corpus.json")
     entries = read_manifest(out)
-    jobs = [(e, per_view, config) for e in entries if e["seed"] is not None and not e.get("added_partials")]
+    key = "added_one_out" if one_out else "added_partials"
+    jobs = [(e, per_view, one_out, config) for e in entries if e["seed"] is not None and not e.get(key)]
 
     def record(entry, drawn):
         entry["sketches"] += [{"view": v, "style": "partial", "present": present} for v, present, _ in drawn]
-        entry["added_partials"] = per_view
+        entry[key] = per_view
         return [png for _, _, png in drawn]
 
-    return _append_to_shapes(out, entries, jobs, _partials_work, record, workers, progress, "partials")
+    return _append_to_shapes(out, entries, jobs, _partials_work, record, workers, progress,
+                             "one out" if one_out else "partials")
 
 
 def cut_views(entry: dict, arrays, edge: int = 2) -> set[int]:
