@@ -167,11 +167,15 @@ def sketch_latents(pipe, sketches: int) -> dict:
             for category in CATEGORIES}
 
 
-def bench_infer(model: str = "auto", sketches: int = 4, threads: int | None = None) -> dict:
+def bench_infer(model: str = "auto", sketches: int = 4, threads: int | None = None, pause: float = 0.0) -> dict:
     """p50 / p95 of sketch -> part latents and sketch -> decimated mesh, over `sketches`
-    freehand sketches per category, each timed after every stroke (warm-up not counted)."""
+    freehand sketches per category, each timed after every stroke (warm-up not counted).
+    `pause`: seconds idle before each timed stroke, as the app is between a user's strokes (on
+    this machine's virtual cores the same work ran 1.1-1.3x slower after an idle second: README)."""
     from .engine import Engine, EngineConfig, rasterize
 
+    if not pause >= 0:
+        raise ValueError(f"the pause before each stroke must be 0 s or more, got {pause}")
     config = EngineConfig(model=model)
     if threads:
         config.threads = threads
@@ -183,6 +187,8 @@ def bench_infer(model: str = "auto", sketches: int = 4, threads: int | None = No
             growing += [strokes[:n] for n in range(1, len(strokes) + 1)]
     latents, meshes, faces = [], [], []
     for i, strokes in enumerate([growing[0]] * 3 + growing):   # three warm-up calls
+        if i >= 3:
+            time.sleep(pause)
         started = time.perf_counter()
         engine.pipeline.infer(rasterize(strokes))
         middle = time.perf_counter()
@@ -195,12 +201,13 @@ def bench_infer(model: str = "auto", sketches: int = 4, threads: int | None = No
             meshes.append(time.perf_counter() - middle)
             faces.append(len(shape.mesh.faces))
     ms = lambda a, q: float(np.percentile(np.array(a) * 1000, q))  # noqa: E731
-    return {"model": model, "threads": engine.config.threads, "sketches": len(meshes),
+    return {"model": model, "threads": engine.config.threads, "pause_s": pause, "sketches": len(meshes),
             "latents_p50_ms": ms(latents, 50), "latents_p95_ms": ms(latents, 95),
             "mesh_p50_ms": ms(meshes, 50), "mesh_p95_ms": ms(meshes, 95), "faces_mean": float(np.mean(faces))}
 
 
 def report_infer(r: dict) -> str:
-    return (f"{r['sketches']} sketches, model {r['model']}, {r['threads']} torch thread(s): sketch -> part latents "
+    return (f"{r['sketches']} sketches, model {r['model']}, {r['threads']} torch thread(s), {r['pause_s']:g} s idle "
+            f"before each: sketch -> part latents "
             f"p50 {r['latents_p50_ms']:.1f} ms, p95 {r['latents_p95_ms']:.1f} ms; sketch -> decimated mesh "
             f"({r['faces_mean']:.0f} faces on average) p50 {r['mesh_p50_ms']:.0f} ms, p95 {r['mesh_p95_ms']:.0f} ms")

@@ -495,7 +495,9 @@ def _bench_serve(args) -> int:
 def _bench_infer(args) -> int:
     from backend.bench import bench_infer, report_infer
 
-    result = bench_infer(args.model, args.sketches, args.threads)
+    if not args.pause >= 0:
+        raise SystemExit(f"sens bench infer: --pause must be 0 seconds or more, got {args.pause}")
+    result = bench_infer(args.model, args.sketches, args.threads, args.pause)
     print(report_infer(result))
     print(json.dumps(result))
     return 0
@@ -797,6 +799,8 @@ def parser() -> argparse.ArgumentParser:
     bi.add_argument("--model", default="auto", choices=MODELS, help="default auto, as sens serve")
     bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
     bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
+    bi.add_argument("--pause", type=float, default=0.0,
+                    help="seconds idle before each timed stroke, as between a user's strokes (default 0)")
     bi.set_defaults(run=_bench_infer)
     bm = bench.add_parser("mesh", help="coarse-to-fine meshing settings against dense evaluation")
     bm.add_argument("--settings", nargs="+", default=["33:6", "17:6,6,1", "17:3,0"],
