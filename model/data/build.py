@@ -557,14 +557,14 @@ def _partials_work(job):
         camera = Camera(**view)
         framed = framed_render(mesh, camera, config.render_size)
         if one_out:
-            for present in _one_out_subsets(parts_in_sight(framed, n_parts), per_view, rng):
-                image = draw_style("partial", mesh, camera, framed, present, rng, config.render_size)
-                if (image < 200).any():
-                    drawn.append((v, np.nonzero(present)[0].tolist(), encode_png(image)))
-            continue
-        for _, image, present in sketch_view(mesh, camera, ["partial"] * per_view, n_parts, rng,
-                                             config.render_size, framed):
-            drawn.append((v, np.nonzero(present)[0].tolist(), encode_png(image)))
+            subsets = _one_out_subsets(parts_in_sight(framed, n_parts), per_view, rng)
+            sketches = ((draw_style("partial", mesh, camera, framed, present, rng, config.render_size), present)
+                        for present in subsets)
+        else:
+            sketches = ((image, present) for _, image, present in
+                        sketch_view(mesh, camera, ["partial"] * per_view, n_parts, rng, config.render_size, framed))
+        drawn += [(v, np.nonzero(present)[0].tolist(), encode_png(image)) for image, present in sketches
+                  if (image < 200).any()]
     return drawn
 
 
