@@ -495,9 +495,10 @@ def _bench_serve(args) -> int:
 def _bench_infer(args) -> int:
     from backend.bench import bench_infer, report_infer
 
-    if not args.pause >= 0:
-        raise SystemExit(f"sens bench infer: --pause must be 0 seconds or more, got {args.pause}")
-    result = bench_infer(args.model, args.sketches, args.threads, args.pause)
+    try:
+        result = bench_infer(args.model, args.sketches, args.threads, args.pause)
+    except ValueError as exc:
+        raise SystemExit(f"sens bench infer: {exc}")
     print(report_infer(result))
     print(json.dumps(result))
     return 0
