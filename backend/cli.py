@@ -194,6 +194,18 @@ def _train_polish(args) -> int:
     return 0
 
 
+def _latents_reslot(args) -> int:
+    from model.reslot import reslot
+
+    try:
+        report = reslot(Path(args.latents), Path(args.out), [Path(c) for c in args.corpora.split(",")] if args.corpora else [],
+                        args.layout, args.workers, progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"sens latents reslot: {exc}")
+    print(json.dumps(report))
+    return 0
+
+
 def _eval_shape(args) -> int:
     from model.eval_shape import evaluate_shape, markdown, missed_markdown, stages_markdown
     from model.shape_space import ShapeSpace
@@ -631,6 +643,16 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--threads", type=int, default=2)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(run=_train_polish)
+
+    lat = top.add_parser("latents", help="a latent table").add_subparsers(dest="action", required=True)
+    rs = lat.add_parser("reslot", help="permute every row's slots into the current slot order (model/reslot.py)")
+    rs.add_argument("latents", help="the table (e.g. weights/latents)")
+    rs.add_argument("-o", "--out", required=True, help="the reslotted table (e.g. runs/reslot/latents)")
+    rs.add_argument("--corpora", help="comma-separated corpus folders holding some rows' shapes (the rest are generated)")
+    rs.add_argument("--layout", choices=LAYOUTS, default="split", help="the decoder's slot layout")
+    rs.add_argument("--workers", type=int, default=2, help="processes generating the shapes no corpus holds")
+    rs.add_argument("--quiet", action="store_true", help="no progress bar")
+    rs.set_defaults(run=_latents_reslot)
 
     u = train.add_parser("router", help="the category classifier of --model auto, on a multi-class network's latents")
     u.add_argument("--sketch-net", default=str(WEIGHTS / "sketch_net_multi"))

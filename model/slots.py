@@ -1,12 +1,18 @@
 """Which part latent stands for which piece of a shape: slot assignment.
 
-The decoder has m part slots; a corpus shape has P labelled parts. Two layouts:
+The decoder has m part slots; a corpus shape has P labelled parts. The layouts:
 
 - "split" (the shipped decoder's): each part gets one slot, in a stable semantic order (by
   label, then instance); the remaining slots go to the largest pieces, each split in two
   across its principal axis, until there are m pieces. Every slot covers real surface, but
   a split inserts a slot and moves every later one, so which slot holds a chair's legs
-  depends on the area of its seat and back (`sens eval slots`).
+  depends on the area of its seat and back (`sens eval slots`: a four-legged chair's first
+  leg sits anywhere in slots 3 to 12), and which leg is which on how the generator numbered
+  them (one chair's legs from the left, the next one's from the right).
+- "placed": "split" with the parts of one label by place (`part_order`: a chair's legs front
+  left, front right, back left, back right).
+- "parts_first": "placed" with each part's first piece first, then the pieces the splits
+  added, so that a chair's legs sit in slots 2-5 (a stool's in 1-4) whatever the split.
 - "grouped": m = 16 slots in fixed ranges per kind of part and category (`GROUPS`): a
   chair's seat is always in slots 0-2, its legs or base in 6-10. Inside its range a group
   splits its largest pieces, or puts several parts in one slot when it has more parts than
@@ -18,17 +24,44 @@ their parts) split as in "split".
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from .data.shapes.sdf import LABEL_ID
 
 
-def part_order(labels: list[str], instances: list[int]) -> list[int]:
-    """Part indices sorted by (label, instance): the semantic slot order."""
-    return sorted(range(len(labels)), key=lambda j: (LABEL_ID.get(labels[j], len(LABEL_ID)), instances[j], j))
+ROW = 0.1   # parts of one label whose centres lie within this of each other front to back make one row
 
 
-LAYOUTS = ("split", "grouped")
+def part_order(labels: list[str], instances: list[int], centres: dict[int, np.ndarray] | None = None) -> list[int]:
+    """Part indices in the semantic slot order: by label, then by instance, or with `centres`
+    (part -> (3,) centre) by place: front row first (+z), left to right (+x) along a row, so
+    that a chair's legs always come front left, front right, back left, back right, in whatever
+    order the generator made them (it numbers one chair's legs from the left, the next one's
+    from the right: a slot that names a different leg from shape to shape cannot be learnt to
+    say which leg a sketch lacks, docs/eval_sketch.md "Session 62")."""
+    label = lambda j: LABEL_ID.get(labels[j], len(LABEL_ID))
+    order = sorted(range(len(labels)), key=lambda j: (label(j), instances[j], j))
+    if centres is None:
+        return order
+    placed = []
+    for _, group in itertools.groupby(order, key=label):
+        group = sorted(group, key=lambda j: -centres[j][2] if j in centres else np.inf)   # a part without surface last
+        rows, row_z = [], None
+        for j in group:
+            z = centres[j][2] if j in centres else None
+            if rows and z is not None and row_z is not None and row_z - z <= ROW:
+                rows[-1].append(j)
+            else:
+                rows.append([j])
+                row_z = z
+        placed += [j for row in rows for j in sorted(row, key=lambda j: centres[j][0] if j in centres else 0.0)]
+    return placed
+
+
+LAYOUTS = ("split", "placed", "parts_first", "grouped")
+PLACED = ("placed", "parts_first")   # the layouts that order parts of one label by place (`part_order`)
 
 # The "grouped" layout: per category, (group, its labels, its slots, the group that takes its
 # slots when the shape has none of its labels); the slots of a category sum to 16, in order.
@@ -59,7 +92,9 @@ def assign_slots(points: np.ndarray, part: np.ndarray, labels: list[str], instan
     than slots is an error; in "grouped" a slot may hold several parts (its owner is the first)."""
     if layout not in LAYOUTS:
         raise ValueError(f"unknown slot layout {layout!r}; have {LAYOUTS}")
-    pieces = [(j, idx) for j in part_order(labels, instances) if len(idx := np.nonzero(part == j)[0])]
+    held = {j: np.nonzero(part == j)[0] for j in range(len(labels))}
+    centres = {j: points[idx].mean(0) for j, idx in held.items() if len(idx)} if layout in PLACED else None
+    pieces = [(j, held[j]) for j in part_order(labels, instances, centres) if len(held[j])]
     if not pieces:
         raise ValueError("no surface points to assign")
     groups = _category_groups(labels) if layout == "grouped" else None
@@ -75,6 +110,8 @@ def assign_slots(points: np.ndarray, part: np.ndarray, labels: list[str], instan
     owner = np.full(slots, -1, np.int64)
     for own, lent, group in ranges:
         pieces = _fit(points, group, len(own))
+        if layout == "parts_first":
+            pieces = _parts_first(pieces)
         where = own[:len(pieces)]
         for extra in lent:   # the second half of the largest piece; its own slot keeps the first
             k = _split_largest(points, pieces)
@@ -85,6 +122,12 @@ def assign_slots(points: np.ndarray, part: np.ndarray, labels: list[str], instan
             slot[idx] = i
             owner[i] = j
     return slot, owner
+
+
+def _parts_first(pieces: list) -> list:
+    """Each part's first piece in their order, then the pieces its splits added, in theirs."""
+    first = [k == 0 or pieces[k - 1][0] != piece[0] for k, piece in enumerate(pieces)]
+    return [p for p, f in zip(pieces, first) if f] + [p for p, f in zip(pieces, first) if not f]
 
 
 def _category_groups(labels: list[str]):

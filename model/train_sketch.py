@@ -123,6 +123,10 @@ class SketchTrainConfig:
     # must; the table's L1 alone lets them drift (docs/eval_sketch.md, "Session 59" and "Session 60")
     teacher: str | None = None
     teacher_weight: float = 0.0
+    # the latent table the teacher was trained on, where it is not `latents` (a table moved into
+    # another slot order, `sens latents reslot`): the teacher then keeps only the slots that hold
+    # the same part of a row's shape in both tables (`agreeing_slots`)
+    teacher_latents: str | None = None
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -159,6 +163,8 @@ class SketchTrainConfig:
             raise ValueError("ground_weight trains the network's grounding head: set net.ground")
         if bool(self.teacher) != (self.teacher_weight > 0):
             raise ValueError("teacher and teacher_weight go together: the network to keep and how hard to keep it")
+        if self.teacher_latents and not self.teacher:
+            raise ValueError("teacher_latents names the table of a teacher: give the teacher too")
         if self.teacher and self.trained == "presence":
             raise ValueError("a presence run keeps every latent of its init already: it takes no teacher")
 
@@ -266,6 +272,18 @@ def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) 
     if not known.any():
         return where.new_zeros(())
     return nn.functional.smooth_l1_loss(where[known], target[known], beta=0.05)
+
+
+def agreeing_slots(latents: Path, other: Path) -> torch.Tensor:
+    """(rows of `latents`, m) bool: the slots that hold the same part of a row's shape in the
+    table `other` (matched by shape id; a row `other` lacks agrees nowhere)."""
+    (mine, meta), (theirs, their_meta) = load_weights(latents), load_weights(other)
+    row_of = {sid: i for i, sid in enumerate(their_meta["ids"])}
+    agree = torch.zeros(mine["slot_part"].shape, dtype=torch.bool)
+    for i, sid in enumerate(meta["ids"]):
+        if (j := row_of.get(sid)) is not None:
+            agree[i] = mine["slot_part"][i] == theirs["slot_part"][j]
+    return agree
 
 
 def _decoder_path(config: SketchTrainConfig) -> Path:
@@ -429,6 +447,7 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
     if config.net.geometry and not (start and start.geometry):
         net.load_gaussian(_decoder_gaussian(config))
     teacher = load_sketch_net(Path(config.teacher)).to(device).requires_grad_(False) if config.teacher else None
+    kept_slots = agreeing_slots(Path(config.latents), Path(config.teacher_latents)).to(device) if config.teacher_latents else None
     presence_only = config.trained == "presence"
     if presence_only:
         net.requires_grad_(False)
@@ -473,7 +492,12 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         if teacher is not None:
             with torch.no_grad(), bfloat16_step(device, config.bfloat16):
                 kept = teacher(batch["sketch"])[0].float()
-            terms["teacher"] = (z - kept).abs().mean()
+            gap = (z - kept).abs().mean(-1)
+            if kept_slots is None:
+                terms["teacher"] = gap.mean()
+            else:
+                mask = kept_slots[batch["row"]].float()
+                terms["teacher"] = (gap * mask).sum() / mask.sum().clamp_min(1)
             terms["loss"] = terms["loss"] + config.teacher_weight * terms["teacher"]
         if config.ground_weight:
             terms["ground"] = ground_loss(where[0].float(), batch["ground"], batch["grounded"])

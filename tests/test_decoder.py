@@ -340,11 +340,70 @@ def test_slot_assignment_fills_every_slot_in_label_order():
     slot, owner = assign_slots(points, part, labels, [0, 0, 1, 2, 3], 8)
     assert set(np.unique(slot)) == set(range(8))
     assert owner[0] == 1 and owner[1] == 1 and owner[2] == 1 and owner[3] == 1   # the seat, split, comes first
-    assert list(owner[4:]) == [0, 2, 3, 4]
+    assert list(owner[4:]) == [0, 2, 3, 4]                                  # the legs by instance
+    assert list(assign_slots(points, part, labels, [0, 0, 1, 2, 3], 8, "placed")[1]) == [1, 1, 1, 1, 2, 4, 0, 3]
+    # parts first: the seat's first piece, the legs by place (front left, front right, back
+    # left, back right), then the seat's other pieces
+    assert list(assign_slots(points, part, labels, [0, 0, 1, 2, 3], 8, "parts_first")[1]) == [1, 2, 4, 0, 3, 1, 1, 1]
     mean, cov, share = slot_moments(points, slot, 8)
     assert share.sum() == pytest.approx(1.0) and (np.linalg.eigvalsh(cov) > 0).all()
     with pytest.raises(ValueError, match="do not fit"):
         assign_slots(points, part, labels, [0, 0, 1, 2, 3], 4)
+
+
+def _chair_points(rng, leg_order):
+    """A seat and four legs, the legs' part numbers given in `leg_order` of the places
+    front left, front right, back left, back right."""
+    places = {"FL": [-0.3, -0.5, 0.3], "FR": [0.3, -0.5, 0.3], "BL": [-0.3, -0.5, -0.28], "BR": [0.3, -0.5, -0.32]}
+    points = _blobs(rng, [[0, 0, 0]] + [places[p] for p in leg_order], [600] + [100] * 4)
+    return points, np.repeat(np.arange(5), [600] + [100] * 4)
+
+
+def test_parts_of_one_label_take_their_slots_by_place_whatever_the_generator_numbered_them():
+    rng = np.random.default_rng(2)
+    labels, instances = ["seat"] + ["leg"] * 4, [0, 0, 1, 2, 3]
+    by_place = {}
+    for order in (["FL", "FR", "BL", "BR"], ["FR", "FL", "BR", "BL"], ["BR", "BL", "FL", "FR"]):
+        points, part = _chair_points(rng, order)
+        owner = assign_slots(points, part, labels, instances, 8, "placed")[1]
+        by_place[tuple(order)] = [order[j - 1] for j in owner[4:]]   # the place of the leg in each leg slot
+    assert all(places == ["FL", "FR", "BL", "BR"] for places in by_place.values()), by_place
+    # parts of one label that lie level front to back (within ROW) are one row, left to right,
+    # whatever the small difference in depth (the back legs above lie 0.04 apart)
+    from model.slots import part_order
+    assert part_order(["arm", "arm"], [0, 1], {0: np.array([0.4, 0, 0.0]), 1: np.array([-0.4, 0, 0.05])}) == [1, 0]
+    assert part_order(["arm", "arm"], [0, 1]) == [0, 1]   # without centres: by instance
+
+
+def test_reslot_moves_a_table_rows_latents_with_their_parts_into_the_order_by_place(tmp_path):
+    import json
+
+    from model.reslot import permutation, reslot
+    from model.weights import load_weights, save_weights
+
+    rng = np.random.default_rng(3)
+    corpus, labels, instances = tmp_path / "corpus", ["seat"] + ["leg"] * 4, [0, 0, 1, 2, 3]
+    (corpus / "shapes").mkdir(parents=True)
+    orders = {"chair_000000": ["FL", "FR", "BL", "BR"], "chair_000001": ["FR", "FL", "BR", "BL"]}
+    for sid, order in orders.items():
+        points, part = _chair_points(rng, order)
+        np.savez(corpus / "shapes" / f"{sid}.npz", surface_points=points, surface_part=part)
+        with open(corpus / "manifest.jsonl", "a") as f:
+            f.write(json.dumps({"id": sid, "category": "chair", "labels": labels, "instances": instances}) + "\n")
+    # the old order: by instance (seat split over slots 0-3, legs 1-4 in slots 4-7)
+    old = np.array([0, 0, 0, 0, 1, 2, 3, 4])
+    z = torch.arange(2 * 8, dtype=torch.float32).reshape(2, 8, 1).repeat(1, 1, 4)   # row r slot i holds 8 r + i
+    save_weights({"latents": z, "slot_part": torch.from_numpy(np.stack([old, old]))},
+                 {"ids": list(orders), "categories": ["chair"] * 2}, tmp_path / "latents", half=False)
+    report = reslot(tmp_path / "latents", tmp_path / "reslotted", [corpus], "placed", workers=1, progress=False)
+    assert report["rows_moved"] == 1 and report["rows_kept_as_they_were"] == []
+    tensors, meta = load_weights(tmp_path / "reslotted")
+    assert meta["ids"] == list(orders)
+    np.testing.assert_array_equal(tensors["latents"][0], z[0])             # numbered by place already
+    assert tensors["slot_part"][1, 4:8].tolist() == [2, 1, 4, 3]           # FL, FR, BL, BR were parts 2, 1, 4, 3
+    assert tensors["latents"][1, 4:8, 0].tolist() == [8 + 5, 8 + 4, 8 + 7, 8 + 6]   # each latent went with its part
+    # a part split over more slots in one order than in the other has no permutation
+    assert permutation(old, np.array([0, 0, 0, 1, 1, 2, 3, 4])) is None
 
 
 def test_slot_agreement_drops_where_a_split_shifts_the_later_slots():

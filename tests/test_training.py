@@ -324,6 +324,22 @@ def test_a_teacher_keeps_the_latents_it_predicts_and_adds_its_l1_to_the_loss(cor
     assert 0 <= drifts[1e3] < 0.5 * drifts[0.0]
 
 
+def test_a_teacher_of_another_slot_order_keeps_only_the_slots_that_hold_the_same_part(tmp_path):
+    from model.train_sketch import agreeing_slots
+    from model.weights import save_weights
+
+    z = torch.zeros(3, 4, 2)
+    save_weights({"latents": z, "slot_part": torch.tensor([[0, 1, 2, 3], [0, 0, 1, 2], [0, 1, 2, -1]])},
+                 {"ids": ["a", "b", "c"], "categories": ["chair"] * 3}, tmp_path / "old")
+    # the new table lists its rows in another order, two legs of "a" swapped, and a row the old one lacks
+    save_weights({"latents": z, "slot_part": torch.tensor([[0, 0, 1, 2], [0, 2, 1, 3], [0, 1, 2, 3]])},
+                 {"ids": ["b", "a", "d"], "categories": ["chair"] * 3}, tmp_path / "new")
+    agree = agreeing_slots(tmp_path / "new", tmp_path / "old")
+    assert agree.tolist() == [[True] * 4, [True, False, False, True], [False] * 4]
+    with pytest.raises(ValueError, match="teacher_latents"):
+        SketchTrainConfig(teacher_latents=str(tmp_path / "old"))
+
+
 def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
     latents = str(tmp_path / "shape" / "latents")
