@@ -645,11 +645,11 @@ def parser() -> argparse.ArgumentParser:
     o.set_defaults(run=_train_polish)
 
     lat = top.add_parser("latents", help="a latent table").add_subparsers(dest="action", required=True)
-    rs = lat.add_parser("reslot", help="permute every row's slots into the current slot order (model/reslot.py)")
+    rs = lat.add_parser("reslot", help="permute every row's slots into another slot layout (model/reslot.py)")
     rs.add_argument("latents", help="the table (e.g. weights/latents)")
     rs.add_argument("-o", "--out", required=True, help="the reslotted table (e.g. runs/reslot/latents)")
     rs.add_argument("--corpora", help="comma-separated corpus folders holding some rows' shapes (the rest are generated)")
-    rs.add_argument("--layout", choices=LAYOUTS, default="split", help="the decoder's slot layout")
+    rs.add_argument("--layout", choices=LAYOUTS, default="split", help="the layout to move the rows into")
     rs.add_argument("--workers", type=int, default=2, help="processes generating the shapes no corpus holds")
     rs.add_argument("--quiet", action="store_true", help="no progress bar")
     rs.set_defaults(run=_latents_reslot)

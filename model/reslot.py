@@ -1,12 +1,11 @@
-"""`sens latents reslot`: a latent table's rows moved into the slot order `assign_slots` gives now.
+"""`sens latents reslot`: a latent table's rows moved into another slot layout (model/slots.py).
 
-A table row's slot i holds part `slot_part[i]` of its shape. When the slot order changes
-(session 62: parts of one label by place, not by the generator's numbering), a trained table
-need not be trained again: each row's latents are permuted so that every slot holds what the
-new order puts there. The decoder reads a slot's latent the same wherever it sits, save for a
-small learnt code per slot (`PartFields.slot`), so a permuted row decodes nearly the same shape
-(`sens train polish` fits the moved rows further). A part split over several slots keeps its
-pieces in their order.
+A table row's slot i holds part `slot_part[i]` of its shape. To try another layout (session
+62: "placed", "parts_first") a trained table need not be trained again: each row's latents are
+permuted so that every slot holds what the layout puts there, a part split over several slots
+keeping its pieces in their order. The decoder reads a slot's latent the same wherever it
+sits, save for a small learnt code per slot (`PartFields.slot`): moved rows of data/chair
+decode 0.009 IoU worse in "placed" and 0.08 in "parts_first" (docs/eval_sketch.md "Session 62").
 
 Each row's shape comes from a corpus that holds it (its stored surface samples, as training
 assigned its slots), or else from the generator by its id's seed (as `sens train polish`
@@ -18,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data.build import _mapped, read_manifest, shape_seed
+from .data.build import mapped, read_manifest, shape_seed
 from .eval_shape import sampled_shape
 from .slots import assign_slots
 from .weights import load_weights, save_weights
@@ -44,7 +43,7 @@ def _corpus_shapes(corpora: list[Path]) -> dict[str, tuple[Path, dict]]:
 
 
 def _owners(job) -> np.ndarray:
-    """The part behind each slot of a table row's shape, in the order `assign_slots` gives now.
+    """The part behind each slot of a table row's shape in the layout asked for.
     `job`: (row id, category, row, (corpus, entry) where a corpus holds the shape, slots, layout)."""
     row_id, category, row, held, slots, layout = job
     if held is not None:
@@ -61,7 +60,7 @@ def _owners(job) -> np.ndarray:
 
 def reslot(latents: Path, out: Path, corpora: list[Path] = (), layout: str = "split", workers: int = 2,
            progress: bool = True) -> dict:
-    """Write the table at `latents` to `out` with every row's slots in the current order (the
+    """Write the table at `latents` to `out` with every row's slots in `layout` (the
     shapes no corpus holds generated on `workers` processes); returns how many rows moved, how
     many slots each moved row changed, and the rows kept as they were (`permutation`)."""
     from tqdm import tqdm
@@ -71,7 +70,7 @@ def reslot(latents: Path, out: Path, corpora: list[Path] = (), layout: str = "sp
     held = _corpus_shapes([Path(c) for c in corpora])
     jobs = [(sid, category, i, held.get(sid), z.shape[1], layout) for i, (sid, category) in enumerate(zip(meta["ids"], meta["categories"]))]
     slots_moved, kept = [], []
-    with _mapped(_owners, jobs, workers, ordered=True) as owners:
+    with mapped(_owners, jobs, workers, ordered=True) as owners:
         for i, new in enumerate(tqdm(owners, total=len(jobs), desc="reslotting", unit="row", disable=not progress)):
             perm = permutation(slot_part[i].numpy(), new)
             if perm is None:

@@ -6,9 +6,9 @@ The decoder has m part slots; a corpus shape has P labelled parts. The layouts:
   label, then instance); the remaining slots go to the largest pieces, each split in two
   across its principal axis, until there are m pieces. Every slot covers real surface, but
   a split inserts a slot and moves every later one, so which slot holds a chair's legs
-  depends on the area of its seat and back (`sens eval slots`: a four-legged chair's first
-  leg sits anywhere in slots 3 to 12), and which leg is which on how the generator numbered
-  them (one chair's legs from the left, the next one's from the right).
+  depends on the area of its seat and back (`sens eval slots`; in the shipped table a
+  four-legged chair's first leg sits anywhere in slots 3 to 12), and which leg is which on how
+  the generator numbered them (one chair's legs from the left, the next one's from the right).
 - "placed": "split" with the parts of one label by place (`part_order`: a chair's legs front
   left, front right, back left, back right).
 - "parts_first": "placed" with each part's first piece first, then the pieces the splits
@@ -47,16 +47,15 @@ def part_order(labels: list[str], instances: list[int], centres: dict[int, np.nd
         return order
     placed = []
     for _, group in itertools.groupby(order, key=label):
-        group = sorted(group, key=lambda j: -centres[j][2] if j in centres else np.inf)   # a part without surface last
-        rows, row_z = [], None
-        for j in group:
-            z = centres[j][2] if j in centres else None
-            if rows and z is not None and row_z is not None and row_z - z <= ROW:
+        group = list(group)
+        rows = []
+        for j in sorted((j for j in group if j in centres), key=lambda j: -centres[j][2]):   # front first
+            if rows and centres[rows[-1][0]][2] - centres[j][2] <= ROW:
                 rows[-1].append(j)
             else:
                 rows.append([j])
-                row_z = z
-        placed += [j for row in rows for j in sorted(row, key=lambda j: centres[j][0] if j in centres else 0.0)]
+        placed += [j for row in rows for j in sorted(row, key=lambda j: centres[j][0])]
+        placed += [j for j in group if j not in centres]   # parts without surface last, by instance
     return placed
 
 

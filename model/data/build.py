@@ -321,7 +321,7 @@ def _init_worker():
 
 
 @contextmanager
-def _mapped(work, jobs, workers: int, ordered: bool):
+def mapped(work, jobs, workers: int, ordered: bool):
     """`work` over `jobs`: on `workers` processes (one thread each), or in this one."""
     if workers <= 1:
         _init_worker()
@@ -355,7 +355,7 @@ def build_corpus(out: Path, config: CorpusConfig, workers: int = 2, progress: bo
     jobs = [(c, s, config) for c, n in config.counts.items() for s in range(config.first_seed, config.first_seed + n)
             if shape_id(c, s) not in done]
     start, sketches = time.time(), 0
-    with open_manifest(out) as manifest, _mapped(_work, jobs, workers, ordered=False) as results:
+    with open_manifest(out) as manifest, mapped(_work, jobs, workers, ordered=False) as results:
         for entry, arrays in tqdm(results, total=len(jobs), disable=not progress, desc="shapes", unit="shape"):
             save_entry(out, entry, arrays)
             manifest.write(json.dumps(entry) + "\n")
@@ -425,7 +425,7 @@ def add_style(out: Path, style: str, workers: int = 2, progress: bool = True) ->
             jobs.append((entry, style, config))
     start, added = time.time(), 0
     try:
-        with _mapped(_style_work, jobs, workers, ordered=True) as results:
+        with mapped(_style_work, jobs, workers, ordered=True) as results:
             for k, ((entry, _, _), (view, png)) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
                                                                    disable=not progress, desc=style, unit="shape")):
                 if png is not None:
@@ -505,7 +505,7 @@ def _append_to_shapes(out: Path, entries: list[dict], jobs: list[tuple], work, r
 
     start, added = time.time(), 0
     try:
-        with _mapped(work, jobs, workers, ordered=True) as results:
+        with mapped(work, jobs, workers, ordered=True) as results:
             for k, (job, result) in enumerate(tqdm(zip(jobs, results), total=len(jobs), disable=not progress,
                                                    desc=desc, unit="shape")):
                 entry = job[0]
@@ -656,7 +656,7 @@ def reframe(out: Path, workers: int = 2, progress: bool = True) -> dict:
     jobs = [(out, e, config) for e in entries if e["seed"] is not None and not e.get("framed_whole")]
     start, shapes, sketches = time.time(), 0, 0
     try:
-        with _mapped(_reframe_work, jobs, workers, ordered=True) as results:
+        with mapped(_reframe_work, jobs, workers, ordered=True) as results:
             for k, ((_, entry, _), pngs) in enumerate(tqdm(zip(jobs, results), total=len(jobs),
                                                         disable=not progress, desc="reframe", unit="shape")):
                 if pngs:
