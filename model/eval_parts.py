@@ -132,8 +132,10 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
     out = {}
     for category in categories:
         right = total = seen_right = seen = decoded_right = decoded = part_right = parts = 0
+        decoded_part_right = decoded_parts = 0
         best = 0.0
         dropped, dropped_right = Counter(), Counter()   # left-out slots, and those scored right, per owner label
+        shown_out, shown_out_right = Counter(), Counter()   # the same by the part a slot decodes to
         for k in range(first, first + shapes):
             shape, mesh, samples = heldout_shape(category, k)
             owner = slot_owners(shape, samples, pipe.space.config)
@@ -162,6 +164,12 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     judged = shown >= 0
                     decoded_right += int((guess == present[np.maximum(shown, 0)])[judged].sum())
                     decoded += int(judged.sum())
+                    for slot in np.nonzero(judged & ~present[np.maximum(shown, 0)])[0]:
+                        shown_out[shape.labels[shown[slot]]] += 1
+                        shown_out_right[shape.labels[shown[slot]]] += int(not guess[slot])
+                    for p in np.unique(shown[judged]):   # per part, by the slots that decode to it
+                        decoded_part_right += int((result.presence[shown == p].mean() > 0.5) == present[p])
+                        decoded_parts += 1
                     for slot in np.nonzero(~truth)[0]:
                         label = shape.labels[owner[slot]] if owner[slot] >= 0 else "none"
                         dropped[label] += 1
@@ -172,8 +180,10 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                          "in_sight_accuracy": seen_right / max(seen, 1),
                          "in_sight_slots": seen,
                          "decoded_accuracy": decoded_right / max(decoded, 1), "decoded_slots": decoded,
+                         "decoded_part_accuracy": decoded_part_right / max(decoded_parts, 1), "decoded_parts": decoded_parts,
                          "left_out_accuracy": dropped_right.total() / max(dropped.total(), 1), "slots": total,
-                         "left_out_by_label": {label: (dropped_right[label], n) for label, n in sorted(dropped.items())}}
+                         "left_out_by_label": {label: (dropped_right[label], n) for label, n in sorted(dropped.items())},
+                         "decoded_left_out_by_label": {label: (shown_out_right[label], n) for label, n in sorted(shown_out.items())}}
     return out
 
 
@@ -209,20 +219,23 @@ def evaluate_refinement(pipe: SketchPipeline, categories, shapes: int = 10, tria
 
 def markdown(presence: dict, refinement: dict) -> str:
     lines = ["| category | presence accuracy | on left-out slots | slots | per part (parts) | on parts in sight (slots) |"
-             " by the parts the slots decode to (slots) | refined L1 | mean-latent L1 | ratio | category-mean L1 | ratio |",
-             "|" + "---|" * 12]
+             " by the parts the slots decode to (slots) | per part, by the slots that decode to it (parts) | refined L1 | mean-latent L1 | ratio | category-mean L1 | ratio |",
+             "|" + "---|" * 13]
     for c in sorted(presence.keys() | refinement.keys()):
         p, r = presence.get(c), refinement.get(c)
         left = (f"{p['accuracy']:.3f} | {p['left_out_accuracy']:.3f} | {p['slots']} | "
                 f"{p['part_accuracy']:.3f} ({p['parts']})"
                 + (f", ceiling {p['part_ceiling']:.3f}" if "part_ceiling" in p else "") + " | "
                 f"{p['in_sight_accuracy']:.3f} ({p['in_sight_slots']}) | "
-                f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']})") if p else " | | | | | "
+                f"{p['decoded_accuracy']:.3f} ({p['decoded_slots']}) | "
+                f"{p['decoded_part_accuracy']:.3f} ({p['decoded_parts']})") if p else " | | | | | | "
         right = (f"{r['refined']:.4f} | {r['mean']:.4f} | {r['ratio']:.2f} | {r['category_mean']:.4f} | "
                  f"{r['ratio_category']:.2f}") if r else " | | | | "
         lines.append(f"| {c} | {left} | {right} |")
     if presence:
-        lines += ["", "| category | left-out slots right, by the label of their part |", "|---|---|"]
-        lines += [f"| {c} | " + ", ".join(f"{label} {k}/{n}" for label, (k, n) in p["left_out_by_label"].items()) + " |"
+        by_label = lambda counts: ", ".join(f"{label} {k}/{n}" for label, (k, n) in counts.items())
+        lines += ["", "| category | left-out slots right, by the label of their part | slots that decode to a left-out part, right, by its label |",
+                  "|---|---|---|"]
+        lines += [f"| {c} | {by_label(p['left_out_by_label'])} | {by_label(p['decoded_left_out_by_label'])} |"
                   for c, p in sorted(presence.items())]
     return "\n".join(lines)

@@ -179,21 +179,24 @@ class SketchNet(nn.Module):
 
 
 def sketch_losses(z_pred, presence_logit, z_true, present, partial, full_presence: float = 1.0,
-                  presence_weight: float = 1.0) -> dict[str, torch.Tensor]:
+                  presence_weight: float = 1.0, presence_target=None) -> dict[str, torch.Tensor]:
     """The paper's losses. z (B, m, d); present (B, m) bool (which parts the sketch shows);
     partial (B,) bool. Full sketches: L_full = mean_i |z~_i - z_i|_1. Partial sketches:
     L_part = sum_i c_i |z~_i - z_i|_1 / |c|_0 and L_cls = mean_i BCE(c~_i, c_i). The presence
     of a full sketch (every part) is learnt with the same BCE, weighted by `full_presence`
     against a partial sketch's 1 (0: the paper's L_cls, on partial sketches only), so c~
     means something there too without "present" drowning out the partial sketches.
-    The loss is the latent term plus `presence_weight` times L_cls (the paper's sum: 1)."""
+    The loss is the latent term plus `presence_weight` times L_cls (the paper's sum: 1).
+    `presence_target` (B, m) bool, if given, is what L_cls learns instead of `present`
+    (SketchTrainConfig.presence_match); L_part still weighs the slots by `present`."""
     per_part = (z_pred - z_true).abs().mean(-1)                                     # (B, m)
     c = present.float()
     full = per_part.mean(-1)
     part = (per_part * c).sum(-1) / c.sum(-1).clamp_min(1)
     latent = torch.where(partial, part, full).mean()
     weight = torch.where(partial, 1.0, full_presence)
-    bce = nn.functional.binary_cross_entropy_with_logits(presence_logit, c, reduction="none").mean(-1)
+    c_cls = c if presence_target is None else presence_target.float()
+    bce = nn.functional.binary_cross_entropy_with_logits(presence_logit, c_cls, reduction="none").mean(-1)
     cls = (weight * bce).sum() / weight.sum().clamp_min(1e-9)
     return {"loss": latent + presence_weight * cls, "latent": latent, "cls": cls,
             "full": full[~partial].mean() if (~partial).any() else full.new_zeros(()),

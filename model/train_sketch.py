@@ -22,7 +22,7 @@ import torch.nn as nn
 from .data import sketch as S
 from .data.build import cut_views, read_manifest, stored_pngs
 from .data.render import Camera, project
-from .decoder import ShapeDecoderConfig
+from .decoder import ShapeDecoderConfig, gaussian_mlp
 from .hardware import bfloat16_step
 from .pipeline import ink, load_sketch_net
 from .shape_space import WEIGHTS
@@ -127,6 +127,13 @@ class SketchTrainConfig:
     # another slot order, `sens latents reslot`): the teacher then keeps only the slots that hold
     # the same part of a row's shape in both tables (`agreeing_slots`)
     teacher_latents: str | None = None
+    # presence targets that follow the network's own parts: on a partial sketch, the slots
+    # whose table parts share a label (a chair's legs) are matched to the network's slots by
+    # their Gaussians' means (`matched_presence`), and each slot learns the presence of the
+    # part it matched. The table numbers a chair's legs in no fixed order of place, so a slot
+    # told "absent" by the table is often the one whose leg the sketch draws; matched, a
+    # slot's target is the part it decodes near, as the app shows it
+    presence_match: bool = False
     net: SketchNetConfig = field(default_factory=SketchNetConfig)
     steps: int = 20000
     minutes: float | None = None
@@ -167,6 +174,8 @@ class SketchTrainConfig:
             raise ValueError("teacher_latents names the table of a teacher: give the teacher too")
         if self.teacher and self.trained == "presence":
             raise ValueError("a presence run keeps every latent of its init already: it takes no teacher")
+        if self.presence_match and not self.decoder:
+            raise ValueError("presence_match places the slots by the decoder's Gaussians: give decoder")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SketchTrainConfig":
@@ -188,6 +197,9 @@ class SketchSet:
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
+        # each row's slots by the label of their part (an index into self.labels; -1 no part)
+        self.labels: list[str] = []
+        self.slot_label = torch.full(slot_part.shape, -1, dtype=torch.long)
         self.rows, self.pngs, self.present, self.styles, self.corpora = [], [], [], [], []
         self.ground, self.grounded = [], []
         for corpus in corpora:
@@ -198,6 +210,12 @@ class SketchSet:
                     continue
                 data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
                 pngs = stored_pngs(data)
+                for slot, part in enumerate(slot_part[row]):
+                    if part >= 0:
+                        label = entry["labels"][part]
+                        if label not in self.labels:
+                            self.labels.append(label)
+                        self.slot_label[row, slot] = self.labels.index(label)
                 if grounding:
                     where, known = ground_targets(entry, data, slot_part[row], layout)
                 left_out = {i for name, i in entry.get("added_views", {}).items() if wanted is not None and name not in wanted}
@@ -258,7 +276,7 @@ class SketchSet:
                 # only partial sketches: a flipped full sketch shows each slot's mirror partner there
                 known.append(self.grounded[i] & bool(self.partial[i]))
         out = {"sketch": torch.stack(images), "z": self.z[self.rows[index]], "present": self.present[index],
-               "partial": self.partial[index], "row": self.rows[index]}
+               "partial": self.partial[index], "row": self.rows[index], "slot_label": self.slot_label[self.rows[index]]}
         if grounding:
             out["ground"] = torch.from_numpy(np.stack(where).astype(np.float32))
             out["grounded"] = torch.from_numpy(np.stack(known))
@@ -272,6 +290,27 @@ def ground_loss(where: torch.Tensor, target: torch.Tensor, known: torch.Tensor) 
     if not known.any():
         return where.new_zeros(())
     return nn.functional.smooth_l1_loss(where[known], target[known], beta=0.05)
+
+
+def matched_presence(mean: torch.Tensor, table_mean: torch.Tensor, present: torch.Tensor,
+                     slot_label: torch.Tensor) -> torch.Tensor:
+    """Presence targets (B, m) bool that follow the network's slots (SketchTrainConfig.presence_match):
+    within each label of each row (slot_label (B, m), -1 for a slot without a part), the
+    network's slots (their Gaussian means `mean` (B, m, 3)) are matched one to one to the
+    table's (`table_mean`) at the least total squared distance, and each takes the presence
+    `present` (B, m) of the table slot it matched. Slots without a part keep their own."""
+    from scipy.optimize import linear_sum_assignment
+
+    target = present.clone()
+    gap = torch.cdist(mean.float(), table_mean.float()).pow(2).cpu().numpy()   # (B, m, m): network slot, table slot
+    labels, present_np = slot_label.cpu().numpy(), present.cpu().numpy()
+    for b in range(len(labels)):
+        for label in np.unique(labels[b][labels[b] >= 0]):
+            slots = np.flatnonzero(labels[b] == label)
+            if len(slots) > 1 and present_np[b, slots].any() != present_np[b, slots].all():
+                mine, theirs = linear_sum_assignment(gap[b][np.ix_(slots, slots)])
+                target[b, torch.from_numpy(slots[mine])] = torch.from_numpy(present_np[b, slots[theirs]])
+    return target
 
 
 def agreeing_slots(latents: Path, other: Path) -> torch.Tensor:
@@ -298,10 +337,14 @@ def _decoder_gaussian(config: SketchTrainConfig) -> dict[str, torch.Tensor]:
     return {k[len(prefix):]: v.float() for k, v in tensors.items() if k.startswith(prefix)}
 
 
+def _decoder_config(config: SketchTrainConfig) -> ShapeDecoderConfig:
+    """The config of the decoder whose latents the run predicts (`decoder`, or the shipped one)."""
+    return ShapeDecoderConfig(**json.loads(_decoder_path(config).with_suffix(".json").read_text())["decoder"])
+
+
 def _slot_layout(config: SketchTrainConfig) -> str:
-    """The slot layout of the decoder whose latents the run predicts (`decoder`, or the shipped
-    one), from its config alone."""
-    return ShapeDecoderConfig(**json.loads(_decoder_path(config).with_suffix(".json").read_text())["decoder"]).slot_layout
+    """The slot layout of that decoder, from its config alone."""
+    return _decoder_config(config).slot_layout
 
 
 GROUND_POINTS = 1024   # surface points per shape that frame a view as framed_render's silhouette does
@@ -448,6 +491,12 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         net.load_gaussian(_decoder_gaussian(config))
     teacher = load_sketch_net(Path(config.teacher)).to(device).requires_grad_(False) if config.teacher else None
     kept_slots = agreeing_slots(Path(config.latents), Path(config.teacher_latents)).to(device) if config.teacher_latents else None
+    where_of = None   # z (B, m, d) -> the slots' Gaussian means (B, m, 3), for presence_match
+    if config.presence_match:
+        decoder = _decoder_config(config)
+        gaussian = gaussian_mlp(decoder.latent, decoder.width).to(device)
+        gaussian.load_state_dict(_decoder_gaussian(config))
+        where_of = lambda z: gaussian(z.float())[..., :3]
     presence_only = config.trained == "presence"
     if presence_only:
         net.requires_grad_(False)
@@ -485,8 +534,12 @@ def train_sketch(config: SketchTrainConfig, progress: bool = True) -> dict:
         with bfloat16_step(device, config.bfloat16):
             z, presence, *where = model(batch["sketch"], ground=config.ground_weight > 0)
         z, presence = z.float(), presence.float()
+        target = None
+        if where_of is not None:   # presence_match
+            with torch.no_grad():
+                target = matched_presence(where_of(z), where_of(batch["z"]), batch["present"], batch["slot_label"])
         terms = sketch_losses(z, presence, batch["z"], batch["present"], batch["partial"],
-                              config.full_presence, config.presence_weight)
+                              config.full_presence, config.presence_weight, target)
         if presence_only:
             terms["loss"] = terms["cls"]
         if teacher is not None:

@@ -320,6 +320,11 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert 0 < chair["in_sight_slots"] <= 16 and 0 <= chair["in_sight_accuracy"] <= 1
     assert 0 < chair["decoded_slots"] <= 16 and 0 <= chair["decoded_accuracy"] <= 1
     assert "by the parts the slots decode to" in markdown(result, {})
+    # by the part a slot decodes to: each such part once, and no more left-out ones than slots judged
+    assert 0 < chair["decoded_parts"] <= chair["decoded_slots"] and 0 <= chair["decoded_part_accuracy"] <= 1
+    assert sum(n for _, n in chair["decoded_left_out_by_label"].values()) <= chair["decoded_slots"]
+    assert all(0 <= k <= n for k, n in chair["decoded_left_out_by_label"].values())
+    assert "slots that decode to a left-out part" in markdown(result, {})
     # per part: each part with a slot counts once, however many slots it has
     shape, _, samples = heldout_shape("chair", 0)
     owner = slot_owners(shape, samples, pipe.space.config)

@@ -340,6 +340,23 @@ def test_a_teacher_of_another_slot_order_keeps_only_the_slots_that_hold_the_same
         SketchTrainConfig(teacher_latents=str(tmp_path / "old"))
 
 
+def test_matched_presence_gives_each_slot_the_presence_of_the_same_label_part_it_lies_at():
+    from model.train_sketch import matched_presence
+
+    # slots 0-1 a seat in two pieces (label 0), 2-4 three legs (label 1), 5 nothing (-1)
+    label = torch.tensor([[0, 0, 1, 1, 1, -1]] * 2)
+    table = torch.tensor([[0, 0, 0], [0, 0, 0.1], [1, 0, 0], [0, 0, 1], [-1, 0, 0], [5, 5, 5]], dtype=torch.float32)
+    present = torch.tensor([[True, True, False, True, True, False]] * 2)   # the table's leg of slot 2 left out
+    # row 0: the network's legs lie where the table's do; row 1: its slot 3 holds the leg at x = 1,
+    # its slot 4 the one at z = 1 and its slot 2 the one at x = -1
+    mean = torch.stack([table, table[[0, 1, 4, 2, 3, 5]]])
+    target = matched_presence(mean, table.expand(2, -1, -1), present, label)
+    assert target[0].tolist() == present[0].tolist()
+    assert target[1].tolist() == [True, True, True, False, True, False]   # the left-out leg is now slot 3's
+    # a label all drawn (or all left out) keeps its targets, wherever its slots lie
+    assert matched_presence(mean, table.expand(2, -1, -1), torch.ones(2, 6, dtype=torch.bool), label).all()
+
+
 def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tmp_path):
     train_shape(shape_config(corpus, tmp_path / "shape"), progress=False)
     latents = str(tmp_path / "shape" / "latents")
@@ -358,6 +375,14 @@ def test_presence_training_moves_the_presence_scores_and_nothing_else(corpus, tm
     after, _ = load_weights(tmp_path / "presence" / "sketch_net")
     moved = {k for k in after if k not in before or not torch.equal(after[k], before[k])}
     assert moved and all(k.startswith(("presence_branch.", "to_presence.")) for k in moved)
+    # with the targets matched to the network's own parts (which needs the decoder's Gaussians)
+    with pytest.raises(ValueError, match="presence_match"):
+        SketchTrainConfig(presence_match=True, **common)
+    last = train_sketch(SketchTrainConfig(out=str(tmp_path / "matched"), init=str(tmp_path / "base" / "sketch_net"),
+                                          net=SketchNetConfig(**{**vars(net), "presence_layers": 1}), trained="presence",
+                                          presence_match=True, decoder=str(tmp_path / "shape" / "shape_decoder"),
+                                          partial_share=0.5, lr=1e-2, **common), progress=False)
+    assert last["loss"] == last["cls"] and last["cls"] > 0
     # with a grounding head on the branch: the head trains too (at its own rate), and its loss
     # joins L_cls; the latents still do not move
     last = train_sketch(SketchTrainConfig(out=str(tmp_path / "grounded"), init=str(tmp_path / "base" / "sketch_net"),
