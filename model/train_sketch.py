@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import torch
 import torch.nn as nn
+from scipy.optimize import linear_sum_assignment
 
 from .data import sketch as S
 from .data.build import cut_views, read_manifest, stored_pngs
@@ -299,8 +300,6 @@ def matched_presence(mean: torch.Tensor, table_mean: torch.Tensor, present: torc
     network's slots (their Gaussian means `mean` (B, m, 3)) are matched one to one to the
     table's (`table_mean`) at the least total squared distance, and each takes the presence
     `present` (B, m) of the table slot it matched. Slots without a part keep their own."""
-    from scipy.optimize import linear_sum_assignment
-
     target = present.clone()
     gap = torch.cdist(mean.float(), table_mean.float()).pow(2).cpu().numpy()   # (B, m, m): network slot, table slot
     labels, present_np = slot_label.cpu().numpy(), present.cpu().numpy()
