@@ -162,9 +162,10 @@ def evaluate_presence(pipe: SketchPipeline, categories, shapes: int = 10, views:
                     shown = decoded_owners(pipe.mesh(result, DECODED_RES), samples.surface_points,
                                            samples.surface_part, len(truth))
                     judged = shown >= 0
-                    decoded_right += int((guess == present[np.maximum(shown, 0)])[judged].sum())
+                    shown_drawn = present[np.maximum(shown, 0)]   # whether the part each slot decodes to is drawn
+                    decoded_right += int((guess == shown_drawn)[judged].sum())
                     decoded += int(judged.sum())
-                    for slot in np.nonzero(judged & ~present[np.maximum(shown, 0)])[0]:
+                    for slot in np.nonzero(judged & ~shown_drawn)[0]:
                         shown_out[shape.labels[shown[slot]]] += 1
                         shown_out_right[shape.labels[shown[slot]]] += int(not guess[slot])
                     for p in np.unique(shown[judged]):   # per part, by the slots that decode to it

@@ -198,8 +198,8 @@ class SketchSet:
         tensors, meta = load_weights(latents)
         self.z, slot_part = tensors["latents"], tensors["slot_part"].long().numpy()
         row_of = {sid: i for i, sid in enumerate(meta["ids"])}
-        # each row's slots by the label of their part (an index into self.labels; -1 no part)
-        self.labels: list[str] = []
+        # each row's slots by the label of their part (its id in self.label_id; -1 no part)
+        self.label_id: dict[str, int] = {}
         self.slot_label = torch.full(slot_part.shape, -1, dtype=torch.long)
         self.rows, self.pngs, self.present, self.styles, self.corpora = [], [], [], [], []
         self.ground, self.grounded = [], []
@@ -213,10 +213,7 @@ class SketchSet:
                 pngs = stored_pngs(data)
                 for slot, part in enumerate(slot_part[row]):
                     if part >= 0:
-                        label = entry["labels"][part]
-                        if label not in self.labels:
-                            self.labels.append(label)
-                        self.slot_label[row, slot] = self.labels.index(label)
+                        self.slot_label[row, slot] = self.label_id.setdefault(entry["labels"][part], len(self.label_id))
                 if grounding:
                     where, known = ground_targets(entry, data, slot_part[row], layout)
                 left_out = {i for name, i in entry.get("added_views", {}).items() if wanted is not None and name not in wanted}
