@@ -100,12 +100,15 @@ def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size
     and traced (S.vectorize), and that square centred in the canvas; drawn `width` wide
     (the pen's default). The `max_strokes` longest strokes are kept (a noisy photo leaves
     specks)."""
-    image = S.decode_image(data)
-    if image is None:
+    width_height = S.image_size(data)   # from the header: a huge page is refused before it is decoded
+    if width_height is None:
         raise ValueError("the image could not be read: send a PNG, JPEG or WebP file")
-    if image.shape[0] * image.shape[1] > MAX_TRACED_PIXELS:
-        raise ValueError(f"the image has {image.shape[1]} x {image.shape[0]} pixels; at most "
+    if width_height[0] * width_height[1] > MAX_TRACED_PIXELS:
+        raise ValueError(f"the image has {width_height[0]} x {width_height[1]} pixels; at most "
                          f"{MAX_TRACED_PIXELS // 10 ** 6} million are traced")
+    image = S.decode_image(data)
+    if image is None or image.shape[0] * image.shape[1] > MAX_TRACED_PIXELS:
+        raise ValueError("the image could not be read: send a PNG, JPEG or WebP file")
     lines = S.vectorize(S.prepare(image, size))
     lines = sorted(lines, key=lambda pts: -np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())[:max_strokes]
     if not lines:

@@ -53,11 +53,17 @@ def error_frame(code: str, message: str, about: str | None = None, seq: int | No
 # ---------------------------------------------------------------- field checks
 
 def _number(value, name: str, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProtocolError("bad_field", f"{name} must be a finite number")
-    if not lo <= value <= hi:
-        raise ProtocolError("out_of_range", f"{name} must lie in [{lo}, {hi}], got {value}")
-    return float(value)
+    try:
+        number = float(value)   # an integer of 309 digits or more has no float
+    except OverflowError:
+        raise ProtocolError("out_of_range", f"{name} must lie in [{lo}, {hi}]") from None
+    if not math.isfinite(number):
+        raise ProtocolError("bad_field", f"{name} must be a finite number")
+    if not lo <= number <= hi:
+        raise ProtocolError("out_of_range", f"{name} must lie in [{lo}, {hi}], got {number:g}")
+    return number
 
 
 def _integer(value, name: str, lo: int, hi: int) -> int:
@@ -71,7 +77,19 @@ def _integer(value, name: str, lo: int, hi: int) -> int:
 def _string(value, name: str, max_length: int = 64) -> str:
     if not isinstance(value, str) or not 0 < len(value) <= max_length:
         raise ProtocolError("bad_field", f"{name} must be a string of 1 to {max_length} characters")
+    if not is_text(value):
+        raise ProtocolError("bad_field", f"{name} must be Unicode text (it holds a lone surrogate)")
     return value
+
+
+def is_text(value: str) -> bool:
+    """False for a string that no UTF-8 file, database or reply can hold: JSON's \\ud800-style
+    escapes can spell lone UTF-16 surrogates, which Python keeps and every encoder refuses."""
+    try:
+        value.encode("utf-8")
+        return True
+    except UnicodeEncodeError:
+        return False
 
 
 def _points(value, name: str, limit: int, coordinate: float, min_points: int = 1) -> np.ndarray:
@@ -313,8 +331,8 @@ def parse(text: str | bytes, limits: Limits = Limits()) -> tuple[str, int | None
         raise ProtocolError("too_large", f"a message may hold at most {limits.message_bytes} bytes, got {len(text)}")
     try:
         message = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise ProtocolError("bad_json", f"not valid JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:   # ValueError: also an integer of over 4,300 digits
+        raise ProtocolError("bad_json", f"not valid JSON: {str(exc)[:200]}") from None
     if not isinstance(message, dict):
         raise ProtocolError("bad_message", "a message must be a JSON object with an op")
     op, seq = message.get("op"), message.get("seq")

@@ -52,6 +52,8 @@ def apply(session: Session, event: Event) -> None:
         session.add_points(d["id"], _points(d["points"]))
     elif kind == "stroke.end":
         session.end_stroke(d["id"], _points(d["points"]))
+    elif kind == "stroke.drop":
+        session.drop_drawing(d["ids"])
     elif kind == "erase":
         session.erase(d["ids"], [{**p, "points": _points(p["points"])} for p in d["pieces"]])
     elif kind in ("outline", "trace"):

@@ -224,6 +224,8 @@ class Hub:
                 raise SessionError("unknown_session", f"no session {token!r}; start a new one")
             session = Session(token, self.config.limits)
             await self.database(self.store.open_session, token)
+        else:   # nobody is connected to a session rebuilt from the log: its unfinished strokes have no pen
+            self.drop_drawing(session, None, session.drawn_by(None))
         return self.sessions.setdefault(token, session)
 
     async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
@@ -250,9 +252,18 @@ class Hub:
         if conn.session is not None:
             session = conn.session
             self.members.get(session.token, set()).discard(conn)
+            self.drop_drawing(session, conn.participant, session.drawn_by(conn))
             session.touched = time.time()
             conn.session = conn.participant = None
             self.roster(session)
+
+    def drop_drawing(self, session: Session, who: Participant | None, ids: list[str]) -> None:
+        """Strokes begun and never ended, whose connection is gone: dropped, recorded and told,
+        so that they take none of the sketch's places (400 begun strokes would lock the room)."""
+        if ids:
+            session.drop_drawing(ids)
+            self.record(session, who, "stroke.drop", {"ids": ids})   # queued now, in the log's order
+            self.broadcast(session, {"op": "stroke.drop", "ids": ids})
 
     def expire(self) -> None:
         now = time.time()
@@ -353,7 +364,7 @@ class Hub:
                    "redo": len(session.redo_stack), **(reply or {})})
 
     async def op_stroke_begin(self, conn, session, args):
-        session.begin_stroke(args["id"], args["width"], args["points"])
+        session.begin_stroke(args["id"], args["width"], args["points"], by=conn)
         await self.record(session, conn.participant, "stroke.begin", jsonable(args))
         self.broadcast(session, {"op": "stroke.begin", **jsonable(args)}, skip=conn)
 
@@ -445,6 +456,8 @@ class Hub:
         shape = session.require_shape()
         lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
         strokes = _server_strokes(f"o{session.revision}", lines, width)
+        if not strokes:   # replacing the sketch by nothing would wipe it
+            raise SessionError("empty_outline", "the shape shows no outline from this view: turn it into sight first")
         session.add_strokes(strokes, args["mode"] == "replace")
         await self.record(session, conn.participant, "outline",
                           {**jsonable(args), "strokes": [s.as_json(precise=True) for s in strokes]})

@@ -39,6 +39,15 @@ class Document:
 
 
 @dataclass
+class Drawing:
+    """A stroke being drawn: its width, its points so far, and who draws it (the server's
+    connection; None in a session rebuilt from the log, where nobody is connected)."""
+    width: float
+    parts: list[np.ndarray]
+    by: object = None
+
+
+@dataclass
 class Participant:
     id: str
     name: str
@@ -56,7 +65,7 @@ class Session:
         self.doc = Document()
         self.undo_stack: list[Document] = []
         self.redo_stack: list[Document] = []
-        self.drawing: dict[str, tuple[float, list[np.ndarray]]] = {}  # strokes being drawn
+        self.drawing: dict[str, Drawing] = {}  # strokes being drawn, by id
         self.participants: dict[str, Participant] = {}
         self.live = True
         self.revision = 0           # counts document changes; a mesh frame names the one it shows
@@ -96,31 +105,41 @@ class Session:
         if stroke_id in self.drawing or stroke_id in self.doc.stroke_ids():
             raise SessionError("duplicate_stroke", f"stroke {stroke_id!r} already exists")
 
-    def begin_stroke(self, stroke_id: str, width: float, points: np.ndarray) -> None:
+    def begin_stroke(self, stroke_id: str, width: float, points: np.ndarray, by: object = None) -> None:
         self._check_new_id(stroke_id)
         if len(self.doc.strokes) + len(self.drawing) >= self.limits.strokes:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
-        self.drawing[stroke_id] = (width, [points] if len(points) else [])
+        self.drawing[stroke_id] = Drawing(width, [points] if len(points) else [], by)
 
     def add_points(self, stroke_id: str, points: np.ndarray) -> None:
         if stroke_id not in self.drawing:
             raise SessionError("unknown_stroke", f"no stroke {stroke_id!r} is being drawn")
-        held = sum(len(p) for p in self.drawing[stroke_id][1])
+        held = sum(len(p) for p in self.drawing[stroke_id].parts)
         if held + len(points) > self.limits.points_per_stroke:
             raise SessionError("stroke_too_long", f"a stroke holds at most {self.limits.points_per_stroke} points")
-        self.drawing[stroke_id][1].append(points)
+        self.drawing[stroke_id].parts.append(points)
 
     def end_stroke(self, stroke_id: str, points: np.ndarray) -> Stroke:
         if len(points):
             self.add_points(stroke_id, points)
         elif stroke_id not in self.drawing:
             raise SessionError("unknown_stroke", f"no stroke {stroke_id!r} is being drawn")
-        width, parts = self.drawing.pop(stroke_id)
-        if not parts:
+        drawing = self.drawing.pop(stroke_id)
+        if not drawing.parts:
             raise SessionError("empty_stroke", f"stroke {stroke_id!r} has no points; it was dropped")
-        stroke = Stroke(stroke_id, np.concatenate(parts), width)
+        stroke = Stroke(stroke_id, np.concatenate(drawing.parts), drawing.width)
         self._commit(replace(self.doc, strokes=self.doc.strokes + (stroke,), fresh=False))
         return stroke
+
+    def drawn_by(self, by: object) -> list[str]:
+        """The ids of the strokes that `by` has begun and not ended."""
+        return [i for i, d in self.drawing.items() if d.by is by]
+
+    def drop_drawing(self, ids: list[str]) -> None:
+        """Forget strokes begun and never ended (their pen went away): they hold no place in
+        the sketch's 400 any more, and nothing else changes."""
+        for stroke_id in ids:
+            self.drawing.pop(stroke_id, None)
 
     def erase(self, ids: list[str], pieces: list[dict]) -> None:
         """Remove strokes `ids`, adding `pieces` (what is left of them after a partial erase)."""

@@ -7,6 +7,8 @@ own recorded session (`backend.recording`); task starts and ends are events of t
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import csv
 import hashlib
 import hmac
@@ -18,6 +20,8 @@ import zipfile
 from dataclasses import dataclass
 
 import numpy as np
+
+from model.data import sketch as S
 
 from .recording import Store
 
@@ -59,17 +63,18 @@ class StudyError(ValueError):
 def sus_score(answers: list[int]) -> float:
     """The standard SUS score, 0-100, of the 10 answers (1 = strongly disagree .. 5 = strongly agree):
     odd items count (answer - 1), even items (5 - answer), the sum times 2.5."""
-    if len(answers) != 10 or any(isinstance(a, bool) or a not in (1, 2, 3, 4, 5) for a in answers):
-        raise StudyError("SUS needs 10 answers, each an integer from 1 to 5")
+    if not isinstance(answers, list) or len(answers) != 10 \
+            or any(type(a) is not int or a not in (1, 2, 3, 4, 5) for a in answers):
+        raise StudyError("SUS needs a list of 10 answers, each an integer from 1 to 5")
     return 2.5 * sum((a - 1) if i % 2 == 0 else (5 - a) for i, a in enumerate(answers))
 
 
 def tlx_score(answers: dict[str, float]) -> float:
     """Raw NASA-TLX: the mean of the six subscales, each 0-100."""
-    if set(answers) != set(TLX_SCALES):
-        raise StudyError(f"NASA-TLX needs the six subscales {list(TLX_SCALES)}")
+    if not isinstance(answers, dict) or set(answers) != set(TLX_SCALES):
+        raise StudyError(f"NASA-TLX needs an object of the six subscales {list(TLX_SCALES)}")
     for name, value in answers.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 100:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= float(value) <= 100:
             raise StudyError(f"NASA-TLX {name} must be a number from 0 to 100")
     return float(np.mean([answers[k] for k in TLX_SCALES]))
 
@@ -104,6 +109,32 @@ class Task:
     reference: str | None = None   # a data: URL of a reference image (target tasks)
 
 
+REFERENCE_FORMATS = ("png", "jpeg", "webp")
+REFERENCE_PIXELS = 16 * 10 ** 6
+
+
+def check_reference(reference, what: str) -> None:
+    """A task's reference image: a data: URL of a PNG, JPEG or WebP file of at most 3 MB and
+    16 megapixels that decodes (the participant's page shows it as it is)."""
+    refuse = lambda why: StudyError(f"{what}: the reference image {why}")
+    if not isinstance(reference, str) or len(reference) > 4_000_000:
+        raise refuse("must be a data:image/... URL of at most 3 MB")
+    head, _, payload = reference.partition(",")
+    if head not in {f"data:image/{f};base64" for f in REFERENCE_FORMATS}:
+        raise refuse(f"must be a base64 data: URL of a {', '.join(REFERENCE_FORMATS)} file")
+    try:
+        data = base64.b64decode(payload, validate=True)
+    except binascii.Error:
+        raise refuse("is not valid base64") from None
+    size = S.image_size(data)
+    if size is None:
+        raise refuse("is not a PNG, JPEG or WebP file")
+    if size[0] * size[1] > REFERENCE_PIXELS:
+        raise refuse(f"has {size[0]} x {size[1]} pixels; at most {REFERENCE_PIXELS // 10 ** 6} million")
+    if S.decode_image(data) is None:
+        raise refuse("could not be read (a broken or cut-off file?)")
+
+
 def check_config(config: dict) -> dict:
     """A study's configuration from the researcher's form, checked."""
     if not isinstance(config, dict):
@@ -118,14 +149,17 @@ def check_config(config: dict) -> dict:
     for i, t in enumerate(tasks):
         if not isinstance(t, dict) or not isinstance(t.get("title"), str) or not t["title"].strip():
             raise StudyError(f"task {i + 1} needs a title")
+        instructions = t.get("instructions", "")
+        if not isinstance(instructions, str):
+            raise StudyError(f"task {i + 1}: the instructions are text")
         reference = t.get("reference")
-        if reference is not None and (not isinstance(reference, str) or not reference.startswith("data:image/")
-                                      or len(reference) > 4_000_000):
-            raise StudyError(f"task {i + 1}: a reference image is a data:image/... URL of at most 3 MB")
+        if reference is not None:
+            check_reference(reference, f"task {i + 1}")
         checked.append({"id": f"t{i + 1}", "title": t["title"].strip()[:200],
-                        "instructions": str(t.get("instructions", ""))[:4000], "reference": reference})
+                        "instructions": instructions[:4000], "reference": reference})
     questionnaires = config.get("questionnaires", list(QUESTIONNAIRES))
-    if not isinstance(questionnaires, list) or not set(questionnaires) <= set(QUESTIONNAIRES):
+    if not isinstance(questionnaires, list) or not all(isinstance(q, str) for q in questionnaires) \
+            or not set(questionnaires) <= set(QUESTIONNAIRES):
         raise StudyError(f"questionnaires must be a subset of {list(QUESTIONNAIRES)}")
     return {"name": name.strip(), "tasks": checked, "questionnaires": [q for q in QUESTIONNAIRES if q in questionnaires]}
 
@@ -172,6 +206,8 @@ class Studies:
 
     def add_participant(self, study: str, label: str | None) -> dict:
         """A participant: an unguessable link token and their own recorded session."""
+        if label is not None and not isinstance(label, str):
+            raise StudyError("a participant's label is text")
         count = self._one("SELECT COUNT(*) FROM study_participants WHERE study = ?", (study,))[0]
         token, session = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
         label = (label or f"P{count + 1}").strip()[:60] or f"P{count + 1}"
@@ -278,7 +314,7 @@ class Studies:
                                  *[r["features"][f] for f in FEATURES]])
         else:
             raise StudyError(f"unknown table {table!r}: events or scores", 404)
-        return buffer.getvalue().encode()
+        return buffer.getvalue().encode("utf-8", "backslashreplace")
 
     def export_zip(self, study: str, export_mesh) -> bytes:
         """JSON, both CSVs, and per participant the sketch (PNG) and mesh (OBJ) of every shape event

@@ -6,6 +6,7 @@ endpoints need the study's admin token, as `X-Admin-Token` or `?admin=`.
 from __future__ import annotations
 
 import json
+import math
 
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
@@ -22,14 +23,59 @@ async def _db(request: Request, fn, *args):
     return await request.app.state.hub.database(fn, *args)
 
 
-async def _json_body(request: Request, limit: int = 8_000_000):
+def _refuse_constant(name: str):
+    raise StudyError(f"not valid JSON: {name} is not a number JSON knows")
+
+
+def _check_text(value) -> None:
+    """Refuse a body holding a string that no reply, file or database can encode (a lone
+    UTF-16 surrogate, which JSON's \\ud800 escapes can spell)."""
+    if isinstance(value, str) and not P.is_text(value):
+        raise StudyError("the request holds text that is not Unicode (a lone surrogate)")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_text(key)
+            _check_text(item)
+    elif isinstance(value, list):
+        for item in value:
+            _check_text(item)
+
+
+async def _json_body(request: Request, limit: int = 8_000_000) -> dict:
+    """The request's JSON object, checked: within `limit` bytes, UTF-8, no NaN or Infinity
+    (no reply could carry them back), no lone surrogates."""
     body = await request.body()
     if len(body) > limit:
         raise StudyError(f"the request is larger than {limit} bytes", 413)
     try:
-        return json.loads(body or b"{}")
-    except json.JSONDecodeError as exc:
-        raise StudyError(f"not valid JSON: {exc}") from None
+        value = json.loads(body or b"{}", parse_constant=_refuse_constant)
+    except (ValueError, RecursionError) as exc:   # also bytes that are not UTF-8, and 4,300-digit numbers
+        raise StudyError(f"not valid JSON: {str(exc)[:200]}") from None
+    if not isinstance(value, dict):
+        raise StudyError("the request must be a JSON object")
+    _check_text(value)
+    return value
+
+
+class _Reply(JSONResponse):
+    """JSON that renders whatever a recording holds: text escaped to ASCII (a lone surrogate
+    recorded before it was refused at the door becomes its escape, not a 500), and NaN null."""
+
+    def render(self, content) -> bytes:
+        try:
+            return json.dumps(content, ensure_ascii=True, allow_nan=False, separators=(",", ":")).encode()
+        except ValueError:   # NaN or Infinity
+            return json.dumps(_finite(content), ensure_ascii=True, separators=(",", ":")).encode()
+
+
+def _finite(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _guarded(handler):
@@ -37,7 +83,7 @@ def _guarded(handler):
         try:
             return await handler(request)
         except StudyError as exc:
-            return JSONResponse({"error": str(exc)}, exc.status)
+            return _Reply({"error": str(exc)}, exc.status)
     return wrapped
 
 
@@ -51,14 +97,14 @@ async def _admin(request: Request) -> tuple[str, dict]:
 @_guarded
 async def create_study(request: Request):
     study, admin = await _db(request, request.app.state.hub.studies.create, await _json_body(request))
-    return JSONResponse({"study": study, "admin": admin, "page": f"/study.html#study={study}&admin={admin}"}, 201)
+    return _Reply({"study": study, "admin": admin, "page": f"/study.html#study={study}&admin={admin}"}, 201)
 
 
 @_guarded
 async def get_study(request: Request):
     study, config = await _admin(request)
     progress = await _db(request, request.app.state.hub.studies.progress, study)
-    return JSONResponse({"study": study, "config": config, "participants": progress})
+    return _Reply({"study": study, "config": config, "participants": progress})
 
 
 @_guarded
@@ -66,13 +112,13 @@ async def add_participant(request: Request):
     study, _ = await _admin(request)
     body = await _json_body(request, 10_000)
     p = await _db(request, request.app.state.hub.studies.add_participant, study, body.get("label"))
-    return JSONResponse({**p, "link": f"/#study={p['token']}"}, 201)
+    return _Reply({**p, "link": f"/#study={p['token']}"}, 201)
 
 
 @_guarded
 async def report(request: Request):
     study, _ = await _admin(request)
-    return JSONResponse(await _db(request, request.app.state.hub.studies.report, study))
+    return _Reply(await _db(request, request.app.state.hub.studies.report, study))
 
 
 @_guarded
@@ -103,7 +149,7 @@ async def session_events(request: Request):
     study, _ = await _admin(request)
     session = await _participant_session(request, study)
     events = await _db(request, request.app.state.hub.store.events, session, None, False)
-    return JSONResponse([{"id": e.id, "mono": e.mono, "kind": e.kind, "participant": e.participant} for e in events])
+    return _Reply([{"id": e.id, "mono": e.mono, "kind": e.kind, "participant": e.participant} for e in events])
 
 
 @_guarded
@@ -111,7 +157,7 @@ async def session_at(request: Request):
     """The recorded session rebuilt at one event: a mesh frame whose header also holds the strokes."""
     study, _ = await _admin(request)
     session = await _participant_session(request, study)
-    until = int(request.path_params["event"])
+    until = min(int(request.path_params["event"]), 2 ** 63 - 1)   # past the last event: the whole session
     events = await _db(request, request.app.state.hub.store.events, session, until)
     state = replay(session, events)
     header = {"revision": state.revision, "event": until, "strokes": [s.as_json() for s in state.doc.strokes]}
@@ -124,7 +170,7 @@ async def participant(request: Request):
     p = await _db(request, studies.participant, request.path_params["token"])
     config = await _db(request, studies.config, p["study"])
     answered = await _db(request, studies.answers, p["token"])
-    return JSONResponse({"label": p["label"], "session": p["session"], "study": config,
+    return _Reply({"label": p["label"], "session": p["session"], "study": config,
                          "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES})
 
 
@@ -133,7 +179,7 @@ async def answer(request: Request):
     body = await _json_body(request, 100_000)
     value = await _db(request, request.app.state.hub.studies.answer, request.path_params["token"],
                       body.get("kind"), body.get("data"))
-    return JSONResponse({"kind": body.get("kind"), "score": value})
+    return _Reply({"kind": body.get("kind"), "score": value})
 
 
 ROUTES = [

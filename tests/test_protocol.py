@@ -55,6 +55,42 @@ def test_limits_and_framing():
     assert "exactly one" in str(err.value)
 
 
+def test_numbers_no_float_holds_and_text_no_encoder_takes_get_named_errors():
+    huge = "1" + "0" * 400   # an integer JSON allows and no float holds
+    with pytest.raises(P.ProtocolError) as err:
+        P.parse('{"op": "ping", "seq": 5, "t": %s}' % huge)
+    assert (err.value.code, err.value.op, err.value.seq) == ("out_of_range", "ping", 5)
+    with pytest.raises(P.ProtocolError) as err:
+        P.parse('{"op": "stroke.begin", "id": "a", "points": [[%s, 1]]}' % huge)
+    assert err.value.code == "out_of_range" and "points[0].x" in str(err.value)
+    with pytest.raises(P.ProtocolError) as err:   # past Python's 4,300 digits for an int
+        P.parse('{"op": "ping", "t": 1%s}' % ("0" * 5000))
+    assert err.value.code == "bad_json"
+    for message in ('{"op": "hello", "version": 1, "session": "\\ud800"}',
+                    '{"op": "save", "name": "\\udc00"}',
+                    '{"op": "stroke.begin", "id": "\\ud800", "points": [[1, 1]]}',
+                    '{"op": "task", "task": "\\ud800", "action": "start"}'):
+        with pytest.raises(P.ProtocolError, match="surrogate") as err:
+            P.parse(message)
+        assert err.value.code == "bad_field"
+    assert parse({"op": "save", "name": "chaise \u00e0 bascule \U0001f600"})[2]["name"].endswith("\U0001f600")
+
+
+def test_a_pen_that_went_away_leaves_no_stroke_holding_a_place():
+    s = Session(limits=P.Limits(strokes=3))
+    gone, here = object(), object()
+    for i in range(3):
+        s.begin_stroke(f"g{i}", 2.0, np.zeros((1, 3), np.float32), by=gone)
+    with pytest.raises(SessionError, match="at most 3"):
+        s.begin_stroke("mine", 2.0, np.zeros((1, 3), np.float32), by=here)
+    assert s.drawn_by(gone) == ["g0", "g1", "g2"] and s.drawn_by(here) == []
+    revision = s.revision
+    s.drop_drawing(s.drawn_by(gone))
+    assert s.revision == revision and not s.drawing     # nothing else changes: no undo step
+    s.begin_stroke("mine", 2.0, np.ones((2, 3), np.float32), by=here)
+    assert s.end_stroke("mine", np.zeros((0, 3), np.float32)).id == "mine"
+
+
 def fake_shape(parts) -> Shape:
     """A stand-in shape for history tests (no model involved): one face per part."""
     n = len(parts)

@@ -414,3 +414,16 @@ def test_see_through_draws_the_part_hidden_behind_another():
     ring = (radius > 15) & (radius < 35)
     assert not (S.outline(r, width=1.0)[ring] < 128).any()
     assert (S.see_through(mesh, camera, width=1.0)[ring] < 128).sum() > 50
+
+
+def test_an_image_files_size_is_read_from_its_header_alone():
+    image = (np.random.default_rng(0).random((37, 53, 3)) * 255).astype(np.uint8)
+    for ext, params in [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]),
+                        (".webp", [cv2.IMWRITE_WEBP_QUALITY, 80]), (".webp", [cv2.IMWRITE_WEBP_QUALITY, 101])]:
+        data = cv2.imencode(ext, image, params)[1].tobytes()
+        assert S.image_size(data) == (53, 37), (ext, params)
+    png = cv2.imencode(".png", image)[1].tobytes()
+    assert S.image_size(png[:20]) is None and S.image_size(b"GIF89a\x01\x00\x01\x00") is None
+    # a header that promises a page of 900 million pixels, with no pixels behind it
+    huge = png[:16] + (30_000).to_bytes(4, "big") * 2 + png[24:33]
+    assert S.image_size(huge) == (30_000, 30_000)

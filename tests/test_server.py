@@ -167,6 +167,13 @@ def test_a_photographed_drawing_becomes_strokes_a_shape_and_a_record(server, pho
     assert all(np.array_equal(a.points, b.points) for a, b in zip(again.doc.strokes, strokes))
 
 
+def test_a_huge_page_is_refused_from_its_header_before_it_is_decoded():
+    png = cv2.imencode(".png", np.full((8, 8), 255, np.uint8))[1].tobytes()
+    huge = png[:16] + (30_000).to_bytes(4, "big") * 2 + png[24:]   # 900 million pixels promised
+    with pytest.raises(ValueError, match="30000 x 30000 pixels; at most 40 million"):
+        trace_image(huge, (500, 400), 400)
+
+
 def test_lasso_selects_visible_parts_and_exports_parse(server):
     async def main():
         async with Client.connect(server.ws) as c:
@@ -294,6 +301,66 @@ def test_two_members_of_a_session_see_each_others_strokes(server):
                         break
                 assert event["stroke"]["id"] == "shared-1" and "stroke.begin" in seen
                 assert len(event["stroke"]["points"]) == len(pts)
+    run(main())
+
+
+def test_strokes_a_member_leaves_unfinished_are_dropped_when_they_go(server):
+    """Strokes begun and never ended would lock the room: they go with their connection,
+    the others are told, and the log says so, so that a restart does not bring them back."""
+    async def main():
+        async with Client.connect(server.ws) as a:
+            await a.draw(drawn_strokes("chair", 3)[0] * 2 + 40, stroke_id="a-1")
+            token = a.state["session"]
+            async with Client.connect(server.ws, session=token) as b:
+                for i in range(399):   # with a-1, the sketch's 400
+                    await b.send_raw(json.dumps({"op": "stroke.begin", "id": f"b-{i}", "points": [[1, 1]]}))
+                await b.request("ping", t=1)   # all 399 have been applied
+                with pytest.raises(ServerError, match="too_many_strokes"):
+                    await a.request("stroke.begin", id="a-2", points=[[5, 5]])
+            while (event := await next_reply(a))["op"] != "stroke.drop":
+                pass
+            assert sorted(event["ids"]) == sorted(f"b-{i}" for i in range(399))
+            await a.draw(drawn_strokes("chair", 3)[1] * 2 + 40, stroke_id="a-3")   # the room is free again
+            return token
+
+    token = run(main())
+    hub = server.app.state.hub
+    hub.recorder.submit(lambda: None).result()          # every queued write has landed
+    again = replay(token, Store(hub.config.database).events(token))
+    assert not again.drawing and [s.id for s in again.doc.strokes] == ["a-1", "a-3"]
+
+
+def test_a_session_rebuilt_from_its_log_drops_the_strokes_its_last_run_left_unfinished(server):
+    """After a crash no pen is down: strokes the log shows begun and not ended hold no place."""
+    hub = server.app.state.hub
+    token = "u" * 22
+    hub.recorder.submit(hub.store.open_session, token).result()
+    for i in range(400):
+        hub.recorder.submit(hub.store.append, token, None, "stroke.begin",
+                            {"id": f"lost-{i}", "width": 2.0, "points": [[1.0, 1.0, 0.5]]}).result()
+
+    async def main():
+        async with Client.connect(server.ws, session=token) as c:
+            await c.draw(drawn_strokes("chair", 3)[0] * 2 + 40, stroke_id="after")
+            assert [s.id for s in hub_session(server, c).doc.strokes] == ["after"]
+
+    run(main())
+    hub.recorder.submit(lambda: None).result()
+    events = Store(hub.config.database).events(token)
+    assert any(e.kind == "stroke.drop" and len(e.data["ids"]) == 400 for e in events)
+    assert not replay(token, events).drawing
+
+
+def test_an_outline_from_a_view_that_sees_nothing_is_refused_and_keeps_the_sketch(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            session = hub_session(server, c)
+            strokes, revision = session.doc.strokes, session.revision
+            away = {"eye": [0, 0, 5], "target": [0, 0, 10], "fov": 40, "aspect": 1}   # looking away from the shape
+            with pytest.raises(ServerError, match="empty_outline"):
+                await c.request("outline", view=away, canvas={"width": 800, "height": 600})
+            assert session.doc.strokes == strokes and session.revision == revision
     run(main())
 
 

@@ -10,6 +10,8 @@ import urllib.error
 import urllib.request
 import zipfile
 
+import cv2
+import numpy as np
 import pytest
 
 from backend.client import Client
@@ -47,10 +49,74 @@ def call(server, path, body=None, admin=None, raw=False):
     return data if raw else json.loads(data)
 
 
+def png_url(image) -> str:
+    return "data:image/png;base64," + base64.b64encode(cv2.imencode(".png", image)[1].tobytes()).decode()
+
+
+def status(server, path, body: bytes | None = None, admin=None) -> tuple[int, dict]:
+    """A request with raw bytes for a body: (status, the JSON reply)."""
+    request = urllib.request.Request(server.url + path, data=body, headers={"X-Admin-Token": admin} if admin else {},
+                                     method="POST" if body is not None else "GET")
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read())
+
+
+def test_bad_study_requests_get_clear_errors_and_the_study_page_keeps_working(server):
+    created = call(server, "/api/studies", {"name": "Robust", "tasks": [{"title": "Free"}]})
+    study, admin = created["study"], created["admin"]
+    token = call(server, f"/api/studies/{study}/participants", {"label": "Bo"}, admin=admin)["token"]
+    answers = f"/api/participant/{token}/answers"
+    surrogate = b'"\\ud800"'
+    bad = [  # (path, body, admin): each a 4xx with a message, never a 500
+        (f"/api/studies/{study}/participants", b"[1]", admin),
+        (f"/api/studies/{study}/participants", b'{"label": 5}', admin),
+        (f"/api/studies/{study}/participants", b'{"label": ' + surrogate + b"}", admin),
+        (answers, b"[1]", None),
+        (answers, b'{"kind": "sus", "data": 5}', None),
+        (answers, b'{"kind": "sus", "data": [1.0, 2, 3, 4, 5, 1, 2, 3, 4, 5]}', None),
+        (answers, b'{"kind": "tlx", "data": null}', None),
+        (answers, b'{"kind": "demographics", "data": {"age": NaN}}', None),
+        (answers, b'{"kind": "comments", "data": ' + surrogate + b"}", None),
+        ("/api/studies", b'{"name": "x", "tasks": [{"title": "t"}], "questionnaires": [[1]]}', None),
+        ("/api/studies", b'{"name": ' + surrogate + b', "tasks": [{"title": "t"}]}', None),
+        ("/api/studies", b'{"name": 1' + b"0" * 5000 + b"}", None),
+        ("/api/studies", b"[" * 100_000 + b"]" * 100_000, None),
+        ("/api/studies", b"\xff\xfe", None),
+    ]
+    for reference, why in [("data:image/png;base64," + base64.b64encode(b"not a png").decode(), "PNG, JPEG or WebP"),
+                           ("data:image/png;base64," + base64.b64encode(cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1]
+                                                                         .tobytes()[:40]).decode(), "could not be read"),
+                           ("data:image/svg+xml,<svg onload=alert(1)>", "base64 data: URL")]:
+        body = json.dumps({"name": "refs", "tasks": [{"title": "t", "reference": reference}]}).encode()
+        code, reply = status(server, "/api/studies", body)
+        assert code == 400 and why in reply["error"], (reference[:40], reply)
+    for path, body, key in bad:
+        code, reply = status(server, path, body, key)
+        assert code == 400 and reply["error"], (path, body[:60], code, reply)
+    code, _ = status(server, answers, b'{"kind": "comments", "data": "fine \\u00e9t\\u00e9"}')
+    assert code == 200
+    code, page = status(server, f"/api/studies/{study}", admin=admin)
+    assert code == 200 and [p["label"] for p in page["participants"]] == ["Bo"]
+    assert status(server, f"/api/studies/{study}/report", admin=admin)[0] == 200
+    session = page["participants"][0]["session"]
+    header, *_ = read_mesh_frame(call(server, f"/api/studies/{study}/sessions/{session}/at/{2 ** 64}", admin=admin,
+                                      raw=True))   # past the last event: the whole session
+    assert header["strokes"] == []
+
+
+def test_replies_render_whatever_an_older_recording_holds():
+    from backend.study_api import _Reply   # NaN and lone surrogates that were stored before they were refused
+    assert json.loads(_Reply({"age": float("nan"), "note": "\ud83d", "n": [1.5]}).body) == \
+        {"age": None, "note": "\ud83d", "n": [1.5]}
+
+
 def test_a_study_end_to_end(server, photographed):
     created = call(server, "/api/studies", {"name": "Pilot", "tasks": [
         {"title": "Free design", "instructions": "Use every feature once."},
-        {"title": "Target", "reference": "data:image/png;base64,iVBORw0KGgo="}]})
+        {"title": "Target", "reference": png_url(np.full((30, 40), 200, np.uint8))}]})
     study, admin = created["study"], created["admin"]
     with pytest.raises(urllib.error.HTTPError) as err:
         call(server, f"/api/studies/{study}", admin="wrong")

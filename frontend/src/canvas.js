@@ -142,6 +142,9 @@ export class SketchPad extends EventTarget {
     if (op === "stroke.begin") this.strokes.set(message.id, { id: message.id, points: message.points, width: message.width, remote: true });
     else if (op === "stroke.points") this.strokes.get(message.id)?.points.push(...message.points);
     else if (op === "stroke.end") this.strokes.set(message.stroke.id, message.stroke);
+    else if (op === "stroke.drop") {   // strokes whose pen went away before they ended
+      for (const id of message.ids) if (this.strokes.get(id)?.remote) this.strokes.delete(id);
+    }
     this.redraw();
   }
 

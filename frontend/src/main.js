@@ -141,7 +141,7 @@ conn.addEventListener("selection", ({ detail }) => {
     if (p) { p.selection = detail.parts; viewer.setOthers(people.filter((q) => q.id !== conn.participant && q.online)); }
   }
 });
-for (const op of ["stroke.begin", "stroke.points", "stroke.end"]) {
+for (const op of ["stroke.begin", "stroke.points", "stroke.end", "stroke.drop"]) {
   conn.addEventListener(op, ({ detail }) => { pad.remote(op, detail); refresh(); });
 }
 conn.addEventListener("mesh", ({ detail }) => {

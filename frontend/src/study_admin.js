@@ -39,7 +39,7 @@ function taskEditor(task = { title: "", instructions: "" }) {
   box.className = "task-editor";
   box.innerHTML = `<label>Task title <input type="text" name="title" required maxlength="200"></label>
     <label>Instructions <textarea name="instructions" rows="2"></textarea></label>
-    <label>Reference image (optional, for target tasks) <input type="file" name="reference" accept="image/*"></label>
+    <label>Reference image (optional, for target tasks) <input type="file" name="reference" accept="image/png,image/jpeg,image/webp"></label>
     <button type="button" class="remove">Remove task</button>`;
   box.querySelector("[name=title]").value = task.title;
   box.querySelector("[name=instructions]").value = task.instructions;

@@ -9,6 +9,7 @@ is also what the app uses to put a decoded shape back on the canvas.
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import cv2
@@ -269,6 +270,39 @@ def decode_image(data: bytes) -> np.ndarray | None:
     if image is not None and image.ndim == 3:   # OpenCV's channel order is BGR(A)
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     return image
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) of a PNG, JPEG or WebP file from its header, without decoding a pixel
+    (a few hundred kilobytes may hold a blank page of a billion pixels); None for any other
+    bytes, or a header cut short."""
+    try:
+        if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
+            return struct.unpack(">II", data[16:24])
+        if data[:3] == b"\xff\xd8\xff":
+            at = 2
+            while at + 9 <= len(data):
+                if data[at] != 0xFF:
+                    return None
+                marker, length = data[at + 1], struct.unpack(">H", data[at + 2:at + 4])[0]
+                if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):   # a start of frame
+                    height, width = struct.unpack(">HH", data[at + 5:at + 9])
+                    return width, height
+                at += 2 + length
+            return None
+        if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+            chunk = data[12:16]
+            if chunk == b"VP8 ":
+                w, h = struct.unpack("<HH", data[26:30])
+                return w & 0x3FFF, h & 0x3FFF
+            if chunk == b"VP8L":
+                bits = int.from_bytes(data[21:25], "little")
+                return (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1
+            if chunk == b"VP8X":
+                return int.from_bytes(data[24:27], "little") + 1, int.from_bytes(data[27:30], "little") + 1
+    except (IndexError, struct.error):
+        return None
+    return None
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
