@@ -262,7 +262,10 @@ class Hub:
         so that they take none of the sketch's places (400 begun strokes would lock the room)."""
         if ids:
             session.drop_drawing(ids)
-            self.record(session, who, "stroke.drop", {"ids": ids})   # queued now, in the log's order
+            try:
+                self.record(session, who, "stroke.drop", {"ids": ids})   # queued now, in the log's order
+            except RuntimeError:   # the server is stopping: rebuilt from the log, the session drops them anyway
+                pass
             self.broadcast(session, {"op": "stroke.drop", "ids": ids})
 
     def expire(self) -> None:

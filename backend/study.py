@@ -13,6 +13,7 @@ import csv
 import hashlib
 import hmac
 import io
+import itertools
 import json
 import secrets
 import time
@@ -38,6 +39,7 @@ SUS_ITEMS = (
     "I felt very confident using the system.",
     "I needed to learn a lot of things before I could get going with this system.",
 )
+EXPERIENCE = ("none", "a little", "some", "a lot", "professional")   # the demographics' two scales
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "select", "refine", "replace", "outline",
             "trace", "export")
@@ -74,7 +76,7 @@ def tlx_score(answers: dict[str, float]) -> float:
     if not isinstance(answers, dict) or set(answers) != set(TLX_SCALES):
         raise StudyError(f"NASA-TLX needs an object of the six subscales {list(TLX_SCALES)}")
     for name, value in answers.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= float(value) <= 100:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 100:
             raise StudyError(f"NASA-TLX {name} must be a number from 0 to 100")
     return float(np.mean([answers[k] for k in TLX_SCALES]))
 
@@ -87,6 +89,12 @@ def score(kind: str, data) -> float | None:
     if kind == "demographics":
         if not isinstance(data, dict) or len(json.dumps(data)) > 4000:
             raise StudyError("demographics must be an object of a few fields")
+        age = data.get("age")
+        if age is not None and (type(age) is not int or not 10 <= age <= 110):
+            raise StudyError("age must be a whole number of years from 10 to 110")
+        for field in ("modelling", "drawing"):
+            if data.get(field) is not None and data[field] not in EXPERIENCE:
+                raise StudyError(f"{field} experience must be one of {list(EXPERIENCE)}")
         return None
     if kind == "comments":
         if not isinstance(data, str) or len(data) > 20_000:
@@ -208,9 +216,12 @@ class Studies:
         """A participant: an unguessable link token and their own recorded session."""
         if label is not None and not isinstance(label, str):
             raise StudyError("a participant's label is text")
-        count = self._one("SELECT COUNT(*) FROM study_participants WHERE study = ?", (study,))[0]
+        # the report, the scores and the zip's folders go by label: two of one label would merge
+        taken = {p["label"] for p in self.participants(study)}
+        label = (label or "").strip()[:60] or next(f"P{n}" for n in itertools.count(len(taken) + 1) if f"P{n}" not in taken)
+        if label in taken:
+            raise StudyError(f"this study has a participant labelled {label!r} already")
         token, session = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
-        label = (label or f"P{count + 1}").strip()[:60] or f"P{count + 1}"
         self.store._execute("INSERT INTO study_participants (token, study, label, session, created) "
                             "VALUES (?, ?, ?, ?, ?)", (token, study, label, session, time.time()))
         self.store._commit()

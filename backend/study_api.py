@@ -24,7 +24,7 @@ async def _db(request: Request, fn, *args):
 
 
 def _refuse_constant(name: str):
-    raise StudyError(f"not valid JSON: {name} is not a number JSON knows")
+    raise ValueError(f"{name} is not a number JSON knows")
 
 
 def _check_text(value) -> None:

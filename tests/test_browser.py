@@ -307,3 +307,37 @@ def test_two_people_in_one_room(browser, server):
     ann.screenshot(path=str(OUT / "room.png"))
     context.close()
     assert not errors, errors
+
+
+def test_a_sketch_stays_whole_when_its_canvas_shrinks_and_shortcuts_wait_behind_a_dialog(page, server):
+    draw(page, drawn_strokes("chair", 4)[:3], offset=40.0, scale=2.6)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 3", timeout=20_000)
+    page.wait_for_function(polling=POLL_MS, expression="!document.getElementById('undo').disabled", timeout=20_000)
+    session = page.evaluate("window.sens.conn.session")
+    page.set_viewport_size({"width": 700, "height": 700})
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.view.scale < 1", timeout=10_000)
+    # every point of every stroke is on the page, at the frame's scale
+    inside = page.evaluate("""() => { const pad = window.sens.pad, area = pad.area;
+        return [...pad.strokes.values()].every((s) => s.points.every(([x, y]) => {
+            const [sx, sy] = pad.screenPoint(x, y);
+            return sx >= 0 && sy >= 0 && sx <= area.width && sy <= area.height; })); }""")
+    assert inside
+    # a stroke drawn now lands where the pen went, in the sketch's frame
+    box = page.locator("#sketch").bounding_box()
+    page.mouse.move(box["x"] + 20, box["y"] + 20)
+    page.mouse.down()
+    for t in range(1, 11):
+        page.mouse.move(box["x"] + 20 + 5 * t, box["y"] + 20 + 3 * t)
+    page.mouse.up()
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 4", timeout=20_000)
+    end = page.evaluate("""() => { const pad = window.sens.pad, s = [...pad.strokes.values()].at(-1);
+        const p = s.points.at(-1); return pad.screenPoint(p[0], p[1]); }""")
+    assert abs(end[0] - 70) < 2 and abs(end[1] - 50) < 2
+    page.wait_for_timeout(500)
+    assert strokes_on_server(server, session) == 4
+    # N (New) with a dialog open does nothing behind it
+    page.evaluate("document.getElementById('library').showModal()")
+    page.keyboard.press("n")
+    page.wait_for_timeout(500)
+    page.evaluate("document.getElementById('library').close()")
+    assert page.evaluate("window.sens.pad.strokes.size") == 4 and strokes_on_server(server, session) == 4

@@ -79,6 +79,9 @@ def test_bad_study_requests_get_clear_errors_and_the_study_page_keeps_working(se
         (answers, b'{"kind": "sus", "data": [1.0, 2, 3, 4, 5, 1, 2, 3, 4, 5]}', None),
         (answers, b'{"kind": "tlx", "data": null}', None),
         (answers, b'{"kind": "demographics", "data": {"age": NaN}}', None),
+        (answers, b'{"kind": "demographics", "data": {"age": -3}}', None),
+        (answers, b'{"kind": "demographics", "data": {"age": 30, "drawing": "wizard"}}', None),
+        (f"/api/studies/{study}/participants", b'{"label": "Bo"}', admin),   # labels key the report: one each
         (answers, b'{"kind": "comments", "data": ' + surrogate + b"}", None),
         ("/api/studies", b'{"name": "x", "tasks": [{"title": "t"}], "questionnaires": [[1]]}', None),
         ("/api/studies", b'{"name": ' + surrogate + b', "tasks": [{"title": "t"}]}', None),
@@ -98,8 +101,10 @@ def test_bad_study_requests_get_clear_errors_and_the_study_page_keeps_working(se
         assert code == 400 and reply["error"], (path, body[:60], code, reply)
     code, _ = status(server, answers, b'{"kind": "comments", "data": "fine \\u00e9t\\u00e9"}')
     assert code == 200
+    assert status(server, answers, b'{"kind": "demographics", "data": {"age": 30, "drawing": "some"}}')[0] == 200
+    assert call(server, f"/api/studies/{study}/participants", {}, admin=admin)["label"] == "P2"
     code, page = status(server, f"/api/studies/{study}", admin=admin)
-    assert code == 200 and [p["label"] for p in page["participants"]] == ["Bo"]
+    assert code == 200 and [p["label"] for p in page["participants"]] == ["Bo", "P2"]
     assert status(server, f"/api/studies/{study}/report", admin=admin)[0] == 200
     session = page["participants"][0]["session"]
     header, *_ = read_mesh_frame(call(server, f"/api/studies/{study}/sessions/{session}/at/{2 ** 64}", admin=admin,

@@ -1,6 +1,8 @@
 // The sketch canvas: pointer events (mouse, pen with pressure, touch), smooth strokes, an
 // eraser that removes whole strokes or the parts of them it wipes over. Strokes are kept in
-// canvas CSS pixels, as the protocol wants them; the canvas draws them at device resolution.
+// the sketch's own frame: the canvas's CSS pixels when the sketch began, as the protocol wants
+// them. When the canvas changes size, the whole frame is shown scaled to fit (a sketch never
+// leaves the page), at device resolution.
 
 const ERASER_RADIUS = 10;
 const INK = "#1d1d1f", REMOTE_INK = "#3566b8";
@@ -17,6 +19,9 @@ export class SketchPad extends EventTarget {
     this.erasePath = null;
     this.counter = 0;
     this.prefix = Math.random().toString(36).slice(2, 7);
+    this.enabled = true;            // false while offline: a stroke would not reach the server
+    this.frame = null;              // the sketch's frame {width, height}
+    this.view = { scale: 1, x: 0, y: 0 };   // sketch frame -> canvas CSS pixels
     new ResizeObserver(() => this.resize()).observe(canvas);
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.move(e));
@@ -27,25 +32,42 @@ export class SketchPad extends EventTarget {
 
   emit(type, detail) { this.dispatchEvent(new CustomEvent(type, { detail })); }
 
-  get size() { return { width: Math.max(16, this.canvas.clientWidth), height: Math.max(16, this.canvas.clientHeight) }; }
+  // the canvas's size in CSS pixels
+  get area() { return { width: Math.max(16, this.canvas.clientWidth), height: Math.max(16, this.canvas.clientHeight) }; }
+
+  // the sketch's frame: what outlines and imported drawings are fitted into
+  get size() { return this.frame || this.area; }
 
   resize() {
     const ratio = window.devicePixelRatio || 1;
-    const { width, height } = this.size;
-    this.canvas.width = Math.round(width * ratio);
-    this.canvas.height = Math.round(height * ratio);
-    this.ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    const area = this.area;
+    this.canvas.width = Math.round(area.width * ratio);
+    this.canvas.height = Math.round(area.height * ratio);
+    if (!this.frame || (this.isEmpty() && !this.current)) this.frame = area;   // a new sketch takes the page
+    const scale = Math.min(area.width / this.frame.width, area.height / this.frame.height);
+    this.view = { scale, x: (area.width - this.frame.width * scale) / 2, y: (area.height - this.frame.height * scale) / 2 };
+    this.ctx.setTransform(ratio * scale, 0, 0, ratio * scale, ratio * this.view.x, ratio * this.view.y);
     this.redraw();
   }
 
+  // a pointer event's place in the sketch's frame
+  sketchPoint(e) {
+    const r = this.canvas.getBoundingClientRect(), { scale, x, y } = this.view;
+    return [(e.clientX - r.left - x) / scale, (e.clientY - r.top - y) / scale];
+  }
+
+  // a place in the sketch's frame, in the canvas's CSS pixels
+  screenPoint(px, py) { return [px * this.view.scale + this.view.x, py * this.view.scale + this.view.y]; }
+
   point(e) {
-    const r = this.canvas.getBoundingClientRect();
+    const [x, y] = this.sketchPoint(e);
     const pressure = e.pointerType === "pen" ? (e.pressure || 0.5) : 0.5;
-    return [+(e.clientX - r.left).toFixed(2), +(e.clientY - r.top).toFixed(2), +pressure.toFixed(3)];
+    return [+x.toFixed(2), +y.toFixed(2), +pressure.toFixed(3)];
   }
 
   down(e) {
     if (e.button !== 0 && e.pointerType === "mouse") return;
+    if (!this.enabled) { this.emit("refused"); return; }
     this.canvas.setPointerCapture(e.pointerId);
     const eraser = this.tool === "eraser" || e.button === 5 || (e.buttons & 32);
     if (eraser) {
@@ -53,7 +75,8 @@ export class SketchPad extends EventTarget {
       return;
     }
     const id = `${this.prefix}-${++this.counter}`;
-    this.current = { id, points: [this.point(e)], width: this.width, sent: 0 };
+    // the pen's width on screen, in the sketch's frame
+    this.current = { id, points: [this.point(e)], width: +(this.width / this.view.scale).toFixed(2), sent: 0 };
     this.strokes.set(id, this.current);
     this.emit("begin", this.current);
     this.redraw();
@@ -64,7 +87,7 @@ export class SketchPad extends EventTarget {
       const a = this.erasePath[this.erasePath.length - 1], b = this.point(e);
       this.erasePath.push(b);
       this.ctx.strokeStyle = "rgba(200, 60, 60, .25)";   // only the new piece of the eraser's trail
-      this.ctx.lineWidth = ERASER_RADIUS * 2;
+      this.ctx.lineWidth = ERASER_RADIUS * 2 / this.view.scale;
       this.ctx.lineCap = "round";
       this.ctx.beginPath();
       this.ctx.moveTo(a[0], a[1]);
@@ -110,7 +133,8 @@ export class SketchPad extends EventTarget {
   erase(path) {
     const ids = [], pieces = [];
     const segments = path.map((q, i) => [path[Math.max(0, i - 1)], q]);
-    const near = (p) => segments.some(([a, b]) => segmentDistance(p, a, b) <= ERASER_RADIUS);
+    const radius = ERASER_RADIUS / this.view.scale;   // the eraser's size on screen
+    const near = (p) => segments.some(([a, b]) => segmentDistance(p, a, b) <= radius);
     for (const [id, s] of this.strokes) {
       const hit = s.points.map(near);
       if (!hit.some(Boolean)) continue;
@@ -135,7 +159,8 @@ export class SketchPad extends EventTarget {
     const drawing = this.current;
     this.strokes = new Map(strokes.map((s) => [s.id, { id: s.id, points: s.points, width: s.width }]));
     if (drawing) this.strokes.set(drawing.id, drawing);
-    this.redraw();
+    if (this.isEmpty()) this.resize();   // an empty sketch takes the canvas as it is now
+    else this.redraw();
   }
 
   remote(op, message) {
@@ -157,9 +182,11 @@ export class SketchPad extends EventTarget {
 
   paint() {
     this.repaint = null;
-    const { width, height } = this.size;
     const ctx = this.ctx;
-    ctx.clearRect(0, 0, width, height);
+    ctx.save();
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
+    ctx.restore();
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
     for (const s of this.strokes.values()) {

@@ -107,7 +107,8 @@ conn.addEventListener("cursor", ({ detail }) => {
   }
   dot.textContent = who ? who.name : "";
   dot.style.setProperty("--colour", who ? who.colour : "#888");
-  dot.style.transform = `translate(${detail.x}px, ${detail.y}px)`;
+  const [x, y] = pad.screenPoint(detail.x, detail.y);   // cursors travel in the sketch's frame
+  dot.style.transform = `translate(${x}px, ${y}px)`;
 });
 let lastCursor = 0;
 $("sketch").addEventListener("pointermove", (e) => {
@@ -115,8 +116,8 @@ $("sketch").addEventListener("pointermove", (e) => {
   // while the pen is down the stroke itself shows where it is
   if (e.buttons || now - lastCursor < 50 || !conn.open) return;
   lastCursor = now;
-  const r = $("sketch").getBoundingClientRect();
-  conn.send("cursor", { x: Math.round(e.clientX - r.left), y: Math.round(e.clientY - r.top) });
+  const [x, y] = pad.sketchPoint(e);
+  conn.send("cursor", { x: Math.round(x), y: Math.round(y) });
 });
 $("sketch").addEventListener("pointerleave", () => conn.open && conn.send("cursor", { x: null, y: null }));
 
@@ -187,8 +188,13 @@ pad.addEventListener("end", ({ detail }) => {
   penUpRevision = Infinity;
   request("stroke.end", { id: detail.id, points: rest })
     .then((ack) => { acked = performance.now(); penUpRevision = ack.revision; })
-    .catch(() => { penUp = null; resync(); });   // no shape will answer it
+    .catch((err) => {   // no shape will answer it
+      penUp = null;
+      if (err && err.code === "disconnected") say("The connection dropped before that stroke was saved: draw it again once online.", true);
+      resync();
+    });
 });
+pad.addEventListener("refused", () => say("Offline: drawing resumes once the connection is back.", true));
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);
 });
@@ -340,22 +346,28 @@ $("take-from-link").addEventListener("click", (e) => {
   if (!token) { e.preventDefault(); return; }
   modelOp("take", { session: token });
 });
+// a shortcut does what its button does, and nothing while the button is disabled
+const BUTTON = { pen: "tool-pen", eraser: "tool-eraser", select: "tool-select" };
+function shortcut(action) {
+  if (!$(BUTTON[action] || action)?.disabled) actions[action]();
+}
 window.addEventListener("keydown", (e) => {
-  if (e.target.closest("input, select, textarea")) return;
+  if (e.target.closest("input, select, textarea") || document.querySelector("dialog[open]")) return;
   const key = e.key.toLowerCase();
-  if ((e.ctrlKey || e.metaKey) && key === "z") { e.preventDefault(); actions[e.shiftKey ? "redo" : "undo"](); return; }
-  if ((e.ctrlKey || e.metaKey) && key === "y") { e.preventDefault(); actions.redo(); return; }
+  if ((e.ctrlKey || e.metaKey) && key === "z") { e.preventDefault(); shortcut(e.shiftKey ? "redo" : "undo"); return; }
+  if ((e.ctrlKey || e.metaKey) && key === "y") { e.preventDefault(); shortcut("redo"); return; }
   if (e.ctrlKey || e.metaKey || e.altKey) return;
   if (key === "escape") { actions.deselect(); return; }
   if (key === "l") { $("live").checked = !$("live").checked; actions.live(); return; }
   if (key === "c") { $("part-colours").checked = !$("part-colours").checked; actions.partColours(); return; }
   if (key === "[" || key === "]") { $("width").value = +$("width").value + (key === "]" ? 1 : -1); pad.width = +$("width").value; return; }
-  if (KEYS[key]) { e.preventDefault(); actions[KEYS[key]](); }
+  if (KEYS[key]) { e.preventDefault(); shortcut(KEYS[key]); }
 });
 
 // Buttons say what can be done now.
 function refresh() {
   const online = conn.open, shape = !!state.shape, selected = (state.selection || []).length > 0;
+  pad.enabled = online;
   $("generate").disabled = !online;
   $("undo").disabled = !online || !state.undo;
   $("redo").disabled = !online || !state.redo;
@@ -366,7 +378,9 @@ function refresh() {
   $("export").disabled = !online || !shape;
   $("save").disabled = !online || !shape;
   $("take").disabled = !online || !selected;
+  $("clear").disabled = !online;
   $("tool-select").disabled = !shape;
+  if (!shape && viewer.selectMode) setTool("pen");   // nothing to select any more (New, undo to an empty sketch)
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
   // the next step, for someone who has never seen the studio
   $("viewer-hint").textContent = !shape ? "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom."

@@ -142,11 +142,17 @@ async function openReplay(p) {
   let pending = null;
   const show = async () => {
     const e = events[+scrub.value];
-    if (!e) return;
+    if (!e) {   // a participant who has done nothing yet: no sketch, no shape, not the last one's
+      $("scrub-label").textContent = "no events yet";
+      drawStrokes([]);
+      viewer.clear();
+      return;
+    }
     $("scrub-label").textContent = `event ${+scrub.value + 1} of ${events.length}: ${e.kind} at ${(e.mono - t0).toFixed(1)} s`;
     const frame = readMeshFrame(await api(`/api/studies/${study}/sessions/${p.session}/at/${e.id}`, { raw: true }));
     drawStrokes(frame.header.strokes);
     if (frame.header.faces) viewer.setMesh(frame);
+    else viewer.clear();   // before the first shape, or after New
   };
   scrub.oninput = () => { clearTimeout(pending); pending = setTimeout(show, 60); };
   await show();

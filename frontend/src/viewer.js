@@ -28,6 +28,11 @@ export class Viewer extends EventTarget {
     this.camera.position.set(2.0, 1.35, 2.9);
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.enableDamping = false;
+    // close enough to see a leg's joint, far enough to see the shape whole: the outline of the
+    // view stays a drawing of the shape (and its eye within the protocol's bounds)
+    this.controls.minDistance = 0.4;
+    this.controls.maxDistance = 12;
+    this.controls.maxTargetRadius = 3;   // panning cannot lose the shape either
     this.controls.addEventListener("change", () => this.render());
     this.scene.add(new THREE.HemisphereLight("#ffffff", "#8a8680", 1.6));
     const key = new THREE.DirectionalLight("#ffffff", 1.7);
