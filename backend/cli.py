@@ -30,6 +30,7 @@ import sys
 from pathlib import Path
 
 WEIGHTS = Path(__file__).resolve().parent.parent / "weights"  # the shipped networks
+EXPORT_FORMATS = ("obj", "ply", "glb", "stl")   # model.meshing.EXPORT_FORMATS (a test keeps them equal)
 MODELS = ("auto", "multi", "chair")  # model.pipeline.MODELS (a test keeps them equal), here so --help needs no torch
 
 
@@ -44,12 +45,87 @@ def _override(config, args, names=(), lists=()):
     return config
 
 
+def _at_least(lo: int):
+    """An argparse type: an integer of at least `lo` (argparse reports anything else)."""
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be at least {lo}, got {value}")
+        return value
+    parse.__name__ = "integer"   # argparse names the type so in its message
+    return parse
+
+
+COUNT, NONNEGATIVE = _at_least(1), _at_least(0)
+FACES = _at_least(100)   # a face budget: fewer leaves no mesh worth the name
+
+
+def GRID(text: str) -> int:
+    """An argparse type: a meshing grid of 2^k + 1 nodes a side, 17 to 513."""
+    value = int(text)
+    if value not in (17, 33, 65, 129, 257, 513):
+        raise argparse.ArgumentTypeError(f"must be 2^k + 1 from 17 to 513 (17, 33, 65, 129, 257, 513), got {value}")
+    return value
+
+
+def PORT(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be 1 to 65535, got {value}")
+    return value
+
+
+def _writable(path: str, suffixes: tuple[str, ...], command: str) -> Path:
+    """An output path checked before any work: a known suffix, in a folder that exists."""
+    out = Path(path)
+    if out.suffix.lower().lstrip(".") not in suffixes:
+        raise SystemExit(f"sens {command}: {path}: the file name must end in one of {', '.join('.' + s for s in suffixes)}")
+    if not out.parent.is_dir():
+        raise SystemExit(f"sens {command}: {path}: no folder {out.parent} to write into")
+    return out
+
+
+def _config_file(path: str, command: str) -> dict:
+    """A JSON config's object, or a one-line reason it is not one."""
+    file = Path(path)
+    if not file.is_file():
+        raise SystemExit(f"sens {command}: no config file {path}")
+    try:
+        data = json.loads(file.read_text())
+    except ValueError as exc:
+        raise SystemExit(f"sens {command}: {path} is not JSON: {exc}")
+    if not isinstance(data, dict):
+        raise SystemExit(f"sens {command}: {path} must hold a JSON object of settings")
+    return data
+
+
+def _configured(build, data: dict, path: str, command: str):
+    """`build(data)`: a config dataclass from a file's settings; an unknown or missing setting is named."""
+    try:
+        return build(data)
+    except (TypeError, KeyError, ValueError) as exc:
+        raise SystemExit(f"sens {command}: {path}: not a valid config ({exc})")
+
+
+def _corpora(text: str, command: str) -> list[Path]:
+    """Comma-separated corpus folders, each checked to be one (it holds a manifest.jsonl)."""
+    folders = [Path(c) for c in text.split(",") if c]
+    if missing := [str(f) for f in folders if not (f / "manifest.jsonl").is_file()]:
+        raise SystemExit(f"sens {command}: no corpus at {', '.join(missing)} (a folder `sens data build` wrote)")
+    return folders
+
+
 def _data_build(args) -> int:
     from model.data.build import PAPER_COUNTS, CorpusConfig, build_corpus
     from model.data.shapes import CATEGORIES
 
-    config = CorpusConfig.quick() if args.config == "quick" else (
-        CorpusConfig() if args.config == "default" else CorpusConfig.load(Path(args.config)))
+    if args.config in ("quick", "default"):
+        config = CorpusConfig.quick() if args.config == "quick" else CorpusConfig()
+    else:
+        data = _config_file(args.config, "data build")
+        config = _configured(CorpusConfig.from_dict, data, args.config, "data build")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise SystemExit(f"sens data build: {args.out} is a file, not a corpus folder")
     if args.categories:
         wanted = args.categories.split(",")
         unknown = sorted(set(wanted) - set(CATEGORIES))
@@ -140,7 +216,8 @@ def _data_import(args) -> int:
 def _train_shape(args) -> int:
     from model.train_shape import ShapeTrainConfig, train_shape
 
-    config = ShapeTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else ShapeTrainConfig()
+    config = _configured(ShapeTrainConfig.from_dict, _config_file(args.config, "train shape"), args.config,
+                         "train shape") if args.config else ShapeTrainConfig()
     _override(config, args, ("out", "steps", "batch", "max_shapes", "threads", "minutes"), ("corpora",))
     print(json.dumps(train_shape(config, progress=not args.quiet)))
     return 0
@@ -149,7 +226,8 @@ def _train_shape(args) -> int:
 def _train_sketch(args) -> int:
     from model.train_sketch import SketchTrainConfig, train_sketch
 
-    config = SketchTrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else SketchTrainConfig()
+    config = _configured(SketchTrainConfig.from_dict, _config_file(args.config, "train sketch"), args.config,
+                         "train sketch") if args.config else SketchTrainConfig()
     _override(config, args, ("latents", "out", "steps", "batch", "threads", "minutes"), ("corpora", "categories", "styles"))
     print(json.dumps(train_sketch(config, progress=not args.quiet)))
     return 0
@@ -198,7 +276,7 @@ def _latents_reslot(args) -> int:
     from model.reslot import reslot
 
     try:
-        report = reslot(Path(args.latents), Path(args.out), [Path(c) for c in args.corpora.split(",")] if args.corpora else [],
+        report = reslot(Path(args.latents), Path(args.out), _corpora(args.corpora, "latents reslot") if args.corpora else [],
                         args.layout, args.workers, progress=not args.quiet)
     except (ValueError, FileNotFoundError) as exc:
         raise SystemExit(f"sens latents reslot: {exc}")
@@ -249,11 +327,16 @@ def _eval_sketch(args) -> int:
     from model.data.build import ADDED_VIEWS
     from model.eval_sketch import evaluate_sketch, markdown
 
-    pipe, flags = _eval_pipeline(args)
+    from model.data.shapes import CATEGORIES
+
     categories = args.categories.split(",")
+    if unknown := [c for c in categories if c not in CATEGORIES]:
+        raise SystemExit(f"sens eval sketch: unknown category {unknown[0]!r}; choose from {', '.join(CATEGORIES)}")
+    corpora = [Path(c) for c in args.corpora.split(",")]   # retrieval's: those not built are passed over
+    pipe, flags = _eval_pipeline(args)
     first_seed = HELDOUT_SEED if args.first_seed is None else args.first_seed
     try:
-        results = evaluate_sketch(pipe, [Path(c) for c in args.corpora.split(",")], categories, args.shapes, args.views,
+        results = evaluate_sketch(pipe, corpora, categories, args.shapes, args.views,
                                   args.points, Path(args.gallery) if args.gallery else None, first_seed,
                                   view=ADDED_VIEWS.get(args.view), iou_only=args.iou_only, alter=args.alter)
     except ValueError as exc:   # options that do not go together
@@ -288,9 +371,8 @@ def _eval_foreign(args) -> int:
     if unknown := [d for d in designs if d not in DESIGNS]:
         raise SystemExit(f"sens eval foreign: no design {unknown[0]!r}; choose from {', '.join(DESIGNS)}")
     generated = {option: getattr(args, option) for option in GENERATED}
-    if args.views < 1 or min(generated.values()) < 0 or args.points < 1000:
-        raise SystemExit("sens eval foreign: --views must be 1 or more, --generated, --wide, --varied and --lounge 0 or more, "
-                         "--points 1000 or more")
+    if args.points < 1000:   # the counts' own ranges are argparse's (COUNT, NONNEGATIVE)
+        raise SystemExit("sens eval foreign: --points must be 1000 or more")
     pipe, flags = _eval_pipeline(args)
     try:
         rows = evaluate_foreign(pipe, designs, args.views, generated, args.points, styles,
@@ -343,13 +425,14 @@ def _eval_slots(args) -> int:
     from model.data.build import read_manifest
     from model.slots import assign_slots, slot_agreement
 
+    corpora = _corpora(args.corpora, "eval slots")
     print(f"command: sens eval slots --layout {args.layout} --corpora {args.corpora}")
     print("| category | shapes | mean | " + " | ".join(f"slot {i}" for i in range(args.slots)) + " |")
     print("|" + "---|" * (args.slots + 3))
-    for corpus in args.corpora.split(","):
+    for corpus in corpora:
         by_category: dict[str, list] = {}
-        for entry in read_manifest(Path(corpus)):
-            data = np.load(Path(corpus) / "shapes" / f"{entry['id']}.npz")
+        for entry in read_manifest(corpus):
+            data = np.load(corpus / "shapes" / f"{entry['id']}.npz")
             _, owner = assign_slots(data["surface_points"].astype(np.float32), data["surface_part"].astype(np.int64),
                                     entry["labels"], entry["instances"], args.slots, args.layout)
             labels = [entry["labels"][j] if j >= 0 else "-" for j in owner]
@@ -368,6 +451,9 @@ def _invert(args) -> int:
     from model.shape_space import ShapeSpace
     from model.weights import save_weights
 
+    latent = _writable(args.output, ("safetensors",), "invert")
+    if args.mesh_out:
+        _writable(args.mesh_out, EXPORT_FORMATS, "invert")
     try:
         tm = load_mesh(Path(args.mesh))
     except (MeshImportError, FileNotFoundError) as exc:
@@ -379,8 +465,8 @@ def _invert(args) -> int:
     inside = tm.contains(points)
     space = ShapeSpace.load(Path(args.weights))
     z = space.invert(points, inside, surface, steps=args.steps)
-    save_weights({"latent": z}, {"source": str(args.mesh), "decoder": str(args.weights)}, Path(args.output).with_suffix(""))
-    print(f"wrote {Path(args.output).with_suffix('.safetensors')}")
+    save_weights({"latent": z}, {"source": str(args.mesh), "decoder": str(args.weights)}, latent.with_suffix(""))
+    print(f"wrote {latent}")
     if args.mesh_out:
         from model.meshing import export_mesh
 
@@ -396,24 +482,37 @@ def _infer(args) -> int:
     from model.meshing import export_mesh
     from model.pipeline import SketchPipeline, preview
 
-    image = S.decode_image(Path(args.sketch).read_bytes()) if Path(args.sketch).is_file() else None
+    output = _writable(args.output, EXPORT_FORMATS, "infer")
+    if args.preview:
+        _writable(args.preview, ("png", "jpg", "jpeg", "webp"), "infer")
+    if args.faces and args.faces < 100:
+        raise SystemExit("sens infer: --faces must be 0 (no decimation) or at least 100")
+    try:
+        refine = [int(p) for p in args.refine.split(",")] if args.refine else []
+    except ValueError:
+        raise SystemExit(f"sens infer: --refine takes part numbers separated by commas, not {args.refine!r}")
+    data = Path(args.sketch).read_bytes() if Path(args.sketch).is_file() else b""
+    size = S.image_size(data)
+    if size is not None and size[0] * size[1] > S.MAX_IMAGE_PIXELS:
+        raise SystemExit(f"sens infer: {args.sketch} has {size[0]} x {size[1]} pixels; "
+                         f"at most {S.MAX_IMAGE_PIXELS // 10 ** 6} million are read")
+    image = S.decode_image(data)
     if image is None:
         raise SystemExit(f"sens infer: {args.sketch} is not a readable image")
     pipe = SketchPipeline.load(args.model, Path(args.weights))
     try:
         result = pipe.infer(image)
-        if args.refine:
-            result = pipe.refine(result, [int(p) for p in args.refine.split(",")])
+        if refine:
+            result = pipe.refine(result, refine)
     except ValueError as exc:
         raise SystemExit(f"sens infer: {args.sketch}: {exc}")
-    if args.faces < 0:
-        raise SystemExit("sens infer: --faces must be 0 (no decimation) or more")
     mesh = pipe.mesh(result, res=args.res, max_faces=args.faces or None)
-    export_mesh(mesh, Path(args.output))
+    export_mesh(mesh, output)
     read = f"; read as {result.category}" if result.category else ""
     print(f"wrote {args.output}: {len(mesh.faces)} faces{read}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
     if args.preview:
-        cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR))
+        if not cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR)):
+            raise SystemExit(f"sens infer: could not write {args.preview}")
         print(f"wrote {args.preview}")
     return 0
 
@@ -424,9 +523,10 @@ def _sample(args) -> int:
     from model.meshing import export_mesh
     from model.shape_space import ShapeSpace
 
+    output = _writable(args.output, EXPORT_FORMATS, "sample")
     space = ShapeSpace.load(Path(args.weights))
     z = space.sample(args.category, np.random.default_rng(args.seed))
-    export_mesh(space.mesh(z, res=args.res), Path(args.output))
+    export_mesh(space.mesh(z, res=args.res), output)
     print(f"wrote {args.output}")
     return 0
 
@@ -434,10 +534,10 @@ def _sample(args) -> int:
 def _training_args(p: argparse.ArgumentParser, batch: bool = True) -> None:
     """The options every training command takes; each overrides its config's field."""
     p.add_argument("--out")
-    p.add_argument("--steps", type=int)
+    p.add_argument("--steps", type=COUNT)
     if batch:
-        p.add_argument("--batch", type=int)
-    p.add_argument("--threads", type=int)
+        p.add_argument("--batch", type=COUNT)
+    p.add_argument("--threads", type=COUNT)
     p.add_argument("--minutes", type=float, help="wall-clock budget; the learning-rate schedule fits into it")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -549,35 +649,35 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--config", default="default", help="default | quick | path to a corpus.json")
     b.add_argument("--out", default="data/corpus")
     b.add_argument("--categories", help="comma-separated subset, e.g. chair,lamp")
-    b.add_argument("--count", type=int, help="shapes per category (overrides the config)")
-    b.add_argument("--views", type=int)
-    b.add_argument("--styles-per-view", type=int)
-    b.add_argument("--first-seed", type=int)
-    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--count", type=COUNT, help="shapes per category (overrides the config)")
+    b.add_argument("--views", type=COUNT)
+    b.add_argument("--styles-per-view", type=COUNT)
+    b.add_argument("--first-seed", type=NONNEGATIVE)
+    b.add_argument("--workers", type=COUNT, default=2)
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(run=_data_build)
 
     a = data.add_parser("add-style", help="add one sketch of a later style to every shape of built corpora")
     a.add_argument("style", help="see_through: every part's outline drawn whole, as if the others were glass")
     a.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair data/lamp")
-    a.add_argument("--workers", type=int, default=2)
+    a.add_argument("--workers", type=COUNT, default=2)
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(run=_data_add_style)
 
     pa = data.add_parser("add-partials", help="add partial sketches to every view of every shape of built corpora")
     pa.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair")
-    pa.add_argument("--per-view", type=int, default=4, help="partial sketches added to each view (default 4)")
+    pa.add_argument("--per-view", type=COUNT, default=4, help="partial sketches added to each view (default 4)")
     pa.add_argument("--one-out", action="store_true",
                     help="each sketch leaves out a single part in sight, a different one each, instead of a random "
                          "subset (once per corpus, beside the random ones)")
-    pa.add_argument("--workers", type=int, default=2)
+    pa.add_argument("--workers", type=COUNT, default=2)
     pa.add_argument("--quiet", action="store_true", help="no progress bar")
     pa.set_defaults(run=_data_add_partials)
 
     r = data.add_parser("reframe", help="draw again, framed whole, the views of built corpora whose sketches were cut "
                                          "at the view's edge (corpora built before session 52)")
     r.add_argument("corpora", nargs="+", help="corpus folders, e.g. data/chair data/chair_lounge")
-    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--workers", type=COUNT, default=2)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(run=_data_reframe)
 
@@ -590,15 +690,15 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--elevation", type=float, nargs=2, metavar=("LO", "HI"),
                    help="degrees above the horizon (default: the named view's, plan 70 90 and rear 0 45)")
     w.add_argument("--styles", help="comma-separated whole-shape styles (default: outline,freehand)")
-    w.add_argument("--workers", type=int, default=2)
+    w.add_argument("--workers", type=COUNT, default=2)
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(run=_data_add_view)
 
     v = data.add_parser("preview", help="write contact sheets (shapes x styles, and variety)")
     v.add_argument("--out", default="docs/contact_sheet.png")
-    v.add_argument("--per-category", type=int, default=4)
-    v.add_argument("--variety", type=int, default=12, help="shapes per category on the variety sheet (0: none)")
-    v.add_argument("--start", type=int, default=0, help="first seed")
+    v.add_argument("--per-category", type=COUNT, default=4)
+    v.add_argument("--variety", type=NONNEGATIVE, default=12, help="shapes per category on the variety sheet (0: none)")
+    v.add_argument("--start", type=NONNEGATIVE, default=0, help="first seed")
     v.add_argument("--categories", default="chair,lamp,airplane")
     v.set_defaults(run=_data_preview)
 
@@ -606,8 +706,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("dir")
     i.add_argument("--out", default="data/imported")
     i.add_argument("--category", default="imported")
-    i.add_argument("--views", type=int, default=4)
-    i.add_argument("--styles-per-view", type=int, default=2)
+    i.add_argument("--views", type=COUNT, default=4)
+    i.add_argument("--styles-per-view", type=COUNT, default=2)
     i.set_defaults(run=_data_import)
 
     decoder_weights = str(WEIGHTS / "shape_decoder")
@@ -615,7 +715,7 @@ def parser() -> argparse.ArgumentParser:
     t = train.add_parser("shape", help="the part-aware shape decoder (resumable)")
     t.add_argument("--config", help="a JSON ShapeTrainConfig (defaults otherwise)")
     t.add_argument("--corpora", help="comma-separated corpus folders")
-    t.add_argument("--max-shapes", type=int)
+    t.add_argument("--max-shapes", type=COUNT)
     _training_args(t)
     t.set_defaults(run=_train_shape)
 
@@ -638,9 +738,9 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--decoder", default=decoder_weights)
     o.add_argument("--latents", default=str(WEIGHTS / "latents"), help="the table to start from")
     o.add_argument("--out", required=True, help="the polished table (e.g. runs/polish/latents)")
-    o.add_argument("--steps", type=int, default=300, help="inversion steps per row")
-    o.add_argument("--shapes-at-once", type=int, default=4, help="shapes batched (4 was fastest on the 2 cores)")
-    o.add_argument("--threads", type=int, default=2)
+    o.add_argument("--steps", type=COUNT, default=300, help="inversion steps per row")
+    o.add_argument("--shapes-at-once", type=COUNT, default=4, help="shapes batched (4 was fastest on the 2 cores)")
+    o.add_argument("--threads", type=COUNT, default=2)
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(run=_train_polish)
 
@@ -650,7 +750,7 @@ def parser() -> argparse.ArgumentParser:
     rs.add_argument("-o", "--out", required=True, help="the reslotted table (e.g. runs/reslot/latents)")
     rs.add_argument("--corpora", help="comma-separated corpus folders holding some rows' shapes (the rest are generated)")
     rs.add_argument("--layout", choices=LAYOUTS, default="split", help="the layout to move the rows into")
-    rs.add_argument("--workers", type=int, default=2, help="processes generating the shapes no corpus holds")
+    rs.add_argument("--workers", type=COUNT, default=2, help="processes generating the shapes no corpus holds")
     rs.add_argument("--quiet", action="store_true", help="no progress bar")
     rs.set_defaults(run=_latents_reslot)
 
@@ -658,32 +758,32 @@ def parser() -> argparse.ArgumentParser:
     u.add_argument("--sketch-net", default=str(WEIGHTS / "sketch_net_multi"))
     u.add_argument("--corpora", default="data/chair,data/chair_v,data/chair_lounge,data/lamp,data/airplane",
                    help="comma-separated corpus folders, every category the network knows")
-    u.add_argument("--shapes", type=int, default=800, help="random shapes per corpus")
-    u.add_argument("--per-shape", type=int, default=3, help="random sketches per shape")
+    u.add_argument("--shapes", type=COUNT, default=800, help="random shapes per corpus")
+    u.add_argument("--per-shape", type=COUNT, default=3, help="random sketches per shape")
     u.add_argument("--out", default=str(WEIGHTS / "router"))
-    u.add_argument("--threads", type=int, default=2)
+    u.add_argument("--threads", type=COUNT, default=2)
     u.add_argument("--quiet", action="store_true", help="no progress bar")
     u.set_defaults(run=_train_router)
 
     evaluate = top.add_parser("eval", help="evaluate a shipped network").add_subparsers(dest="network", required=True)
     e = evaluate.add_parser("shape", help="the shape decoder")
     e.add_argument("--weights", default=decoder_weights)
-    e.add_argument("--per-category", type=int, default=50)
-    e.add_argument("--heldout", type=int, default=100)
-    e.add_argument("--invert-steps", type=int, default=150)
-    e.add_argument("--swaps", type=int, default=30)
-    e.add_argument("--timings", type=int, default=10)
+    e.add_argument("--per-category", type=COUNT, default=50)
+    e.add_argument("--heldout", type=NONNEGATIVE, default=100)
+    e.add_argument("--invert-steps", type=NONNEGATIVE, default=150)
+    e.add_argument("--swaps", type=NONNEGATIVE, default=30)
+    e.add_argument("--timings", type=NONNEGATIVE, default=10)
     e.set_defaults(run=_eval_shape)
 
     es = evaluate.add_parser("sketch", help="the sketch network on held-out shapes, with baselines")
     network_options(es, "multi")
     es.add_argument("--corpora", default="data/chair,data/lamp,data/airplane", help="training corpora (retrieval baseline)")
     es.add_argument("--categories", default="chair,lamp,airplane")
-    es.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
-    es.add_argument("--views", type=int, default=2)
-    es.add_argument("--points", type=int, default=100_000, help="surface points for CD")
+    es.add_argument("--shapes", type=COUNT, default=10, help="held-out shapes per category")
+    es.add_argument("--views", type=COUNT, default=2)
+    es.add_argument("--points", type=COUNT, default=100_000, help="surface points for CD")
     es.add_argument("--gallery", help="PNG: sketch, output, top-4 nearest training shapes")
-    es.add_argument("--first-seed", type=int,
+    es.add_argument("--first-seed", type=NONNEGATIVE,
                     help="the test shapes' first seed (default: the held-out range; 0: training shapes, to tell "
                          "underfitting from overfitting)")
     seen_from = es.add_mutually_exclusive_group()
@@ -710,15 +810,15 @@ def parser() -> argparse.ArgumentParser:
                                              "generator's held-out chairs in the same run")
     network_options(ef, "auto")
     ef.add_argument("--designs", help="some of model/data/foreign.py's designs, comma-separated (default: all)")
-    ef.add_argument("--views", type=int, default=3, help="views per shape, drawn as the corpus draws them")
-    ef.add_argument("--generated", type=int, default=10, help="held-out generated chairs scored alike in the same run")
-    ef.add_argument("--wide", type=int, default=0, help="held-out chairs of the generator's wider range "
+    ef.add_argument("--views", type=COUNT, default=3, help="views per shape, drawn as the corpus draws them")
+    ef.add_argument("--generated", type=NONNEGATIVE, default=10, help="held-out generated chairs scored alike in the same run")
+    ef.add_argument("--wide", type=NONNEGATIVE, default=0, help="held-out chairs of the generator's wider range "
                                                         "(WIDE_SEEDS in shapes/chairs.py) scored alike in the same run")
-    ef.add_argument("--varied", type=int, default=0, help="held-out chairs of the generator's varied structures "
+    ef.add_argument("--varied", type=NONNEGATIVE, default=0, help="held-out chairs of the generator's varied structures "
                                                           "(shapes/chairs_varied.py) scored alike in the same run")
-    ef.add_argument("--lounge", type=int, default=0, help="held-out lounge and frame chairs of the generator "
+    ef.add_argument("--lounge", type=NONNEGATIVE, default=0, help="held-out lounge and frame chairs of the generator "
                                                           "(shapes/chairs_lounge.py) scored alike in the same run")
-    ef.add_argument("--points", type=int, default=20_000, help="surface points for CD")
+    ef.add_argument("--points", type=COUNT, default=20_000, help="surface points for CD")
     ef.add_argument("--styles", default="outline,thin,see_through,freehand")
     ef.add_argument("--gallery", help="PNG: each design's outline sketch, the output, the true shape")
     ef.add_argument("--rear", action="store_true",
@@ -733,13 +833,13 @@ def parser() -> argparse.ArgumentParser:
     ep = evaluate.add_parser("parts", help="presence scores on partial sketches, refinement of masked parts")
     network_options(ep, "multi")
     ep.add_argument("--categories", default="chair,lamp,airplane")
-    ep.add_argument("--shapes", type=int, default=10, help="held-out shapes per category")
-    ep.add_argument("--views", type=int, default=3, help="partial sketches per shape")
-    ep.add_argument("--trials", type=int, default=8, help="random 25 %% masks per shape (0: presence only)")
-    ep.add_argument("--invert-steps", type=int, default=100)
+    ep.add_argument("--shapes", type=COUNT, default=10, help="held-out shapes per category")
+    ep.add_argument("--views", type=COUNT, default=3, help="partial sketches per shape")
+    ep.add_argument("--trials", type=NONNEGATIVE, default=8, help="random 25 %% masks per shape (0: presence only)")
+    ep.add_argument("--invert-steps", type=NONNEGATIVE, default=100)
     ep.add_argument("--window", action="store_true",
                     help="partial sketches in their full sketch's window, as training sees them (default: framed as any input)")
-    ep.add_argument("--first-shape", type=int, default=0,
+    ep.add_argument("--first-shape", type=NONNEGATIVE, default=0,
                     help="presence on held-out shapes from this one on (default 0; refinement always starts at 0)")
     ep.add_argument("--ceiling", action="store_true",
                     help="also the best per-part presence any network could score: parts whose presence the "
@@ -749,7 +849,7 @@ def parser() -> argparse.ArgumentParser:
 
     esl = evaluate.add_parser("slots", help="how stable each part slot's meaning is across a corpus's shapes")
     esl.add_argument("--layout", default="split", choices=LAYOUTS, help="the shipped decoder's is split (model/slots.py)")
-    esl.add_argument("--slots", type=int, default=16)
+    esl.add_argument("--slots", type=COUNT, default=16)
     esl.add_argument("--corpora", default="data/chair,data/lamp,data/airplane")
     esl.set_defaults(run=_eval_slots)
 
@@ -762,7 +862,7 @@ def parser() -> argparse.ArgumentParser:
     inv.add_argument("mesh")
     inv.add_argument("-o", "--output", required=True, help="latent.safetensors")
     inv.add_argument("--weights", default=decoder_weights)
-    inv.add_argument("--steps", type=int, default=300)
+    inv.add_argument("--steps", type=COUNT, default=300)
     inv.add_argument("--mesh-out", help="also write the decoded mesh (obj, ply, glb, stl)")
     inv.set_defaults(run=_invert)
 
@@ -771,7 +871,7 @@ def parser() -> argparse.ArgumentParser:
     inf.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
     inf.add_argument("--model", default="auto", choices=MODELS,
                      help="auto (default): the multi-class network, then the chair network for a chair")
-    inf.add_argument("--res", type=int, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
+    inf.add_argument("--res", type=GRID, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
     inf.add_argument("--faces", type=int, default=8000,
                      help="decimate to this many faces (the mesh stays watertight); 0 keeps the full "
                           "marching-cubes mesh")
@@ -783,19 +883,19 @@ def parser() -> argparse.ArgumentParser:
     smp = top.add_parser("sample", help="decode a random plausible shape")
     smp.add_argument("--category", default="chair")
     smp.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
-    smp.add_argument("--seed", type=int, default=0)
-    smp.add_argument("--res", type=int, default=129)
+    smp.add_argument("--seed", type=NONNEGATIVE, default=0)
+    smp.add_argument("--res", type=GRID, default=129)
     smp.add_argument("--weights", default=decoder_weights)
     smp.set_defaults(run=_sample)
 
     srv = top.add_parser("serve", help="the web app: frontend, WebSocket protocol, exports")
     srv.add_argument("--host", help="default 127.0.0.1 (SENS_HOST); 0.0.0.0 to serve the network")
-    srv.add_argument("--port", type=int, help="default 8000 (SENS_PORT)")
+    srv.add_argument("--port", type=PORT, help="default 8000 (SENS_PORT)")
     srv.add_argument("--model", choices=MODELS, help="sketch network (SENS_MODEL), default auto")
     srv.add_argument("--weights", help="weights folder (SENS_WEIGHTS), default the shipped weights/")
-    srv.add_argument("--resolution", type=int, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
-    srv.add_argument("--faces", type=int, help="face budget of a live mesh (SENS_FACES), default 8000")
-    srv.add_argument("--threads", type=int, help="torch threads (SENS_THREADS), default the cores less one, at most 4")
+    srv.add_argument("--resolution", type=GRID, help="live meshing grid, 2^k + 1 (SENS_RESOLUTION), default 65")
+    srv.add_argument("--faces", type=FACES, help="face budget of a live mesh (SENS_FACES), default 8000")
+    srv.add_argument("--threads", type=COUNT, help="torch threads (SENS_THREADS), default the cores less one, at most 4")
     srv.add_argument("--database", help="SQLite file or postgresql:// URL (SENS_DATABASE), default data/sens.db")
     srv.add_argument("--log-json", action="store_true", help="one JSON object a log line (SENS_LOG_FORMAT=json)")
     srv.add_argument("--quiet", action="store_true", help="log warnings only")
@@ -803,25 +903,25 @@ def parser() -> argparse.ArgumentParser:
 
     topo = top.add_parser("topology", help="the deployment on this machine: nginx, N replicas, PostgreSQL")
     topo.add_argument("action", choices=["up"])
-    topo.add_argument("--replicas", type=int, default=2)
-    topo.add_argument("--port", type=int, default=8080, help="the router's port")
+    topo.add_argument("--replicas", type=COUNT, default=2)
+    topo.add_argument("--port", type=PORT, default=8080, help="the router's port")
     topo.add_argument("--database", help="a postgresql:// URL (default: a throw-away local cluster)")
-    topo.add_argument("--threads", type=int, default=1, help="torch threads per replica")
+    topo.add_argument("--threads", type=COUNT, default=1, help="torch threads per replica")
     topo.set_defaults(run=_topology)
 
     bench = top.add_parser("bench", help="benchmarks that print their figures").add_subparsers(dest="what", required=True)
     bs = bench.add_parser("serve", help="N simulated users drawing over real WebSockets")
-    bs.add_argument("--users", type=int, default=1)
-    bs.add_argument("--strokes", type=int, default=12, help="strokes per user")
+    bs.add_argument("--users", type=COUNT, default=1)
+    bs.add_argument("--strokes", type=COUNT, default=12, help="strokes per user")
     bs.add_argument("--think", type=float, default=0.4, help="seconds between a mesh and the next stroke")
-    bs.add_argument("--rooms", type=int, default=0, help="users share this many rooms (0: each alone)")
+    bs.add_argument("--rooms", type=NONNEGATIVE, default=0, help="users share this many rooms (0: each alone)")
     bs.add_argument("--url", help="an already running server's or router's ws:// URL (default: start one)")
-    bs.add_argument("--port", type=int, default=8765, help="port of the server the benchmark starts")
+    bs.add_argument("--port", type=PORT, default=8765, help="port of the server the benchmark starts")
     bs.set_defaults(run=_bench_serve)
     bi = bench.add_parser("infer", help="sketch -> part latents and sketch -> decimated mesh, in this process")
     bi.add_argument("--model", default="auto", choices=MODELS, help="default auto, as sens serve")
-    bi.add_argument("--sketches", type=int, default=4, help="freehand sketches per category, timed stroke by stroke")
-    bi.add_argument("--threads", type=int, help="torch threads (default: as sens serve)")
+    bi.add_argument("--sketches", type=COUNT, default=4, help="freehand sketches per category, timed stroke by stroke")
+    bi.add_argument("--threads", type=COUNT, help="torch threads (default: as sens serve)")
     bi.add_argument("--pause", type=float, default=0.0,
                     help="seconds idle before each timed stroke, as between a user's strokes (default 0)")
     bi.set_defaults(run=_bench_infer)
@@ -830,18 +930,38 @@ def parser() -> argparse.ArgumentParser:
                     help="COARSEST:BAND[,BAND...] each: coarse grid and logit band per level from it")
     bm.add_argument("--latents", default="table", choices=["table", "sketch"],
                     help="training latents, or the sketch network's of freehand sketches (as meshed live)")
-    bm.add_argument("--shapes", type=int, default=3, help="latents per category")
-    bm.add_argument("--res", type=int, default=129)
+    bm.add_argument("--shapes", type=COUNT, default=3, help="latents per category")
+    bm.add_argument("--res", type=GRID, default=129)
     bm.add_argument("--bfloat16", action="store_true", help="as live meshes on CPUs with bfloat16 units")
-    bm.add_argument("--threads", type=int, default=2)
+    bm.add_argument("--threads", type=COUNT, default=2)
     bm.add_argument("--weights", default=str(WEIGHTS), help="folder of the shipped weights")
     bm.set_defaults(run=_bench_mesh)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs a command. What goes wrong with its inputs (a missing or broken file, an option a
+    network refuses, a folder that cannot be written) ends it with one line and exit status 1;
+    SENS_DEBUG=1 shows the traceback instead."""
     args = parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except _expected_failures() as exc:
+        if os.environ.get("SENS_DEBUG"):
+            raise
+        command = " ".join(filter(None, ["sens", args.command, getattr(args, "action", None),
+                                         getattr(args, "network", None), getattr(args, "what", None)]))
+        print(f"{command}: {f'missing entry {exc}' if isinstance(exc, KeyError) else exc}", file=sys.stderr)
+        return 1
+
+
+def _expected_failures() -> tuple[type[BaseException], ...]:
+    import sqlite3
+
+    import cv2
+    from safetensors import SafetensorError
+
+    return ValueError, OSError, KeyError, sqlite3.Error, cv2.error, SafetensorError, MemoryError
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
 F = np.float32
-MAX_TRACED_PIXELS = 40 * 10 ** 6   # a photo of a drawing: 40 megapixels is a big phone's
+MAX_TRACED_PIXELS = S.MAX_IMAGE_PIXELS
 
 
 @dataclass(frozen=True, eq=False)

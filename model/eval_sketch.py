@@ -209,6 +209,14 @@ class TrainingShapes:
         return (best[0][0] if best else float("nan")), [r for _, r in best[:top]]
 
 
+def _read_drawing(path: Path) -> np.ndarray:
+    """A drawing of the folder, gray; a file that is no image stops the evaluation with its name."""
+    image = S.decode_image(path.read_bytes())
+    if image is None:
+        raise ValueError(f"{path} is not a readable image")
+    return S.to_gray(image)
+
+
 def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = None, pool: int = 300,
                    log=print) -> list[dict]:
     """Sketches not made by the corpus generator (`folder`/*.png, named `<category>_*.png` or
@@ -220,7 +228,7 @@ def evaluate_drawn(pipe: SketchPipeline, folder: Path, gallery: Path | None = No
     rows, gallery_rows = [], []
     for path in sorted(Path(folder).glob("*.png")):
         drawn = path.stem.split("_")[0]
-        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        image = _read_drawing(path)
         z = pipe.infer(image).z
         out = output_points(space, z, np.random.default_rng(0))
         nearest = {c: training.nearest(z, out, c) for c in categories}
@@ -277,7 +285,7 @@ def evaluate_paper(pipe: SketchPipeline, folder: Path, res: int = 40, log=print)
     shape_of = lambda framed: pipe.space.occupancy(pipe.infer(framed, reframe=False).z, points) > 0
     rows = []
     for path in sorted(Path(folder).glob("*.png")):
-        page = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        page = _read_drawing(path)
         clean_input = S.prepare(page, size)
         clean = shape_of(clean_input)
         for condition, alter in PAPER.items():

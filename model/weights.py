@@ -10,7 +10,17 @@ import os
 from pathlib import Path
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
+
+
+def beside(path: Path, suffix: str) -> Path:
+    """`path`.safetensors or `path`.json: `path` names the pair without a suffix, and may hold
+    dots (`runs/avg.v2`); a path given with either suffix names the same pair."""
+    path = Path(path)
+    if path.suffix in (".safetensors", ".json"):
+        path = path.with_suffix("")
+    return path.with_name(path.name + suffix)
 
 
 def _atomic(path: Path, write) -> None:
@@ -24,18 +34,34 @@ def save_weights(tensors: dict[str, torch.Tensor], config: dict, path: Path, hal
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     out = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).contiguous().cpu() for k, v in tensors.items()}
-    _atomic(path.with_suffix(".safetensors"), lambda p: save_file(out, str(p)))
-    _atomic(path.with_suffix(".json"), lambda p: p.write_text(json.dumps(config, indent=1)))
+    _atomic(beside(path, ".safetensors"), lambda p: save_file(out, str(p)))
+    _atomic(beside(path, ".json"), lambda p: p.write_text(json.dumps(config, indent=1)))
 
 
 def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
     """(tensors as float32, config) from `path`.safetensors and `path`.json."""
     path = Path(path)
-    weights = path.with_suffix(".safetensors")
+    weights = beside(path, ".safetensors")
     if not weights.exists():
         raise FileNotFoundError(f"no weights at {weights}")
-    tensors = {k: v.float() if v.is_floating_point() else v for k, v in load_file(str(weights)).items()}
-    return tensors, json.loads(path.with_suffix(".json").read_text())
+    tensors = {k: v.float() if v.is_floating_point() else v for k, v in _read(weights).items()}
+    return tensors, _config(beside(path, ".json"))
+
+
+def _read(weights: Path) -> dict[str, torch.Tensor]:
+    try:
+        return load_file(str(weights))
+    except SafetensorError as exc:
+        raise ValueError(f"{weights} is not a readable safetensors file ({exc})") from None
+
+
+def _config(path: Path) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"no config {path} beside the weights")
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"{path} is not JSON ({exc})") from None
 
 
 def average_weights(paths: list[Path]) -> tuple[dict[str, torch.Tensor], dict]:
@@ -78,7 +104,6 @@ def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) ->
 
 def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict] | None:
     path = Path(path)
-    if not path.with_suffix(".safetensors").exists():
+    if not beside(path, ".safetensors").exists():
         return None
-    tensors = load_file(str(path.with_suffix(".safetensors")))
-    return tensors, json.loads(path.with_suffix(".json").read_text())
+    return _read(beside(path, ".safetensors")), _config(beside(path, ".json"))

@@ -56,14 +56,18 @@ def test_sens_eval_foreign_scores_the_designs_beside_generated_chairs(tmp_path, 
 @pytest.mark.parametrize("flags, message", [
     (["--designs", "sofa"], "no design 'sofa'"),
     (["--styles", "shaded"], "unknown style 'shaded'"),
-    (["--views", "0"], "--views must be 1 or more"),
-    (["--wide", "-1"], "--varied and --lounge 0 or more"),
-    (["--varied", "-1"], "--varied and --lounge 0 or more"),
-    (["--lounge", "-1"], "--varied and --lounge 0 or more"),
+    (["--points", "10"], "--points must be 1000 or more"),
 ])
 def test_sens_eval_foreign_refuses_bad_options_before_any_work(flags, message):
     with pytest.raises(SystemExit, match=message):
         main(["eval", "foreign", "--generated", "0", *flags])
+
+
+@pytest.mark.parametrize("flags", [["--views", "0"], ["--wide", "-1"], ["--varied", "-1"], ["--lounge", "-1"]])
+def test_sens_eval_foreign_counts_out_of_range_are_usage_errors(flags, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", "foreign", "--generated", "0", *flags])
+    assert exit_.value.code == 2 and "must be at least" in capsys.readouterr().err
 
 
 def test_each_round_of_designs_is_scored_apart_as_well():

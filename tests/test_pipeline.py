@@ -162,6 +162,47 @@ def test_cli_infer_rejects_bad_input(tmp_path, weights):
     assert not (tmp_path / "x.obj").exists()
 
 
+def test_the_cli_says_in_a_line_what_is_wrong_with_its_inputs_and_writes_nothing(tmp_path, capsys):
+    from model.meshing import EXPORT_FORMATS
+
+    assert cli.EXPORT_FORMATS == EXPORT_FORMATS
+
+    def refused(argv, why, code=1):
+        with pytest.raises(SystemExit) as exit_:
+            if (status := main(argv)) != 0:     # a failure the top-level handler caught
+                raise SystemExit(status)
+        said = str(exit_.value.code) + capsys.readouterr().err
+        assert (exit_.value.code if isinstance(exit_.value.code, int) else 1) == code and why in said, said
+        assert "Traceback" not in said
+
+    sketch = str(Path(__file__).parent / "sketches" / "chair_front.png")
+    refused(["infer", sketch, "-o", str(tmp_path / "x.xyz")], "must end in one of .obj")
+    refused(["infer", sketch, "-o", str(tmp_path / "no" / "x.obj")], "no folder")
+    refused(["infer", sketch, "-o", str(tmp_path / "x.obj"), "--refine", "abc"], "part numbers")
+    refused(["infer", sketch, "-o", str(tmp_path / "x.obj"), "--res", "100"], "2^k + 1", code=2)
+    (tmp_path / "empty.png").write_bytes(b"")
+    refused(["infer", str(tmp_path / "empty.png"), "-o", str(tmp_path / "x.obj")], "not a readable image")
+    broken = tmp_path / "broken"
+    broken.with_suffix(".safetensors").write_bytes((WEIGHTS / "router.safetensors").read_bytes()[:100])
+    broken.with_suffix(".json").write_text("{}")
+    refused(["sample", "-o", str(tmp_path / "s.obj"), "--weights", str(broken)], "not a readable safetensors file")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    refused(["train", "shape", "--config", str(tmp_path / "list.json")], "JSON object")
+    (tmp_path / "bogus.json").write_text('{"bogus": 1}')
+    refused(["train", "sketch", "--config", str(tmp_path / "bogus.json")], "not a valid config")
+    refused(["data", "build", "--count", "-1", "--out", str(tmp_path / "c")], "at least 1", code=2)
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "flat.obj").write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
+    refused(["invert", str(meshes / "flat.obj"), "-o", str(tmp_path / "l.safetensors")], "degenerate")
+    refused(["data", "import-meshes", str(meshes), "--out", str(tmp_path / "imp"), "--category", "../x"], "a category is")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bogus.json", "broken.json", "broken.safetensors",
+                                                         "empty.png", "list.json", "meshes"]   # nothing written
+    # a name with dots names its pair of files as it is
+    assert main(["average", str(WEIGHTS / "router"), str(WEIGHTS / "router"), "-o", str(tmp_path / "avg.v2")]) == 0
+    assert (tmp_path / "avg.v2.safetensors").is_file() and (tmp_path / "avg.v2.json").is_file()
+
+
 @pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent / "sketches").glob("*.png")))
 def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     """tests/sketches/: line drawings whose strokes a developer wrote by hand (not the
@@ -343,8 +384,9 @@ def test_presence_figures_count_every_left_out_slot_by_its_label(weights):
     assert 0.5 <= ceiling["chair"]["part_ceiling"] <= 1 and ", ceiling " in markdown(ceiling, {})
     with pytest.raises(ValueError, match="numbered from 0"):
         evaluate_presence(pipe, ["chair"], shapes=1, first=-1, log=lambda _: None)
-    with pytest.raises(SystemExit, match="sens eval parts: held-out shapes are numbered from 0"):
+    with pytest.raises(SystemExit) as exit_:   # refused as the command is read
         main(["eval", "parts", "--model", "multi", "--weights", str(weights), "--first-shape", "-1", "--trials", "0"])
+    assert exit_.value.code == 2
 
 
 def test_the_quick_sketch_evaluation_scores_every_style_of_a_held_out_chair(weights):

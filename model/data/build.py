@@ -62,7 +62,11 @@ class CorpusConfig:
 
     @classmethod
     def load(cls, path: Path) -> "CorpusConfig":
-        data = json.loads(Path(path).read_text())
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CorpusConfig":
+        data = dict(data)
         data.setdefault("version", 1)
         data.setdefault("canonical", 0.0)  # before version 4
         for key in ("azimuth", "elevation", "distance", "fov", "styles"):

@@ -10,6 +10,7 @@ empty or is not watertight is reported and skipped; the others still import.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,17 +37,21 @@ def load_mesh(path: Path):
     """Read one file as a single watertight, outward-facing trimesh.Trimesh in the canonical frame."""
     import trimesh
 
-    try:
-        loaded = trimesh.load(str(path), force="mesh", process=True)
+    try:   # unprocessed first: processing drops NaN vertices, and the faces on them, unsaid
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except ImportError as exc:   # trimesh took the bytes for text it needs a package to decode
+        raise MeshImportError("not a mesh file trimesh reads (OBJ, PLY, GLB, glTF, STL, OFF)") from exc
     except Exception as exc:  # trimesh raises many types for a broken file
         raise MeshImportError(f"cannot read mesh: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshImportError("the file holds no triangles")
     if not np.isfinite(loaded.vertices).all():
         raise MeshImportError("the mesh has non-finite vertex coordinates")
-    mesh = loaded
+    mesh = trimesh.Trimesh(loaded.vertices, loaded.faces, process=True)
     mesh.merge_vertices()
     mesh.update_faces(mesh.nondegenerate_faces())
+    if len(mesh.faces) == 0:
+        raise MeshImportError("every triangle of the mesh is degenerate (no area)")
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)
     if not mesh.is_watertight:
@@ -70,6 +75,8 @@ def import_meshes(src: Path, out: Path, config: CorpusConfig | None = None, cate
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise FileNotFoundError(f"{src} is not a folder")
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,40}", category):   # it names the shapes' files
+        raise ValueError(f"a category is 1 to 40 letters, digits, _ or -, not {category!r}")
     (out / "shapes").mkdir(parents=True, exist_ok=True)
     done = {e["id"] for e in read_manifest(out)}
     report = ImportReport([], {})

@@ -263,10 +263,20 @@ def darken_faint_ink(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     return np.clip(255.0 - (255.0 - image.astype(F)) * (255.0 / (255.0 - darkest)), 0, 255).astype(np.uint8)
 
 
+MAX_IMAGE_PIXELS = 40 * 10 ** 6   # a photo of a drawing: 40 megapixels is a big phone's
+
+
 def decode_image(data: bytes) -> np.ndarray | None:
     """The bytes of an image file (PNG, JPEG, WebP...) -> gray, RGB or RGBA as stored, in any
-    bit depth (what `to_gray` takes); None if they are not an image OpenCV reads."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    bit depth (what `to_gray` takes); None if they are not an image OpenCV reads, or hold more
+    than MAX_IMAGE_PIXELS (by the header, before a pixel is decoded)."""
+    size = image_size(data)
+    if not data or (size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS):
+        return None
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:   # past OpenCV's own pixel limit, for a format whose header we do not read
+        return None
     if image is not None and image.ndim == 3:   # OpenCV's channel order is BGR(A)
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     return image
