@@ -325,9 +325,8 @@ def network_options(parser, model: str) -> None:
 def _eval_sketch(args) -> int:
     from model.eval_shape import HELDOUT_SEED
     from model.data.build import ADDED_VIEWS
-    from model.eval_sketch import evaluate_sketch, markdown
-
     from model.data.shapes import CATEGORIES
+    from model.eval_sketch import evaluate_sketch, markdown
 
     categories = args.categories.split(",")
     if unknown := [c for c in categories if c not in CATEGORIES]:

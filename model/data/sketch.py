@@ -294,6 +294,9 @@ def image_size(data: bytes) -> tuple[int, int] | None:
             while at + 9 <= len(data):
                 if data[at] != 0xFF:
                     return None
+                if data[at + 1] == 0xFF:   # a fill byte before the marker
+                    at += 1
+                    continue
                 marker, length = data[at + 1], struct.unpack(">H", data[at + 2:at + 4])[0]
                 if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):   # a start of frame
                     height, width = struct.unpack(">HH", data[at + 5:at + 9])
