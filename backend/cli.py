@@ -78,6 +78,8 @@ def PORT(text: str) -> int:
 def _writable(path: str, suffixes: tuple[str, ...], command: str) -> Path:
     """An output path checked before any work: a known suffix, in a folder that exists."""
     out = Path(path)
+    if out.is_dir():
+        raise SystemExit(f"sens {command}: {path} is a folder; name the file to write")
     if out.suffix.lower().lstrip(".") not in suffixes:
         raise SystemExit(f"sens {command}: {path}: the file name must end in one of {', '.join('.' + s for s in suffixes)}")
     if not out.parent.is_dir():

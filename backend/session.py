@@ -166,9 +166,10 @@ class Session:
         self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=self.doc.fresh and not new_drawing))
 
     def clear(self) -> None:
+        """A new sketch. Strokes someone is drawing meanwhile are not the sketch's yet: they
+        end on the new one, as the pen that draws them expects."""
         if not self.doc.strokes and self.doc.shape is None:
             raise SessionError("nothing_to_clear", "the sketch is already empty")
-        self.drawing.clear()
         self._commit(Document())
 
     # ------------------------------------------------------------ shape and selection

@@ -89,6 +89,10 @@ def test_a_pen_that_went_away_leaves_no_stroke_holding_a_place():
     assert s.revision == revision and not s.drawing     # nothing else changes: no undo step
     s.begin_stroke("mine", 2.0, np.ones((2, 3), np.float32), by=here)
     assert s.end_stroke("mine", np.zeros((0, 3), np.float32)).id == "mine"
+    # another member's New does not take a stroke from under a pen: it ends on the new sketch
+    s.begin_stroke("late", 2.0, np.ones((2, 3), np.float32), by=here)
+    s.clear()
+    assert s.end_stroke("late", np.zeros((0, 3), np.float32)).id == "late" and len(s.doc.strokes) == 1
 
 
 def fake_shape(parts) -> Shape:
