@@ -194,7 +194,7 @@ pad.addEventListener("end", ({ detail }) => {
       resync();
     });
 });
-pad.addEventListener("refused", () => say("Offline: drawing resumes once the connection is back.", true));
+pad.addEventListener("refused", () => say("Not connected: drawing resumes once the connection is up.", true));
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);
 });
