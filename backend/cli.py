@@ -557,6 +557,13 @@ def _serve(args) -> int:
         config.engine.face_budget = args.faces
     if config.engine.model not in MODELS:
         raise SystemExit(f"sens serve: unknown model {config.engine.model!r} (SENS_MODEL); choose one of {', '.join(MODELS)}")
+    # the environment's settings pass the checks the options do
+    for value, check, name in ((config.port, PORT, "--port (SENS_PORT)"), (config.engine.resolution, GRID, "--resolution (SENS_RESOLUTION)"),
+                               (config.engine.face_budget, FACES, "--faces (SENS_FACES)"), (config.engine.threads, COUNT, "--threads (SENS_THREADS)")):
+        try:
+            check(str(value))
+        except argparse.ArgumentTypeError as exc:
+            raise SystemExit(f"sens serve: {name} {exc}")
     json_logs = args.log_json or os.environ.get("SENS_LOG_FORMAT") == "json"
     if not args.quiet and not json_logs:
         print(f"SENS studio on http://{config.host}:{config.port}/ (model {config.engine.model})")

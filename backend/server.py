@@ -59,14 +59,20 @@ class ServerConfig:
     @classmethod
     def from_env(cls, env=os.environ) -> "ServerConfig":
         """The defaults, overridden by the SENS_* environment variables that are set."""
-        config = cls(host=env.get("SENS_HOST", cls.host), port=int(env.get("SENS_PORT", cls.port)),
+        def number(name: str, default: int) -> int:
+            try:
+                return int(env.get(name, default))
+            except ValueError:
+                raise ValueError(f"{name} must be a whole number, not {env[name]!r}") from None
+
+        config = cls(host=env.get("SENS_HOST", cls.host), port=number("SENS_PORT", cls.port),
                      database=env.get("SENS_DATABASE", cls.database), replica=env.get("SENS_REPLICA", cls.replica))
         engine = config.engine
         engine.model = env.get("SENS_MODEL", engine.model)
         engine.weights = env.get("SENS_WEIGHTS", engine.weights)
-        engine.resolution = int(env.get("SENS_RESOLUTION", engine.resolution))
-        engine.face_budget = int(env.get("SENS_FACES", engine.face_budget))
-        engine.threads = int(env.get("SENS_THREADS", engine.threads))
+        engine.resolution = number("SENS_RESOLUTION", engine.resolution)
+        engine.face_budget = number("SENS_FACES", engine.face_budget)
+        engine.threads = number("SENS_THREADS", engine.threads)
         return config
 
 

@@ -203,6 +203,15 @@ def test_the_cli_says_in_a_line_what_is_wrong_with_its_inputs_and_writes_nothing
     assert (tmp_path / "avg.v2.safetensors").is_file() and (tmp_path / "avg.v2.json").is_file()
 
 
+def test_sens_serve_checks_its_environment_as_it_checks_its_options(monkeypatch, capsys):
+    monkeypatch.setenv("SENS_RESOLUTION", "100")
+    with pytest.raises(SystemExit, match=r"--resolution \(SENS_RESOLUTION\) must be 2\^k \+ 1"):
+        main(["serve", "--quiet"])
+    monkeypatch.setenv("SENS_RESOLUTION", "65")
+    monkeypatch.setenv("SENS_PORT", "abc")
+    assert main(["serve", "--quiet"]) == 1 and "SENS_PORT must be a whole number" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parent / "sketches").glob("*.png")))
 def test_cli_infer_on_hand_drawn_sketches(tmp_path, weights, name):
     """tests/sketches/: line drawings whose strokes a developer wrote by hand (not the
