@@ -492,12 +492,10 @@ def _infer(args) -> int:
         refine = [int(p) for p in args.refine.split(",")] if args.refine else []
     except ValueError:
         raise SystemExit(f"sens infer: --refine takes part numbers separated by commas, not {args.refine!r}")
-    data = Path(args.sketch).read_bytes() if Path(args.sketch).is_file() else b""
-    size = S.image_size(data)
-    if size is not None and size[0] * size[1] > S.MAX_IMAGE_PIXELS:
-        raise SystemExit(f"sens infer: {args.sketch} has {size[0]} x {size[1]} pixels; "
-                         f"at most {S.MAX_IMAGE_PIXELS // 10 ** 6} million are read")
-    image = S.decode_image(data)
+    try:
+        image = S.read_image(Path(args.sketch).read_bytes() if Path(args.sketch).is_file() else b"")
+    except ValueError as exc:   # too many pixels
+        raise SystemExit(f"sens infer: {args.sketch}: {exc}")
     if image is None:
         raise SystemExit(f"sens infer: {args.sketch} is not a readable image")
     pipe = SketchPipeline.load(args.model, Path(args.weights))

@@ -25,7 +25,6 @@ from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
 F = np.float32
-MAX_TRACED_PIXELS = S.MAX_IMAGE_PIXELS
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,17 +99,9 @@ def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size
     and traced (S.vectorize), and that square centred in the canvas; drawn `width` wide
     (the pen's default). The `max_strokes` longest strokes are kept (a noisy photo leaves
     specks)."""
-    def refuse_size(width: int, height: int) -> None:
-        if width * height > MAX_TRACED_PIXELS:
-            raise ValueError(f"the image has {width} x {height} pixels; at most "
-                             f"{MAX_TRACED_PIXELS // 10 ** 6} million are traced")
-
-    if (header := S.image_size(data)) is not None:   # a huge page is refused before it is decoded
-        refuse_size(*header)
-    image = S.decode_image(data)
+    image = S.read_image(data)   # a huge page raises, before it is decoded
     if image is None:
         raise ValueError("the image could not be read: send a PNG, JPEG or WebP file")
-    refuse_size(image.shape[1], image.shape[0])
     lines = S.vectorize(S.prepare(image, size))
     lines = sorted(lines, key=lambda pts: -np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())[:max_strokes]
     if not lines:

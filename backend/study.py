@@ -134,12 +134,13 @@ def check_reference(reference, what: str) -> None:
         data = base64.b64decode(payload, validate=True)
     except binascii.Error:
         raise refuse("is not valid base64") from None
-    size = S.image_size(data)
-    if size is None:
+    if S.image_size(data) is None:
         raise refuse("is not a PNG, JPEG or WebP file")
-    if size[0] * size[1] > REFERENCE_PIXELS:
-        raise refuse(f"has {size[0]} x {size[1]} pixels; at most {REFERENCE_PIXELS // 10 ** 6} million")
-    if S.decode_image(data) is None:
+    try:
+        image = S.read_image(data, REFERENCE_PIXELS)
+    except ValueError as exc:   # too many pixels
+        raise refuse(f"is too large: {exc}") from None
+    if image is None:
         raise refuse("could not be read (a broken or cut-off file?)")
 
 

@@ -211,7 +211,7 @@ class TrainingShapes:
 
 def _read_drawing(path: Path) -> np.ndarray:
     """A drawing of the folder, gray; a file that is no image stops the evaluation with its name."""
-    image = S.decode_image(path.read_bytes())
+    image = S.read_image(path.read_bytes())
     if image is None:
         raise ValueError(f"{path} is not a readable image")
     return S.to_gray(image)

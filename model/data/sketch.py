@@ -266,12 +266,27 @@ def darken_faint_ink(image: np.ndarray, size: int = SIZE) -> np.ndarray:
 MAX_IMAGE_PIXELS = 40 * 10 ** 6   # a photo of a drawing: 40 megapixels is a big phone's
 
 
+def read_image(data: bytes, limit: int = MAX_IMAGE_PIXELS) -> np.ndarray | None:
+    """The bytes of an image file from outside (a user's file, an upload) as `decode_image`
+    gives them; None if they are not an image. A page of more than `limit` pixels raises
+    ValueError saying so: refused from its header before a pixel is decoded where the header
+    can be read (a few hundred kilobytes may hold a billion blank pixels), after otherwise."""
+    def refuse(width: int, height: int) -> None:
+        if width * height > limit:
+            raise ValueError(f"the image has {width} x {height} pixels; at most {limit // 10 ** 6} million are read")
+
+    if (header := image_size(data)) is not None:
+        refuse(*header)
+    image = decode_image(data)
+    if image is not None:
+        refuse(image.shape[1], image.shape[0])
+    return image
+
+
 def decode_image(data: bytes) -> np.ndarray | None:
     """The bytes of an image file (PNG, JPEG, WebP...) -> gray, RGB or RGBA as stored, in any
-    bit depth (what `to_gray` takes); None if they are not an image OpenCV reads, or hold more
-    than MAX_IMAGE_PIXELS (by the header, before a pixel is decoded)."""
-    size = image_size(data)
-    if not data or (size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS):
+    bit depth (what `to_gray` takes); None if they are not an image OpenCV reads."""
+    if not data:
         return None
     try:
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
