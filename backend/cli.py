@@ -510,8 +510,7 @@ def _infer(args) -> int:
     read = f"; read as {result.category}" if result.category else ""
     print(f"wrote {args.output}: {len(mesh.faces)} faces{read}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")
     if args.preview:
-        if not cv2.imwrite(str(args.preview), cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR)):
-            raise SystemExit(f"sens infer: could not write {args.preview}")
+        S.write_image(args.preview, cv2.cvtColor(preview(mesh, result.completed), cv2.COLOR_RGB2BGR))
         print(f"wrote {args.preview}")
     return 0
 

@@ -93,7 +93,7 @@ def write_gallery(tiles, path: Path, columns: int = 2) -> None:
              for image, out, truth in tiles]
     cells += [np.full_like(cells[0], 255)] * (-len(cells) % columns)
     lines = [np.concatenate(cells[i:i + columns], 1) for i in range(0, len(cells), columns)]
-    cv2.imwrite(str(path), np.concatenate(lines, 0))
+    S.write_image(path, np.concatenate(lines, 0))
 
 
 def markdown(rows: list[dict], styles=STYLES) -> str:

@@ -325,7 +325,7 @@ def write_gallery(space, rows, path: Path) -> None:
         tiles += [shaded(space.mesh(space.latents.z[r], res=65)) for r in top]
         tiles += [np.full((160, 160), 255, np.uint8)] * (6 - len(tiles))
         lines.append(np.concatenate(tiles, 1))
-    cv2.imwrite(str(path), np.concatenate(lines, 0))
+    S.write_image(path, np.concatenate(lines, 0))
 
 
 def markdown(results: dict) -> str:

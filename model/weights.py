@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 
 def beside(path: Path, suffix: str) -> Path:
@@ -34,7 +34,9 @@ def save_weights(tensors: dict[str, torch.Tensor], config: dict, path: Path, hal
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     out = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).contiguous().cpu() for k, v in tensors.items()}
-    _atomic(beside(path, ".safetensors"), lambda p: save_file(out, str(p)))
+    # the bytes written here, not by safetensors' save_file: its files are mode 0600 whatever
+    # the umask, so shipped weights would be unreadable to other users (a server's, say)
+    _atomic(beside(path, ".safetensors"), lambda p: p.write_bytes(save(out)))
     _atomic(beside(path, ".json"), lambda p: p.write_text(json.dumps(config, indent=1)))
 
 

@@ -1,6 +1,8 @@
 """The offline pipeline and `sens infer`: input handling, refinement, previews. Uses the
 shipped shape decoder with the shipped sketch network where present; input errors are
 checked on any network."""
+import os
+import stat
 from concurrent.futures import Future
 from pathlib import Path
 
@@ -201,6 +203,11 @@ def test_the_cli_says_in_a_line_what_is_wrong_with_its_inputs_and_writes_nothing
     # a name with dots names its pair of files as it is
     assert main(["average", str(WEIGHTS / "router"), str(WEIGHTS / "router"), "-o", str(tmp_path / "avg.v2")]) == 0
     assert (tmp_path / "avg.v2.safetensors").is_file() and (tmp_path / "avg.v2.json").is_file()
+    # written as any file is, under the umask (safetensors' own writer makes them 0600)
+    umask = os.umask(0o022)
+    os.umask(umask)
+    for suffix in (".safetensors", ".json"):
+        assert stat.S_IMODE((tmp_path / f"avg.v2{suffix}").stat().st_mode) == 0o666 & ~umask
 
 
 def test_sens_serve_checks_its_environment_as_it_checks_its_options(monkeypatch, capsys):

@@ -427,3 +427,13 @@ def test_an_image_files_size_is_read_from_its_header_alone():
     # a header that promises a page of 900 million pixels, with no pixels behind it
     huge = png[:16] + (30_000).to_bytes(4, "big") * 2 + png[24:33]
     assert S.image_size(huge) == (30_000, 30_000)
+
+
+def test_an_image_that_cannot_be_written_raises_instead_of_passing_silently(tmp_path):
+    image = np.full((8, 8), 255, np.uint8)
+    S.write_image(tmp_path / "ok.png", image)
+    assert S.decode_image((tmp_path / "ok.png").read_bytes()).shape == (8, 8)
+    for path in (tmp_path / "no" / "such" / "folder.png", tmp_path / "unknown.suffix"):
+        with pytest.raises(OSError, match="could not write"):
+            S.write_image(path, image)
+        assert not path.exists()

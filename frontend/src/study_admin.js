@@ -12,9 +12,13 @@ const PAPER_TASKS = [
   { title: "Model the target", instructions: "Model a shape as close as you can to the reference image." },
 ];
 
+let sayTimer = null;
+// an error stays until the next message; news clears itself after a while
 function say(text, error = false) {
   $("message").textContent = text;
   $("message").className = error ? "error" : "";
+  clearTimeout(sayTimer);
+  if (text && !error) sayTimer = setTimeout(() => say(""), 8000);
 }
 
 async function api(path, { body, raw } = {}) {
@@ -94,11 +98,15 @@ async function showManage() {
   $("add-participant").onsubmit = async (e) => {
     e.preventDefault();
     const label = new FormData($("add-participant")).get("label");
-    try { await api(`/api/studies/${study}/participants`, { body: { label } }); $("add-participant").reset(); await refresh(); }
-    catch (err) { say(err.message, true); }
+    try {
+      const added = await api(`/api/studies/${study}/participants`, { body: { label } });
+      $("add-participant").reset();
+      say(`Added ${added.label}.`);
+      await refresh();
+    } catch (err) { say(err.message, true); }
   };
   await refresh();
-  setInterval(refresh, 10000);
+  setInterval(() => refresh().catch((err) => say(`Could not refresh: ${err.message}`, true)), 10000);
 }
 
 async function refresh() {

@@ -115,7 +115,7 @@ export class StudyPanel {
         el("label", {}, "Experience with drawing ",
           el("select", { name: "drawing" }, ...["none", "a little", "some", "a lot", "professional"].map((o) => el("option", {}, o)))));
     } else {
-      form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, placeholder: "Anything you liked, disliked or missed" }));
+      form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, maxlength: 20000, placeholder: "Anything you liked, disliked or missed" }));
     }
     form.append(el("button", { class: "primary", type: "submit" }, "Submit"));
     this.root.append(form);

@@ -88,15 +88,12 @@ def write_preview(out: Path, per_category: int = 4, start: int = 0, variety: int
     if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".webp"):
         raise ValueError(f"{out}: a sheet is a .png, .jpg or .webp file")
     out.parent.mkdir(parents=True, exist_ok=True)
-    _write(out, style_sheet(per_category, start, categories))
+    S.write_image(out, style_sheet(per_category, start, categories))
     written = [out]
     if variety > 0:
         path = out.with_name(out.stem + "_variety" + out.suffix)
-        _write(path, variety_sheet(variety, start, categories))
+        S.write_image(path, variety_sheet(variety, start, categories))
         written.append(path)
     return written
 
 
-def _write(path: Path, image) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"could not write {path}")

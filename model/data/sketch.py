@@ -283,6 +283,17 @@ def read_image(data: bytes, limit: int = MAX_IMAGE_PIXELS) -> np.ndarray | None:
     return image
 
 
+def write_image(path, image: np.ndarray) -> None:
+    """Write a gray or BGR image (OpenCV's order) to `path`, its format from the suffix;
+    OSError if it could not be written (cv2.imwrite only returns False)."""
+    try:
+        written = cv2.imwrite(str(path), image)
+    except cv2.error:   # a suffix no encoder takes
+        written = False
+    if not written:
+        raise OSError(f"could not write {path}")
+
+
 def decode_image(data: bytes) -> np.ndarray | None:
     """The bytes of an image file (PNG, JPEG, WebP...) -> gray, RGB or RGBA as stored, in any
     bit depth (what `to_gray` takes); None if they are not an image OpenCV reads."""
