@@ -116,6 +116,9 @@ class Store:
     def _commit(self) -> None:
         self.db.commit()
 
+    def _rollback(self) -> None:
+        self.db.rollback()
+
     # ------------------------------------------------------------ writing
 
     def open_session(self, session: str, study: str | None = None, participant: str | None = None) -> None:

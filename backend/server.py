@@ -36,7 +36,7 @@ from .metrics import Metrics
 from .recording import Store
 from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
-from .study import Studies
+from .study import Studies, StudyError
 from .study_api import ROUTES as STUDY_ROUTES
 
 log = logging.getLogger("sens.server")
@@ -518,7 +518,10 @@ class Hub:
         return {"parts": parts}
 
     async def op_task(self, conn, session, args):
-        await self.record(session, conn.participant, f"task.{args['action']}", {"task": args["task"]})
+        try:   # checked and recorded in one call on the recording thread: nothing comes between
+            await self.database(self.studies.mark_task, session.token, conn.participant.id, args["task"], args["action"])
+        except StudyError as exc:
+            raise SessionError("bad_task", str(exc)) from None
 
     async def op_export(self, conn, session, args):
         session.require_shape()

@@ -41,8 +41,11 @@ SUS_ITEMS = (
 )
 EXPERIENCE = ("none", "a little", "some", "a lot", "professional")   # the demographics' two scales
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
-FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "select", "refine", "replace", "outline",
-            "trace", "export")
+# the feature use the report counts, by event kind; "generated" counts the shapes the model
+# returned (live ones too), "generate" the times the button was pressed
+FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "generated", "select", "refine", "replace",
+            "take", "outline", "trace", "export", "save")
+TASK_MARKS = ("task.start", "task.end")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS studies (id TEXT PRIMARY KEY, name TEXT NOT NULL, admin TEXT NOT NULL,
@@ -101,6 +104,79 @@ def score(kind: str, data) -> float | None:
             raise StudyError("comments must be text of at most 20,000 characters")
         return None
     raise StudyError(f"unknown questionnaire {kind!r}; known: {list(QUESTIONNAIRES)}")
+
+
+# ---------------------------------------------------------------- task times
+
+def _seconds(start, end, task: str, notes: list[str]) -> float:
+    """From a task's start event to its end event: by the server's monotonic clock, unless it
+    disagrees with the wall clock (the session moved to another machine, or it rebooted)."""
+    mono, wall = end.mono - start.mono, end.wall - start.wall
+    if abs(mono - wall) > 2.0 + 0.01 * abs(wall):
+        notes.append(f"{task}: the server's monotonic clock changed while it ran (a restart on another machine?); "
+                     "timed by the wall clock")
+        return round(wall, 2)
+    return round(mono, 2)
+
+
+def task_times(events, tasks: list[str]) -> tuple[dict[str, float], list[str]]:
+    """Seconds per task ended (from its start to its end) from a session's events, and what the
+    researcher should know about its task marks. The server refuses marks out of order, so the
+    notes name only what older recordings may hold: a task started or ended twice (timed from
+    its first start to its first end after), ended without a start, or not ended (not timed)."""
+    times, notes, running = {}, [], {}
+    for e in events:
+        if e.kind not in TASK_MARKS:
+            continue
+        task = e.data.get("task")
+        if task not in tasks:
+            notes.append(f"{task}: not a task of this study")
+        elif e.kind == "task.start":
+            if task in times or task in running:
+                notes.append(f"{task}: started again; timed from its first start")
+            else:
+                running[task] = e
+        elif task in running:
+            times[task] = _seconds(running.pop(task), e, task, notes)
+        else:
+            notes.append(f"{task}: ended again; timed to its first end" if task in times
+                         else f"{task}: ended without a start; not timed")
+    notes += [f"{task}: started, not ended (yet); not timed" for task in running]
+    return times, notes
+
+
+def task_state(marks: list[tuple[str, str]]) -> tuple[set[str], str | None]:
+    """(tasks ended, the task running or None) after a session's (kind, task) marks in order."""
+    done, running = set(), None
+    for kind, task in marks:
+        if kind == "task.start" and running is None and task not in done:
+            running = task
+        elif kind == "task.end" and task == running:
+            done.add(task)
+            running = None
+    return done, running
+
+
+def csv_cell(value):
+    """A value for a CSV cell that a spreadsheet shows and does not run: text that starts
+    like a formula (= + - @, a tab or a return) gets a leading apostrophe."""
+    if isinstance(value, str) and value[:1] in ("=", "+", "-", "@", "\t", "\r"):
+        return "'" + value
+    return value
+
+
+def folder_names(labels: list[str]) -> dict[str, str]:
+    """Each label as a folder name of its own inside a zip: letters, digits, space, dot, dash
+    and underscore only, no leading dot, and a suffix where two labels come out alike."""
+    names, taken = {}, set()
+    for label in labels:
+        base = "".join(c if c.isalnum() or c in " ._-" else "_" for c in label).strip(" .") or "participant"
+        name, n = base, 2
+        while name in taken:
+            name, n = f"{base}-{n}", n + 1
+        names[label] = name
+        taken.add(name)
+    return names
 
 
 # ---------------------------------------------------------------- studies
@@ -241,41 +317,82 @@ class Studies:
         return [{"token": r[0], "label": r[1], "session": r[2], "created": r[3]} for r in rows]
 
     def answer(self, token: str, kind: str, data) -> float | None:
-        """Store one questionnaire answer (committed); returns its score (SUS, TLX)."""
+        """Store one questionnaire answer, also as an `answer` event of the participant's log
+        (committed); returns its score (SUS, TLX). Answers are final: a second one of a kind
+        is refused, so what the report scores is what the participant first said."""
         participant = self.participant(token)
         if kind not in self.config(participant["study"])["questionnaires"]:
             raise StudyError(f"this study does not ask {kind!r}")
         value = score(kind, data)
-        self.store._execute("INSERT INTO answers (participant, kind, data, score, wall) VALUES (?, ?, ?, ?, ?)",
-                            (token, kind, json.dumps(data), value, time.time()))
-        self.store._commit()
+        if self._one("SELECT 1 FROM answers WHERE participant = ? AND kind = ?", (token, kind)) is not None:
+            raise StudyError(f"{kind} is answered already; answers are final", 409)
+        try:   # the answer and its event in one transaction: append commits both
+            self.store._execute("INSERT INTO answers (participant, kind, data, score, wall) VALUES (?, ?, ?, ?, ?)",
+                                (token, kind, json.dumps(data), value, time.time()))
+            self.store.append(participant["session"], None, "answer", {"kind": kind, "data": data, "score": value})
+        except BaseException:
+            self.store._rollback()
+            raise
         return value
+
+    def all_answers(self, token: str) -> list[dict]:
+        """Every answer stored, in order (recordings from before answers were final may hold
+        two of a kind)."""
+        rows = self.store._execute("SELECT kind, data, score, wall FROM answers WHERE participant = ? ORDER BY id",
+                                   (token,)).fetchall()
+        return [{"kind": r[0], "data": json.loads(r[1]), "score": r[2], "wall": r[3]} for r in rows]
 
     def answers(self, token: str) -> dict[str, dict]:
         """The latest answer of each kind."""
-        rows = self.store._execute("SELECT kind, data, score, wall FROM answers WHERE participant = ? ORDER BY id",
-                                   (token,)).fetchall()
-        return {r[0]: {"data": json.loads(r[1]), "score": r[2], "wall": r[3]} for r in rows}
+        return {a["kind"]: a for a in self.all_answers(token)}
+
+    def _task_marks(self, session: str) -> list[tuple[str, str]]:
+        rows = self.store._execute("SELECT kind, data FROM events WHERE session = ? AND kind IN (?, ?) ORDER BY id",
+                                   (session, *TASK_MARKS)).fetchall()
+        return [(r[0], json.loads(r[1]).get("task")) for r in rows]
+
+    def tasks_of(self, token: str) -> dict:
+        """A participant's task progress: {"done": [task ids], "running": task id or None}."""
+        done, running = task_state(self._task_marks(self.participant(token)["session"]))
+        return {"done": sorted(done), "running": running}
+
+    def mark_task(self, session: str, participant: str | None, task: str, action: str) -> int:
+        """Record a task's start or end in a study participant's session, in the order the
+        study's clock needs: one task at a time, each started once and ended once. Returns
+        the event id; StudyError says what is out of order."""
+        row = self._one("SELECT study FROM sessions WHERE id = ?", (session,))
+        if row is None or row[0] is None:
+            raise StudyError("this session is not a study participant's: it has no tasks to time")
+        tasks = [t["id"] for t in self.config(row[0])["tasks"]]
+        if task not in tasks:
+            raise StudyError(f"this study has no task {task!r}; its tasks are {tasks}")
+        done, running = task_state(self._task_marks(session))
+        if action == "start" and task in done:
+            raise StudyError(f"task {task} is done already")
+        if action == "start" and running is not None:
+            raise StudyError(f"task {running} is running: end it before starting {task}" if running != task
+                             else f"task {task} is running already")
+        if action == "end" and running != task:
+            raise StudyError(f"task {task} is not running")
+        return self.store.append(session, participant, f"task.{action}", {"task": task})
 
     # ------------------------------------------------------------ analysis
 
     def progress(self, study: str) -> list[dict]:
-        """Per participant: task times (s, from the log's monotonic clock), feature use, scores."""
+        """Per participant: task times (s, start to end, by the log's monotonic clock) and what
+        to know about them, feature use, scores."""
+        tasks = [t["id"] for t in self.config(study)["tasks"]]
         out = []
         for p in self.participants(study):
             events = self.store.events(p["session"], with_arrays=False)
-            starts, times = {}, {}
+            times, notes = task_times(events, tasks)
             features = {f: 0 for f in FEATURES}
             for e in events:
-                if e.kind == "task.start":
-                    starts[e.data["task"]] = e.mono
-                elif e.kind == "task.end" and e.data["task"] in starts:
-                    times[e.data["task"]] = round(e.mono - starts[e.data["task"]], 2)
                 if e.kind in features:
                     features[e.kind] += 1
             answers = self.answers(p["token"])
             out.append({"label": p["label"], "token": p["token"], "session": p["session"], "events": len(events),
-                        "task_seconds": times, "features": features,
+                        "task_seconds": times, "task_notes": notes, "features": features,
                         "sus": answers.get("sus", {}).get("score"), "tlx": answers.get("tlx", {}).get("score"),
                         "answers": {k: v["data"] for k, v in answers.items()}})
         return out
@@ -288,8 +405,8 @@ class Studies:
         sus = [r["answers"]["sus"] for r in rows if "sus" in r["answers"]]
         tlx = [r["answers"]["tlx"] for r in rows if "tlx" in r["answers"]]
 
-        def stats(values):
-            return {"mean": float(np.mean(values)), "sd": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0,
+        def stats(values):   # sd: the sample's (n - 1), none for fewer than two values
+            return {"mean": float(np.mean(values)), "sd": float(np.std(values, ddof=1)) if len(values) > 1 else None,
                     "n": len(values)} if values else {"mean": None, "sd": None, "n": 0}
 
         return {"study": study, "name": config["name"], "participants": len(rows),
@@ -297,33 +414,45 @@ class Studies:
                 "sus_per_participant": {r["label"]: r["sus"] for r in rows if r["sus"] is not None},
                 "sus": stats([r["sus"] for r in rows if r["sus"] is not None]),
                 "tlx_per_scale": {k: stats([a[k] for a in tlx]) for k in TLX_SCALES},
+                "tlx": stats([r["tlx"] for r in rows if r["tlx"] is not None]),
                 "task_seconds": {t["title"]: stats([r["task_seconds"][t["id"]] for r in rows if t["id"] in r["task_seconds"]])
                                  for t in config["tasks"]},
+                "task_notes": {r["label"]: r["task_notes"] for r in rows if r["task_notes"]},
                 "feature_use": {f: int(sum(r["features"][f] for r in rows)) for f in FEATURES}}
 
     def export_json(self, study: str) -> bytes:
-        data = {"study": study, "config": self.config(study), "participants": self.progress(study),
-                "events": {p["session"]: [{"id": e.id, "participant": e.participant, "mono": e.mono, "wall": e.wall,
-                                           "kind": e.kind, "data": e.data}
-                                          for e in self.store.events(p["session"], with_arrays=False)]
-                           for p in self.participants(study)}}
-        return json.dumps(data).encode()
+        """Everything recorded, by participant label. Without the participants' link tokens and
+        session ids: whoever holds those can act as the participant, and an export gets shared."""
+        participants = []
+        for r in self.progress(study):
+            events = [{"id": e.id, "participant": e.participant, "mono": e.mono, "wall": e.wall, "kind": e.kind,
+                       "data": e.data} for e in self.store.events(r["session"], with_arrays=False)]
+            public = {k: v for k, v in r.items() if k not in ("token", "session")}
+            participants.append({**public, "all_answers": self.all_answers(r["token"]), "log": events})
+        return json.dumps({"study": study, "config": self.config(study), "participants": participants}).encode()
 
     def export_csv(self, study: str, table: str) -> bytes:
         buffer = io.StringIO()
         writer = csv.writer(buffer)
+        write = lambda row: writer.writerow([csv_cell(v) for v in row])
         rows = self.progress(study)
         if table == "events":
-            writer.writerow(["participant", "event", "mono", "wall", "kind", "data"])
+            write(["participant", "event", "mono", "wall", "kind", "data"])
             for r in rows:
                 for e in self.store.events(r["session"], with_arrays=False):
-                    writer.writerow([r["label"], e.id, f"{e.mono:.6f}", f"{e.wall:.6f}", e.kind, json.dumps(e.data)])
+                    write([r["label"], e.id, f"{e.mono:.6f}", f"{e.wall:.6f}", e.kind, json.dumps(e.data)])
         elif table == "scores":
             tasks = self.config(study)["tasks"]
-            writer.writerow(["participant", "sus", "tlx", *[f"{t['id']}_seconds" for t in tasks], *FEATURES])
+            write(["participant", "sus", *[f"sus_q{i + 1}" for i in range(10)], "tlx", *[f"tlx_{k}" for k in TLX_SCALES],
+                   "age", "modelling", "drawing", "comments", *[f"{t['id']}_seconds" for t in tasks], "task_notes",
+                   *FEATURES])
             for r in rows:
-                writer.writerow([r["label"], r["sus"], r["tlx"], *[r["task_seconds"].get(t["id"]) for t in tasks],
-                                 *[r["features"][f] for f in FEATURES]])
+                a = r["answers"]
+                sus, tlx, about = a.get("sus") or [None] * 10, a.get("tlx") or {}, a.get("demographics") or {}
+                write([r["label"], r["sus"], *sus, r["tlx"], *[tlx.get(k) for k in TLX_SCALES],
+                       *[about.get(k) for k in ("age", "modelling", "drawing")], a.get("comments"),
+                       *[r["task_seconds"].get(t["id"]) for t in tasks], "; ".join(r["task_notes"]),
+                       *[r["features"][f] for f in FEATURES]])
         else:
             raise StudyError(f"unknown table {table!r}: events or scores", 404)
         return buffer.getvalue().encode("utf-8", "backslashreplace")
@@ -340,16 +469,19 @@ class Studies:
             z.writestr("study.json", self.export_json(study))
             z.writestr("events.csv", self.export_csv(study, "events"))
             z.writestr("scores.csv", self.export_csv(study, "scores"))
-            for p in self.participants(study):
+            participants = self.participants(study)
+            folders = folder_names([p["label"] for p in participants])
+            for p in participants:
+                folder = folders[p["label"]]
                 for e in self.store.events(p["session"]):
                     if e.kind == "trace":   # the drawing the participant imported, as sent
                         image = bytes(e.arrays["image"])
                         kind = "png" if image.startswith(b"\x89PNG") else "jpg" if image.startswith(b"\xff\xd8") else "webp"
-                        z.writestr(f"{p['label']}/{e.id:06d}_imported.{kind}", image)
+                        z.writestr(f"{folder}/{e.id:06d}_imported.{kind}", image)
                     if e.kind not in SHAPE_EVENTS:
                         continue
                     shape = shape_of(e.arrays)
-                    z.writestr(f"{p['label']}/{e.id:06d}_{e.kind}.obj", export_mesh(shape.mesh, file_type="obj"))
+                    z.writestr(f"{folder}/{e.id:06d}_{e.kind}.obj", export_mesh(shape.mesh, file_type="obj"))
                     if shape.sketch is not None:
-                        z.writestr(f"{p['label']}/{e.id:06d}_sketch.png", cv2.imencode(".png", shape.sketch)[1].tobytes())
+                        z.writestr(f"{folder}/{e.id:06d}_sketch.png", cv2.imencode(".png", shape.sketch)[1].tobytes())
         return buffer.getvalue()

@@ -170,8 +170,9 @@ async def participant(request: Request):
     p = await _db(request, studies.participant, request.path_params["token"])
     config = await _db(request, studies.config, p["study"])
     answered = await _db(request, studies.answers, p["token"])
-    return _Reply({"label": p["label"], "session": p["session"], "study": config,
-                         "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES})
+    tasks = await _db(request, studies.tasks_of, p["token"])
+    return _Reply({"label": p["label"], "session": p["session"], "study": config, "tasks": tasks,
+                   "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES})
 
 
 @_guarded

@@ -246,6 +246,13 @@ def test_a_study_in_the_browser(browser, server):
         if task == 0:
             draw(participant, drawn_strokes("chair", 3)[:3])
             participant.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes > 0", timeout=60_000)
+            # the link opened in another browser (nothing stored there) resumes the running task
+            elsewhere = browser.new_context(viewport={"width": 1280, "height": 800})
+            again = elsewhere.new_page()
+            again.goto(link)
+            again.wait_for_selector("#task-finish", timeout=30_000)
+            assert "Task 1 of 2" in again.inner_text("#study")
+            elsewhere.close()
         participant.click("#task-finish")
     participant.wait_for_selector("#q-sus")
     for i, value in enumerate([4, 1, 5, 2, 4, 2, 5, 1, 4, 3]):

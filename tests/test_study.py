@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from backend.client import Client
+from backend.client import Client, ServerError
 from backend.protocol import read_mesh_frame
 from backend.study import StudyError, sus_score, tlx_score
 from model.data.build import drawn_strokes
@@ -178,3 +178,79 @@ def test_a_study_end_to_end(server, photographed):
     header, vertices, faces, _ = read_mesh_frame(
         call(server, f"/api/studies/{study}/sessions/{info['session']}/at/{listed[0]['id']}", admin=admin, raw=True))
     assert len(faces) == 0 and header["strokes"] == []
+
+
+def test_task_times_from_an_older_log_name_what_they_skip():
+    from backend.recording import Event
+    from backend.study import task_times
+
+    marks = [("task.start", "t1", 10.0), ("task.start", "t1", 11.0), ("task.end", "t1", 15.0), ("task.end", "t1", 16.0),
+             ("task.end", "t2", 17.0), ("task.start", "t3", 18.0), ("task.start", "t9", 19.0)]
+    events = [Event(i, "s", None, mono, 1000 + mono, kind, {"task": task}, {}) for i, (kind, task, mono) in enumerate(marks)]
+    times, notes = task_times(events, ["t1", "t2", "t3"])
+    assert times == {"t1": 5.0}   # from its first start to its first end
+    assert notes == ["t1: started again; timed from its first start", "t1: ended again; timed to its first end",
+                     "t2: ended without a start; not timed", "t9: not a task of this study",
+                     "t3: started, not ended (yet); not timed"]
+    # a session that moved to a machine of another monotonic clock: the wall clock times it
+    moved = [Event(1, "s", None, 5000.0, 1000.0, "task.start", {"task": "t1"}, {}),
+             Event(2, "s", None, 20.0, 1042.5, "task.end", {"task": "t1"}, {})]
+    times, notes = task_times(moved, ["t1"])
+    assert times == {"t1": 42.5} and "monotonic clock changed" in notes[0]
+
+
+def test_a_participants_tasks_run_in_order_their_answers_are_final_and_the_exports_keep_their_links_secret(server):
+    created = call(server, "/api/studies", {"name": "Order", "tasks": [{"title": "One"}, {"title": "Two"}]})
+    study, admin = created["study"], created["admin"]
+    p = call(server, f"/api/studies/{study}/participants", {"label": '=HYPERLINK("http://x","../../evil")'}, admin=admin)
+    info = call(server, f"/api/participant/{p['token']}")
+    assert info["tasks"] == {"done": [], "running": None}
+
+    async def work():
+        async with Client.connect(server.ws, session=info["session"]) as c:
+            refused = []
+            for task, action in [("t1", "end"), ("t3", "start"), ("t1", "start"), ("t1", "start"), ("t2", "start"),
+                                 ("t1", "end"), ("t1", "start"), ("t1", "end"), ("t2", "start")]:
+                try:
+                    await c.request("task", task=task, action=action)
+                except ServerError as exc:
+                    assert exc.code == "bad_task", exc
+                    refused.append((task, action))
+            assert refused == [("t1", "end"), ("t3", "start"), ("t1", "start"), ("t2", "start"), ("t1", "start"),
+                               ("t1", "end")]
+        async with Client.connect(server.ws) as other:   # a session of no study has no tasks to time
+            with pytest.raises(ServerError, match="not a study participant's"):
+                await other.request("task", task="t1", action="start")
+    asyncio.run(asyncio.wait_for(work(), 60))
+    assert call(server, f"/api/participant/{p['token']}")["tasks"] == {"done": ["t1"], "running": "t2"}
+
+    answers = f"/api/participant/{p['token']}/answers"
+    assert call(server, answers, {"kind": "sus", "data": [3] * 10})["score"] == 50
+    code, reply = status(server, answers, json.dumps({"kind": "sus", "data": [5, 1] * 5}).encode())
+    assert code == 409 and "final" in reply["error"]
+    report = call(server, f"/api/studies/{study}/report", admin=admin)
+    assert report["sus"] == {"mean": 50.0, "sd": None, "n": 1}
+    assert report["task_notes"] == {p["label"]: ["t2: started, not ended (yet); not timed"]}
+    assert report["task_seconds"]["One"]["n"] == 1 and report["task_seconds"]["Two"]["n"] == 0
+
+    exported = call(server, f"/api/studies/{study}/export/study.json", admin=admin, raw=True).decode()
+    assert p["token"] not in exported and info["session"] not in exported
+    log = json.loads(exported)["participants"][0]["log"]
+    assert [e["kind"] for e in log if e["kind"].startswith("task.")] == ["task.start", "task.end", "task.start"]
+    assert [e["data"]["score"] for e in log if e["kind"] == "answer"] == [50]
+    scores = list(csv.reader(io.StringIO(call(server, f"/api/studies/{study}/export/scores.csv", admin=admin,
+                                              raw=True).decode())))
+    assert scores[1][0].startswith("'=HYPERLINK") and scores[1][scores[0].index("sus_q1")] == "3"
+    events = list(csv.reader(io.StringIO(call(server, f"/api/studies/{study}/export/events.csv", admin=admin,
+                                              raw=True).decode())))
+    assert all(row[0].startswith("'=") for row in events[1:])
+    # the label becomes a folder inside the zip, never a path out of it
+    async def draw():
+        async with Client.connect(server.ws, session=info["session"]) as c:
+            for pts in drawn_strokes("chair", 3)[:3]:
+                await c.draw(pts * 2 + 30)
+            await c.next_mesh(revision=c.state["revision"])
+    asyncio.run(asyncio.wait_for(draw(), 120))
+    names = zipfile.ZipFile(io.BytesIO(call(server, f"/api/studies/{study}/export/study.zip", admin=admin, raw=True))).namelist()
+    assert any(n.endswith(".obj") for n in names)
+    assert all(".." not in n.split("/") and not n.startswith("/") for n in names), names

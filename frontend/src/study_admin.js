@@ -116,7 +116,9 @@ async function refresh() {
     const tr = document.createElement("tr");
     const link = `${location.origin}/#study=${p.token}`;
     const times = data.config.tasks.map((t) => p.task_seconds[t.id] ?? "–").join(" / ");
-    tr.innerHTML = `<td>${escapeHtml(p.label)}</td><td><code>${link}</code></td><td>${p.events}</td><td>${times}</td>
+    // what the times leave out (a task not ended yet, marks from an older recording) as a tooltip
+    const notes = p.task_notes.length ? ` <span class="notes" title="${escapeHtml(p.task_notes.join("\n"))}">(${p.task_notes.length} note${p.task_notes.length > 1 ? "s" : ""})</span>` : "";
+    tr.innerHTML = `<td>${escapeHtml(p.label)}</td><td><code>${link}</code></td><td>${p.events}</td><td>${times}${notes}</td>
       <td>${p.sus ?? "–"}</td><td>${p.tlx === null ? "–" : p.tlx.toFixed(1)}</td><td><button class="replay">replay</button></td>`;
     tr.querySelector(".replay").onclick = () => openReplay(p);
     return tr;

@@ -39,14 +39,15 @@ export async function fetchParticipant(token) {
 export class StudyPanel {
   constructor(root, token, info, conn, say) {
     this.root = root; this.token = token; this.info = info; this.conn = conn; this.say = say;
-    const done = JSON.parse(localStorage.getItem(`sens-study-${token}`) || "{}");
-    this.step = done.step || 0;        // tasks first, then questionnaires
-    this.running = done.running || false;
+    // where the participant is, from the server's record (another browser, a cleared cache
+    // or a reload all come back to the same task): tasks first, in order, then questionnaires
+    const { done, running } = info.tasks;
+    const next = this.tasks.findIndex((t) => (running ? t.id === running : !done.includes(t.id)));
+    this.step = next < 0 ? this.tasks.length : next;
+    this.running = Boolean(running);
     root.hidden = false;
     this.render();
   }
-
-  save() { localStorage.setItem(`sens-study-${this.token}`, JSON.stringify({ step: this.step, running: this.running })); }
 
   get tasks() { return this.info.study.tasks; }
 
@@ -71,14 +72,14 @@ export class StudyPanel {
   async start(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "start" });
-      this.running = true; this.save(); this.render();
+      this.running = true; this.render();
     } catch (err) { this.say(err.message, true); }
   }
 
   async finish(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "end" });
-      this.running = false; this.step += 1; this.save(); this.render();
+      this.running = false; this.step += 1; this.render();
     } catch (err) { this.say(err.message, true); }
   }
 
