@@ -14,7 +14,7 @@ import json
 import logging
 import os
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +41,8 @@ from .study_api import ROUTES as STUDY_ROUTES
 
 log = logging.getLogger("sens.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
+PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)
+EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
 MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
 
@@ -182,7 +184,11 @@ class Hub:
         self.sessions: dict[str, Session] = {}
         self.members: dict[str, set[Connection]] = {}
         self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
-        self.exports: dict[tuple[str, int, str], bytes] = {}
+        # an export names the shape it was asked for: (session, revision) -> that shape, the
+        # newest PINNED; and the files made of them, (session, revision, format) -> the job
+        # making or holding them, the newest within EXPORT_CACHE_BYTES
+        self.pinned: OrderedDict[tuple[str, int], Shape] = OrderedDict()
+        self.exports: OrderedDict[tuple[str, int, str], asyncio.Future] = OrderedDict()
 
     async def compute(self, fn, *args):
         started = time.perf_counter()
@@ -524,19 +530,48 @@ class Hub:
             raise SessionError("bad_task", str(exc)) from None
 
     async def op_export(self, conn, session, args):
-        session.require_shape()
+        shape, revision = session.require_shape(), session.revision
         await self.record(session, conn.participant, "export", args)
+        self.pinned[(session.token, revision)] = shape   # the download is of this shape, whatever comes next
+        self.pinned.move_to_end((session.token, revision))
+        while len(self.pinned) > PINNED:
+            self.pinned.popitem(last=False)
         # ?session= lets a router send the download to this session's replica
-        return {"url": f"/export/{session.token}.{args['format']}?session={session.token}&revision={session.revision}"}
+        return {"url": f"/export/{session.token}.{args['format']}?session={session.token}&revision={revision}"}
 
-    async def export(self, token: str, file_type: str) -> bytes:
-        shape = (await self.snapshot(token)).require_shape()
-        key = (token, id(shape), file_type)
-        if key not in self.exports:
-            data = await asyncio.get_running_loop().run_in_executor(self.exporter, self.engine.export, shape, file_type)
-            self.exports = {k: v for k, v in self.exports.items() if k[0] != token or k[1] == id(shape)}
-            self.exports[key] = data
-        return self.exports[key]
+    async def export(self, token: str, file_type: str, revision: int | None = None) -> tuple[bytes, int]:
+        """The file of session `token`'s shape at `revision` (the current one if None) and
+        that revision. Each file is made once, also for requests that come while it is made."""
+        shape = self.pinned.get((token, revision)) if revision is not None else None
+        if shape is None:
+            session = await self.snapshot(token)
+            if revision is not None and revision != session.revision:
+                raise SessionError("stale_export", f"session {token!r} has changed since revision {revision} was "
+                                   "exported (and that shape is no longer held): export it again")
+            shape, revision = session.require_shape(), session.revision
+        key = (token, revision, file_type)
+        job = self.exports.get(key)
+        if job is None or _failed(job):
+            job = self.exports[key] = asyncio.ensure_future(
+                asyncio.get_running_loop().run_in_executor(self.exporter, self.engine.export, shape, file_type))
+        self.exports.move_to_end(key)
+        try:
+            data = await asyncio.shield(job)   # a request that goes away leaves the file to the others
+        finally:
+            self._trim_exports()
+        return data, revision
+
+    def _trim_exports(self) -> None:
+        held = 0
+        for key, job in reversed(list(self.exports.items())):   # newest first
+            if job.done():
+                held += 0 if _failed(job) else len(job.result())
+                if held > EXPORT_CACHE_BYTES or _failed(job):
+                    del self.exports[key]
+
+
+def _failed(job: asyncio.Future) -> bool:
+    return job.done() and (job.cancelled() or job.exception() is not None)
 
 
 # ---------------------------------------------------------------- routes
@@ -611,12 +646,16 @@ async def export(request: Request) -> Response:
     token, _, file_type = name.rpartition(".")
     if file_type not in MEDIA_TYPES:
         return JSONResponse({"error": f"unknown format {file_type!r}; use obj, ply, glb or stl"}, 400)
+    asked = request.query_params.get("revision")
+    if asked is not None and not (asked.isascii() and asked.isdigit() and len(asked) < 19):
+        return JSONResponse({"error": f"revision must be a whole number, got {asked[:40]!r}"}, 400)
     try:
-        data = await hub.export(token, file_type)
+        data, revision = await hub.export(token, file_type, None if asked is None else int(asked))
     except SessionError as exc:
-        return JSONResponse({"error": str(exc), "code": exc.code}, 404)
+        return JSONResponse({"error": str(exc), "code": exc.code}, 410 if exc.code == "stale_export" else 404)
+    name = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
     return Response(data, media_type=MEDIA_TYPES[file_type],
-                    headers={"Content-Disposition": f'attachment; filename="sens-shape.{file_type}"'})
+                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
 async def _expire_sessions(hub: Hub) -> None:

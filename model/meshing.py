@@ -10,6 +10,7 @@ decimation.
 from __future__ import annotations
 
 import copy
+import io
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -319,12 +320,16 @@ class _StageClock:
 
 # ---------------------------------------------------------------- export
 
+GOLDEN = 0.618033988749895
+PART_LIGHTNESS = (0.62, 0.45, 0.76)   # in turn: parts whose golden-angle hues come close (5, 8 or 13 apart) differ in it
+
+
 def part_colours(count: int) -> np.ndarray:
-    """(count, 4) uint8 RGBA: well separated hues, the same for a part index everywhere."""
+    """(count, 4) uint8 RGBA, sRGB: part i's colour, the same everywhere (frontend/src/viewer.js
+    `partColour` computes the same): hues a golden angle apart, lightness in turn."""
     import colorsys
 
-    golden = 0.618033988749895
-    return np.array([[*(int(255 * c) for c in colorsys.hsv_to_rgb((i * golden) % 1.0, 0.55, 0.9)), 255]
+    return np.array([[*(round(255 * c) for c in colorsys.hls_to_rgb((i * GOLDEN) % 1.0, PART_LIGHTNESS[i % 3], 0.6)), 255]
                      for i in range(count)], np.uint8)
 
 
@@ -332,19 +337,69 @@ EXPORT_FORMATS = ("obj", "ply", "glb", "stl")
 
 
 def export_mesh(mesh: Mesh, path: Path | None = None, file_type: str | None = None) -> bytes:
-    """Write a mesh with one colour per part (OBJ, PLY, GLB; STL has no colour) and return
-    its bytes. The format comes from `file_type` or the path's suffix."""
-    import trimesh
-
+    """Write a mesh in one colour per part and return its bytes; the format comes from
+    `file_type` or the path's suffix. OBJ and GLB hold one object per part, named part_NN
+    (NN its slot), in its colour exactly: OBJ as vertex colours, GLB as a material; a vertex
+    on the border of two parts is in each. PLY is the one closed surface with a colour per
+    face; STL the closed surface alone. +y up, front towards +z, the units of the shape space."""
     file_type = (file_type or Path(path).suffix.lstrip(".")).lower()
     if file_type not in EXPORT_FORMATS:
         raise ValueError(f"unknown mesh format {file_type!r}; expected one of {EXPORT_FORMATS}")
     if len(mesh.faces) == 0:
         raise ValueError("the mesh is empty")
-    colours = part_colours(int(mesh.face_part.max()) + 1)[np.maximum(mesh.face_part, 0)]
-    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, face_colors=colours, process=False)
-    data = tm.export(file_type=file_type)
-    data = data.encode() if isinstance(data, str) else data
+    part = np.maximum(mesh.face_part, 0)
+    colours = part_colours(int(part.max()) + 1)
+    data = {"obj": _obj, "glb": _glb}.get(file_type, _one_surface)(mesh, part, colours, file_type)
     if path is not None:
         Path(path).write_bytes(data)
     return data
+
+
+def _pieces(mesh: Mesh, part: np.ndarray):
+    """Per part present, in slot order: (slot, its vertices' indices in the mesh, its faces
+    indexing those)."""
+    for slot in np.unique(part):
+        used, faces = np.unique(mesh.faces[part == slot], return_inverse=True)
+        yield int(slot), used, faces.reshape(-1, 3)
+
+
+def _obj(mesh: Mesh, part: np.ndarray, colours: np.ndarray, _) -> bytes:
+    out = io.StringIO()
+    out.write("# SENS studio: one object per part, its colour on its vertices; +y up, front towards +z\n")
+    first = 1
+    for slot, used, faces in _pieces(mesh, part):
+        out.write(f"o part_{slot:02d}\n")
+        rgb = np.broadcast_to(colours[slot, :3] / 255.0, (len(used), 3))
+        np.savetxt(out, np.hstack([mesh.vertices[used], rgb]), fmt="v %.6f %.6f %.6f %.4f %.4f %.4f")
+        np.savetxt(out, faces + first, fmt="f %d %d %d")
+        first += len(used)
+    return out.getvalue().encode()
+
+
+def _glb(mesh: Mesh, part: np.ndarray, colours: np.ndarray, _) -> bytes:
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    normals = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).vertex_normals   # smooth across parts
+    scene = trimesh.Scene()
+    for slot, used, faces in _pieces(mesh, part):
+        piece = trimesh.Trimesh(mesh.vertices[used], faces, vertex_normals=normals[used], process=False)
+        material = PBRMaterial(name=f"part_{slot:02d}", baseColorFactor=_linear(colours[slot]), metallicFactor=0.0,
+                               roughnessFactor=0.8, doubleSided=False)
+        piece.visual = trimesh.visual.TextureVisuals(material=material)
+        scene.add_geometry(piece, node_name=f"part_{slot:02d}", geom_name=f"part_{slot:02d}")
+    return scene.export(file_type="glb", include_normals=True)
+
+
+def _linear(rgba: np.ndarray) -> np.ndarray:
+    """sRGB bytes -> glTF's linear colour factors (alpha stays linear)."""
+    c = rgba / 255.0
+    rgb = np.where(c[:3] <= 0.04045, c[:3] / 12.92, ((c[:3] + 0.055) / 1.055) ** 2.4)
+    return np.append(rgb, c[3])
+
+
+def _one_surface(mesh: Mesh, part: np.ndarray, colours: np.ndarray, file_type: str) -> bytes:
+    import trimesh
+
+    data = trimesh.Trimesh(mesh.vertices, mesh.faces, face_colors=colours[part], process=False).export(file_type=file_type)
+    return data.encode() if isinstance(data, str) else data

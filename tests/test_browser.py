@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import subprocess
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -184,6 +185,8 @@ def test_draw_select_refine_undo_outline_export(page):
     path = download.value.path()
     mesh = trimesh.load(path, file_type="glb", force="mesh")
     assert len(mesh.faces) > 500
+    assert re.fullmatch(r"sens-\w+-r\d+\.glb", download.value.suggested_filename)   # named by session and revision
+    assert len(trimesh.load(path, file_type="glb").geometry) >= 2                   # an object per part
 
 
 def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):

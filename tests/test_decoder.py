@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, grow_octaves, orthonormal
-from model.meshing import Cancelled, LatentMesher, export_mesh, off_the_level, refine_occupancy
+from model.meshing import Cancelled, LatentMesher, export_mesh, off_the_level, part_colours, refine_occupancy
 from model.data.surface import BOX, field_mesh, grid_points
 from model.slots import assign_slots, slot_moments
 from model.watertight import _pairs_across_solid, is_closed, split_pinches, split_shared_edges
@@ -221,6 +221,32 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
         assert len(data) > 100
     with pytest.raises(ValueError, match="unknown mesh format"):
         export_mesh(small, tmp_path / "out.fbx")
+
+    # one object per part, in its colour exactly: no colour blended across a part's border
+    palette = part_colours(4)
+    faces_of = {f"part_{p:02d}": int((small.face_part == p).sum()) for p in np.unique(small.face_part)}
+    objects, name = {}, None
+    for line in (tmp_path / "out.obj").read_text().splitlines():
+        if line.startswith("o "):
+            name = line[2:]
+            objects[name] = {"colours": set(), "faces": 0}
+        elif line.startswith("v "):
+            objects[name]["colours"].add(tuple(round(255 * float(c)) for c in line.split()[4:7]))
+        elif line.startswith("f "):
+            objects[name]["faces"] += 1
+    assert {k: v["faces"] for k, v in objects.items()} == faces_of
+    assert all(v["colours"] == {tuple(palette[int(k[5:]), :3])} for k, v in objects.items())
+    scene = trimesh.load(tmp_path / "out.glb")
+    assert {k: len(g.faces) for k, g in scene.geometry.items()} == faces_of
+    assert all(g.visual.material.name == k for k, g in scene.geometry.items())
+    ply = trimesh.load(tmp_path / "out.ply", process=False)
+    np.testing.assert_array_equal(ply.visual.face_colors, palette[small.face_part])
+
+
+def test_part_colours_tell_apart_the_parts_whose_hues_come_close():
+    colours = part_colours(16)[:, :3].astype(float)
+    gaps = np.linalg.norm(colours[:, None] - colours[None], axis=-1)[np.triu_indices(16, 1)]
+    assert gaps.min() > 40   # out of 441 (black to white); hues alone left parts 0 and 13 26 apart
 
 
 def test_decimation_keeps_marching_cubes_vertices_and_a_closed_surface():

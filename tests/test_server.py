@@ -5,6 +5,7 @@ import asyncio
 import base64
 import io
 import json
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -187,6 +188,42 @@ def test_lasso_selects_visible_parts_and_exports_parse(server):
                 data = urllib.request.urlopen(server.url + url, timeout=60).read()
                 mesh = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh")
                 assert len(mesh.faces) > 500 and np.isfinite(mesh.vertices).all()
+    run(main())
+
+
+def test_an_export_link_downloads_the_shape_it_was_asked_for_made_once(server):
+    def fetch(url):
+        try:
+            with urllib.request.urlopen(server.url + url, timeout=60) as response:
+                return response.status, response.read(), response.headers.get("Content-Disposition")
+        except urllib.error.HTTPError as err:
+            return err.code, err.read(), None
+
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            url = (await c.request("export", format="stl"))["url"]
+            revision = int(url.rpartition("revision=")[2])
+            hub = server.app.state.hub
+            made = hub.engine.export
+            calls = []
+            hub.engine.export = lambda *a: calls.append(a) or made(*a)
+            try:   # three downloads at once: one mesh made
+                first = await asyncio.gather(*[asyncio.to_thread(fetch, url) for _ in range(3)])
+            finally:
+                hub.engine.export = made
+            assert len(calls) == 1 and all(f[0] == 200 and f[1] == first[0][1] for f in first)
+            assert f"-r{revision}.stl" in first[0][2]
+            await c.draw(drawn_strokes("lamp", 1)[0] * 2 + 40)   # the shape changes
+            await c.next_mesh(revision=c.state["revision"])
+            assert fetch(url)[1] == first[0][1]                   # the link still gives the shape it named
+            current = fetch(url.partition("?")[0])                 # no revision: the shape now
+            assert current[0] == 200 and current[1] != first[0][1]
+            token = c.state["session"]
+            hub.pinned.clear()   # as after a restart: an older revision cannot be made again
+            gone = fetch(url)
+            assert gone[0] == 410 and b"export it again" in gone[1]
+            assert fetch(f"/export/{token}.stl?revision=abc")[0] == 400
     run(main())
 
 

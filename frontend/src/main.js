@@ -270,16 +270,24 @@ const actions = {
   outline: () => modelOp("outline", { view: viewer.view(), canvas: pad.size, mode: "replace" }),
   import: () => $("import-file").click(),
   export: async () => {
+    const format = $("export-format").value;
+    let reply;
+    try { reply = await request("export", { format }); } catch (_) { return; /* reported */ }
+    say("Meshing the export…");
     try {
-      const reply = await request("export", { format: $("export-format").value });
+      const r = await fetch(reply.url);
+      if (!r.ok) throw new Error((await r.json().catch(() => ({}))).error || r.statusText);
+      // the server names the file after the session and the revision it shows
+      const name = /filename="([^"]+)"/.exec(r.headers.get("Content-Disposition") || "")?.[1] || `sens-shape.${format}`;
       const a = document.createElement("a");
-      a.href = reply.url;
-      a.download = `sens-shape.${$("export-format").value}`;
+      a.href = URL.createObjectURL(await r.blob());
+      a.download = name;
       document.body.appendChild(a);
       a.click();
       a.remove();
-      say("Export started.");
-    } catch (_) { /* reported */ }
+      setTimeout(() => URL.revokeObjectURL(a.href), 60_000);
+      say(`Exported ${name}.`);
+    } catch (err) { say(`The export failed: ${err.message}`, true); }
   },
   share: async () => {
     const link = `${location.origin}${location.pathname}#s=${conn.session}`;

@@ -9,8 +9,10 @@ const BASE = new THREE.Color("#c9c6bf");
 const SELECTED = new THREE.Color("#ff8a1f");
 const COMPLETED = new THREE.Color("#7fc8c0");
 
+// part i's colour, as model/meshing.py's part_colours gives it to exported files (sRGB)
+const PART_LIGHTNESS = [0.62, 0.45, 0.76];
 function partColour(i) {
-  return new THREE.Color().setHSL((i * 0.618033988749895) % 1, 0.55, 0.62);
+  return new THREE.Color().setHSL((i * 0.618033988749895) % 1, 0.6, PART_LIGHTNESS[i % 3], THREE.SRGBColorSpace);
 }
 
 export class Viewer extends EventTarget {
