@@ -41,7 +41,8 @@ from .study_api import ROUTES as STUDY_ROUTES
 
 log = logging.getLogger("sens.server")
 FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
-PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)
+PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)...
+PINNED_PER_SESSION = 8               # ...of them a session's newest, so one session cannot push out the others' links
 EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
 MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
@@ -532,12 +533,19 @@ class Hub:
     async def op_export(self, conn, session, args):
         shape, revision = session.require_shape(), session.revision
         await self.record(session, conn.participant, "export", args)
-        self.pinned[(session.token, revision)] = shape   # the download is of this shape, whatever comes next
-        self.pinned.move_to_end((session.token, revision))
-        while len(self.pinned) > PINNED:
-            self.pinned.popitem(last=False)
+        self.pin(session.token, revision, shape)
         # ?session= lets a router send the download to this session's replica
         return {"url": f"/export/{session.token}.{args['format']}?session={session.token}&revision={revision}"}
+
+    def pin(self, token: str, revision: int, shape: Shape) -> None:
+        """Hold the shape an export link names: its download is of this shape, whatever comes next."""
+        self.pinned[(token, revision)] = shape
+        self.pinned.move_to_end((token, revision))
+        own = [key for key in self.pinned if key[0] == token]
+        for key in own[:-PINNED_PER_SESSION]:
+            del self.pinned[key]
+        while len(self.pinned) > PINNED:
+            self.pinned.popitem(last=False)
 
     async def export(self, token: str, file_type: str, revision: int | None = None) -> tuple[bytes, int]:
         """The file of session `token`'s shape at `revision` (the current one if None) and

@@ -40,6 +40,7 @@ SUS_ITEMS = (
     "I needed to learn a lot of things before I could get going with this system.",
 )
 EXPERIENCE = ("none", "a little", "some", "a lot", "professional")   # the demographics' two scales
+DEMOGRAPHICS = ("age", "modelling", "drawing")
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 # the feature use the report counts, by event kind; "generated" counts the shapes the model
 # returned (live ones too), "generate" the times the button was pressed
@@ -90,8 +91,8 @@ def score(kind: str, data) -> float | None:
     if kind == "tlx":
         return tlx_score(data)
     if kind == "demographics":
-        if not isinstance(data, dict) or len(json.dumps(data)) > 4000:
-            raise StudyError("demographics must be an object of a few fields")
+        if not isinstance(data, dict) or not set(data) <= set(DEMOGRAPHICS):
+            raise StudyError(f"demographics are an object of the fields {list(DEMOGRAPHICS)}")
         age = data.get("age")
         if age is not None and (type(age) is not int or not 10 <= age <= 110):
             raise StudyError("age must be a whole number of years from 10 to 110")
@@ -108,15 +109,28 @@ def score(kind: str, data) -> float | None:
 
 # ---------------------------------------------------------------- task times
 
-def _seconds(start, end, task: str, notes: list[str]) -> float:
-    """From a task's start event to its end event: by the server's monotonic clock, unless it
-    disagrees with the wall clock (the session moved to another machine, or it rebooted)."""
+DAY = 24 * 3600.0
+
+
+def _seconds(start, end, task: str, notes: list[str]) -> float | None:
+    """From a task's start event to its end event: by the server's monotonic clock where the
+    wall clock agrees. Where they disagree one of them changed meanwhile: the monotonic one
+    when the session moved to another machine or it rebooted, the wall one when it was set.
+    Then the one that gives a plausible time (0 to a day) counts, the wall clock if both do;
+    None (not timed) if neither does."""
     mono, wall = end.mono - start.mono, end.wall - start.wall
-    if abs(mono - wall) > 2.0 + 0.01 * abs(wall):
+    if abs(mono - wall) <= 2.0 + 0.01 * abs(wall):
+        return round(mono, 2)
+    plausible = lambda t: 0.0 <= t <= DAY
+    if plausible(wall):
         notes.append(f"{task}: the server's monotonic clock changed while it ran (a restart on another machine?); "
                      "timed by the wall clock")
         return round(wall, 2)
-    return round(mono, 2)
+    if plausible(mono):
+        notes.append(f"{task}: the server's wall clock was set while it ran; timed by the monotonic clock")
+        return round(mono, 2)
+    notes.append(f"{task}: neither of the server's clocks gives a time for it ({mono:.0f} s, {wall:.0f} s); not timed")
+    return None
 
 
 def task_times(events, tasks: list[str]) -> tuple[dict[str, float], list[str]]:
@@ -137,7 +151,8 @@ def task_times(events, tasks: list[str]) -> tuple[dict[str, float], list[str]]:
             else:
                 running[task] = e
         elif task in running:
-            times[task] = _seconds(running.pop(task), e, task, notes)
+            if (seconds := _seconds(running.pop(task), e, task, notes)) is not None:
+                times[task] = seconds
         else:
             notes.append(f"{task}: ended again; timed to its first end" if task in times
                          else f"{task}: ended without a start; not timed")
@@ -165,17 +180,21 @@ def csv_cell(value):
     return value
 
 
+ZIP_FILES = ("study.json", "events.csv", "scores.csv")   # the study zip's own files, beside a folder per participant
+
+
 def folder_names(labels: list[str]) -> dict[str, str]:
-    """Each label as a folder name of its own inside a zip: letters, digits, space, dot, dash
-    and underscore only, no leading dot, and a suffix where two labels come out alike."""
-    names, taken = {}, set()
+    """Each label as a folder name of its own inside the study zip: letters, digits, space,
+    dot, dash and underscore only, no leading dot, and a suffix where two labels come out
+    alike (ignoring case, as macOS and Windows do) or like one of ZIP_FILES."""
+    names, taken = {}, set(ZIP_FILES)
     for label in labels:
         base = "".join(c if c.isalnum() or c in " ._-" else "_" for c in label).strip(" .") or "participant"
         name, n = base, 2
-        while name in taken:
+        while name.lower() in taken:
             name, n = f"{base}-{n}", n + 1
         names[label] = name
-        taken.add(name)
+        taken.add(name.lower())
     return names
 
 
@@ -358,7 +377,7 @@ class Studies:
 
     def mark_task(self, session: str, participant: str | None, task: str, action: str) -> int:
         """Record a task's start or end in a study participant's session, in the order the
-        study's clock needs: one task at a time, each started once and ended once. Returns
+        study's clock needs: the tasks in turn, each started once and ended once. Returns
         the event id; StudyError says what is out of order."""
         row = self._one("SELECT study FROM sessions WHERE id = ?", (session,))
         if row is None or row[0] is None:
@@ -372,6 +391,8 @@ class Studies:
         if action == "start" and running is not None:
             raise StudyError(f"task {running} is running: end it before starting {task}" if running != task
                              else f"task {task} is running already")
+        if action == "start" and task != (next_task := next(t for t in tasks if t not in done)):
+            raise StudyError(f"the tasks go in order: the next is {next_task}")
         if action == "end" and running != task:
             raise StudyError(f"task {task} is not running")
         return self.store.append(session, participant, f"task.{action}", {"task": task})
@@ -444,13 +465,13 @@ class Studies:
         elif table == "scores":
             tasks = self.config(study)["tasks"]
             write(["participant", "sus", *[f"sus_q{i + 1}" for i in range(10)], "tlx", *[f"tlx_{k}" for k in TLX_SCALES],
-                   "age", "modelling", "drawing", "comments", *[f"{t['id']}_seconds" for t in tasks], "task_notes",
+                   *DEMOGRAPHICS, "comments", *[f"{t['id']}_seconds" for t in tasks], "task_notes",
                    *FEATURES])
             for r in rows:
                 a = r["answers"]
                 sus, tlx, about = a.get("sus") or [None] * 10, a.get("tlx") or {}, a.get("demographics") or {}
                 write([r["label"], r["sus"], *sus, r["tlx"], *[tlx.get(k) for k in TLX_SCALES],
-                       *[about.get(k) for k in ("age", "modelling", "drawing")], a.get("comments"),
+                       *[about.get(k) for k in DEMOGRAPHICS], a.get("comments"),
                        *[r["task_seconds"].get(t["id"]) for t in tasks], "; ".join(r["task_notes"]),
                        *[r["features"][f] for f in FEATURES]])
         else:
@@ -466,9 +487,9 @@ class Studies:
 
         buffer = io.BytesIO()
         with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("study.json", self.export_json(study))
-            z.writestr("events.csv", self.export_csv(study, "events"))
-            z.writestr("scores.csv", self.export_csv(study, "scores"))
+            for name, data in zip(ZIP_FILES, (self.export_json(study), self.export_csv(study, "events"),
+                                              self.export_csv(study, "scores"))):
+                z.writestr(name, data)
             participants = self.participants(study)
             folders = folder_names([p["label"] for p in participants])
             for p in participants:

@@ -381,18 +381,36 @@ def _glb(mesh: Mesh, part: np.ndarray, colours: np.ndarray, _) -> bytes:
     from trimesh.visual.material import PBRMaterial
 
     normals = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).vertex_normals   # smooth across parts
-    scene = trimesh.Scene()
+    scene, factors = trimesh.Scene(), {}
     for slot, used, faces in _pieces(mesh, part):
         piece = trimesh.Trimesh(mesh.vertices[used], faces, vertex_normals=normals[used], process=False)
-        material = PBRMaterial(name=f"part_{slot:02d}", baseColorFactor=_linear(colours[slot]), metallicFactor=0.0,
-                               roughnessFactor=0.8, doubleSided=False)
+        name = f"part_{slot:02d}"
+        material = PBRMaterial(name=name, baseColorFactor=colours[slot], metallicFactor=0.0, roughnessFactor=0.8)
         piece.visual = trimesh.visual.TextureVisuals(material=material)
-        scene.add_geometry(piece, node_name=f"part_{slot:02d}", geom_name=f"part_{slot:02d}")
-    return scene.export(file_type="glb", include_normals=True)
+        scene.add_geometry(piece, node_name=name, geom_name=name)
+        factors[name] = _linear(colours[slot])
+    return _with_colour_factors(scene.export(file_type="glb", include_normals=True), factors)
+
+
+def _with_colour_factors(glb: bytes, factors: dict[str, np.ndarray]) -> bytes:
+    """The GLB with each named material's baseColorFactor set to the given linear colour in
+    full: trimesh keeps factors as bytes, and a linear byte does not convert back to the sRGB
+    byte it came from."""
+    import json
+    import struct
+
+    length = struct.unpack_from("<I", glb, 12)[0]
+    doc = json.loads(glb[20:20 + length])
+    for material in doc["materials"]:
+        material["pbrMetallicRoughness"]["baseColorFactor"] = [round(float(c), 6) for c in factors[material["name"]]]
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)   # chunks are 4-byte aligned; JSON pads with spaces
+    body = struct.pack("<I", len(text)) + glb[16:20] + text + glb[20 + length:]
+    return glb[:8] + struct.pack("<I", 12 + len(body)) + body
 
 
 def _linear(rgba: np.ndarray) -> np.ndarray:
-    """sRGB bytes -> glTF's linear colour factors (alpha stays linear)."""
+    """sRGB bytes -> glTF's linear colour factors (alpha is linear already)."""
     c = rgba / 255.0
     rgb = np.where(c[:3] <= 0.04045, c[:3] / 12.92, ((c[:3] + 0.055) / 1.055) ** 2.4)
     return np.append(rgb, c[3])

@@ -351,3 +351,39 @@ def test_a_sketch_stays_whole_when_its_canvas_shrinks_and_shortcuts_wait_behind_
     page.wait_for_timeout(500)
     page.evaluate("document.getElementById('library').close()")
     assert page.evaluate("window.sens.pad.strokes.size") == 4 and strokes_on_server(server, session) == 4
+
+
+def test_a_keyboard_alone_selects_parts_refines_them_and_turns_the_view(page):
+    """Without a mouse in the 3D view: the parts as buttons (select mode), arrow keys turn the
+    view, the shape is announced; single-key shortcuts can be switched off."""
+    draw(page, drawn_strokes("chair", 4)[:4])
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes >= 1 && !window.sens.stats.awaiting",
+                           timeout=90_000)
+    assert page.inner_text("#announce").startswith("Shape ready:")
+    assert "parts" in page.get_attribute("#viewer canvas", "aria-label")
+    page.keyboard.press("s")
+    chips = page.locator("#parts-list .part-chip")
+    chips.first.wait_for(timeout=10_000)
+    assert chips.count() == len(frame(page)["parts"])
+    chips.nth(0).focus()
+    page.keyboard.press("Enter")
+    page.wait_for_function(polling=POLL_MS, expression="document.querySelector('.part-chip').getAttribute('aria-pressed') === 'true'",
+                           timeout=10_000)
+    assert page.evaluate("document.activeElement.classList.contains('part-chip')")   # the focus stays on the part
+    part = int(chips.nth(0).inner_text())
+    before = meshes(page)
+    page.keyboard.press("r")   # refine the selected part
+    wait_for_mesh(page, before)
+    assert page.inner_text("#selection-info") == f"selected parts: {part}"
+    eye = page.evaluate("window.sens.viewer.view().eye")
+    page.locator("#viewer canvas").focus()
+    page.keyboard.press("ArrowLeft")
+    page.keyboard.press("-")
+    turned = page.evaluate("window.sens.viewer.view().eye")
+    assert np.linalg.norm(np.subtract(turned, eye)) > 0.3
+    # shortcuts off: N is a letter, not New
+    page.uncheck("#shortcuts")
+    page.locator("#viewer canvas").focus()
+    page.keyboard.press("n")
+    page.wait_for_timeout(500)
+    assert page.evaluate("window.sens.pad.strokes.size") == 4

@@ -1,4 +1,5 @@
 """Shape decoder on a tiny config: shapes, valid Gaussians, learning, meshing, export."""
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -239,6 +240,12 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
     scene = trimesh.load(tmp_path / "out.glb")
     assert {k: len(g.faces) for k, g in scene.geometry.items()} == faces_of
     assert all(g.visual.material.name == k for k, g in scene.geometry.items())
+    glb = (tmp_path / "out.glb").read_bytes()
+    assert len(glb) == int.from_bytes(glb[8:12], "little") and int.from_bytes(glb[12:16], "little") % 4 == 0
+    for material in json.loads(glb[20:20 + int.from_bytes(glb[12:16], "little")])["materials"]:
+        linear = np.array(material["pbrMetallicRoughness"]["baseColorFactor"][:3])   # glTF's factors are linear
+        srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+        np.testing.assert_array_equal(np.round(srgb * 255), palette[int(material["name"][5:]), :3])
     ply = trimesh.load(tmp_path / "out.ply", process=False)
     np.testing.assert_array_equal(ply.visual.face_colors, palette[small.face_part])
 

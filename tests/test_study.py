@@ -16,7 +16,7 @@ import pytest
 
 from backend.client import Client, ServerError
 from backend.protocol import read_mesh_frame
-from backend.study import StudyError, sus_score, tlx_score
+from backend.study import StudyError, folder_names, sus_score, tlx_score
 from model.data.build import drawn_strokes
 
 
@@ -81,6 +81,7 @@ def test_bad_study_requests_get_clear_errors_and_the_study_page_keeps_working(se
         (answers, b'{"kind": "demographics", "data": {"age": NaN}}', None),
         (answers, b'{"kind": "demographics", "data": {"age": -3}}', None),
         (answers, b'{"kind": "demographics", "data": {"age": 30, "drawing": "wizard"}}', None),
+        (answers, b'{"kind": "demographics", "data": {"age": 30, "job": "x"}}', None),
         (f"/api/studies/{study}/participants", b'{"label": "Bo"}', admin),   # labels key the report: one each
         (answers, b'{"kind": "comments", "data": ' + surrogate + b"}", None),
         ("/api/studies", b'{"name": "x", "tasks": [{"title": "t"}], "questionnaires": [[1]]}', None),
@@ -197,6 +198,13 @@ def test_task_times_from_an_older_log_name_what_they_skip():
              Event(2, "s", None, 20.0, 1042.5, "task.end", {"task": "t1"}, {})]
     times, notes = task_times(moved, ["t1"])
     assert times == {"t1": 42.5} and "monotonic clock changed" in notes[0]
+    # a wall clock set back meanwhile: the monotonic clock times it; neither plausible: not timed
+    stepped = [Event(1, "s", None, 0.0, 1000.0, "task.start", {"task": "t1"}, {}),
+               Event(2, "s", None, 60.0, 900.0, "task.end", {"task": "t1"}, {})]
+    times, notes = task_times(stepped, ["t1"])
+    assert times == {"t1": 60.0} and "wall clock was set" in notes[0]
+    stepped[1].mono = -5.0
+    assert task_times(stepped, ["t1"])[0] == {}
 
 
 def test_a_participants_tasks_run_in_order_their_answers_are_final_and_the_exports_keep_their_links_secret(server):
@@ -209,15 +217,15 @@ def test_a_participants_tasks_run_in_order_their_answers_are_final_and_the_expor
     async def work():
         async with Client.connect(server.ws, session=info["session"]) as c:
             refused = []
-            for task, action in [("t1", "end"), ("t3", "start"), ("t1", "start"), ("t1", "start"), ("t2", "start"),
-                                 ("t1", "end"), ("t1", "start"), ("t1", "end"), ("t2", "start")]:
+            for task, action in [("t2", "start"), ("t1", "end"), ("t3", "start"), ("t1", "start"), ("t1", "start"),
+                                 ("t2", "start"), ("t1", "end"), ("t1", "start"), ("t1", "end"), ("t2", "start")]:
                 try:
                     await c.request("task", task=task, action=action)
                 except ServerError as exc:
                     assert exc.code == "bad_task", exc
                     refused.append((task, action))
-            assert refused == [("t1", "end"), ("t3", "start"), ("t1", "start"), ("t2", "start"), ("t1", "start"),
-                               ("t1", "end")]
+            assert refused == [("t2", "start"), ("t1", "end"), ("t3", "start"), ("t1", "start"), ("t2", "start"),
+                               ("t1", "start"), ("t1", "end")]
         async with Client.connect(server.ws) as other:   # a session of no study has no tasks to time
             with pytest.raises(ServerError, match="not a study participant's"):
                 await other.request("task", task="t1", action="start")
@@ -244,7 +252,9 @@ def test_a_participants_tasks_run_in_order_their_answers_are_final_and_the_expor
     events = list(csv.reader(io.StringIO(call(server, f"/api/studies/{study}/export/events.csv", admin=admin,
                                               raw=True).decode())))
     assert all(row[0].startswith("'=") for row in events[1:])
-    # the label becomes a folder inside the zip, never a path out of it
+    # the label becomes a folder inside the zip, never a path out of it, nor one of its files
+    assert folder_names(["scores.csv", "Ann", "ann", "..", "a/b"]) == \
+        {"scores.csv": "scores.csv-2", "Ann": "Ann", "ann": "ann-2", "..": "participant", "a/b": "a_b"}
     async def draw():
         async with Client.connect(server.ws, session=info["session"]) as c:
             for pts in drawn_strokes("chair", 3)[:3]:

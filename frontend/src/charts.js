@@ -23,7 +23,7 @@ export function barChart(title, bars, top) {
   for (const f of [0, 0.5, 1]) {
     const y = 8 + plotH * (1 - f);
     svg.append(node("line", { x1: left, x2: W - 4, y1: y, y2: y, stroke: "#e3e0da" }),
-      node("text", { x: left - 4, y: y + 4, "text-anchor": "end", "font-size": 10, fill: "#777" }, +(max * f).toFixed(1)));
+      node("text", { x: left - 4, y: y + 4, "text-anchor": "end", "font-size": 10, fill: "#5f5f5f" }, +(max * f).toFixed(1)));
   }
   const step = (W - left - 8) / Math.max(1, bars.length);
   bars.forEach((b, i) => {
@@ -40,7 +40,7 @@ export function barChart(title, bars, top) {
     svg.append(node("text", { x: x + w / 2, y: H - bottom + 14, "font-size": 9, fill: "#444", "text-anchor": "end",
       transform: `rotate(-35 ${x + w / 2} ${H - bottom + 14})` }, b.label));
   });
-  if (!values.length) svg.append(node("text", { x: W / 2, y: H / 2, "text-anchor": "middle", fill: "#999", "font-size": 12 }, "no answers yet"));
+  if (!values.length) svg.append(node("text", { x: W / 2, y: H / 2, "text-anchor": "middle", fill: "#5f5f5f", "font-size": 12 }, "no answers yet"));
   box.append(svg);
   return box;
 }

@@ -4,7 +4,7 @@
 
 import { Connection } from "./connection.js";
 import { SketchPad } from "./canvas.js";
-import { Viewer } from "./viewer.js";
+import { Viewer, partColour } from "./viewer.js";
 import { StudyPanel, fetchParticipant } from "./study_panel.js";
 
 const $ = (id) => document.getElementById(id);
@@ -150,6 +150,11 @@ conn.addEventListener("mesh", ({ detail }) => {
   const built = performance.now();
   state.shape = { parts: detail.header.parts, presence: detail.header.presence };
   $("spinner").hidden = true;
+  const completed = (detail.header.completed || []).length;
+  const read = detail.header.category ? `, read as ${detail.header.category}` : "";
+  const what = `${detail.header.parts.length} parts${completed ? ` (${completed} completed by the model)` : ""}${read}`;
+  viewer.describe(what);
+  $("announce").textContent = `Shape ready: ${what}.`;
   requestAnimationFrame(() => {            // on screen once the next frame has been drawn
     stats.meshes += 1;
     if (penUp !== null && detail.header.revision >= penUpRevision) {
@@ -198,7 +203,11 @@ pad.addEventListener("refused", () => say("Not connected: drawing resumes once t
 pad.addEventListener("erase", ({ detail }) => {
   request("erase", detail).catch(resync);
 });
-pad.addEventListener("redraw", ({ detail }) => { $("sketch-hint").hidden = detail.count > 0; });
+pad.addEventListener("redraw", ({ detail }) => {
+  $("sketch-hint").hidden = detail.count > 0;
+  $("sketch").setAttribute("aria-label", `Sketch: ${detail.count ? `${detail.count} stroke${detail.count > 1 ? "s" : ""}` : "empty"}. `
+    + "Draw here with a mouse, pen or finger.");
+});
 
 // ---------------------------------------------------------------- actions
 
@@ -211,6 +220,7 @@ function setTool(tool) {
     b.setAttribute("aria-pressed", String(name === tool));
   }
   $("sketch").style.cursor = pad.tool === "eraser" ? "cell" : "crosshair";
+  refresh();   // the parts' buttons come with select mode
 }
 
 function modelOp(op, fields = {}) {
@@ -307,7 +317,9 @@ const actions = {
     $("library-list").replaceChildren(...(shapes.length ? shapes : []).map((s) => {
       const li = document.createElement("li");
       const b = document.createElement("button");
+      b.type = "button";   // not the form's default: Enter in the link box takes from the link
       b.textContent = "Take";
+      b.setAttribute("aria-label", `Take parts from #${s.id} ${s.name}`);
       b.onclick = (e) => { e.preventDefault(); $("library").close(); modelOp("take", { shape: s.id }); };
       li.append(`#${s.id} ${s.name}`, b);
       return li;
@@ -359,6 +371,8 @@ const BUTTON = { pen: "tool-pen", eraser: "tool-eraser", select: "tool-select" }
 function shortcut(action) {
   if (!$(BUTTON[action] || action)?.disabled) actions[action]();
 }
+$("shortcuts").checked = localStorage.getItem("sens-shortcuts") !== "off";
+$("shortcuts").addEventListener("change", () => localStorage.setItem("sens-shortcuts", $("shortcuts").checked ? "on" : "off"));
 window.addEventListener("keydown", (e) => {
   if (e.target.closest("input, select, textarea") || document.querySelector("dialog[open]")) return;
   const key = e.key.toLowerCase();
@@ -366,6 +380,7 @@ window.addEventListener("keydown", (e) => {
   if ((e.ctrlKey || e.metaKey) && key === "y") { e.preventDefault(); shortcut("redo"); return; }
   if (e.ctrlKey || e.metaKey || e.altKey) return;
   if (key === "escape") { actions.deselect(); return; }
+  if (!$("shortcuts").checked) return;   // single keys off: speech input and screen readers type letters
   if (key === "l") { $("live").checked = !$("live").checked; actions.live(); return; }
   if (key === "c") { $("part-colours").checked = !$("part-colours").checked; actions.partColours(); return; }
   if (key === "[" || key === "]") { $("width").value = +$("width").value + (key === "]" ? 1 : -1); pad.width = +$("width").value; return; }
@@ -390,10 +405,38 @@ function refresh() {
   $("tool-select").disabled = !shape;
   if (!shape && viewer.selectMode) setTool("pen");   // nothing to select any more (New, undo to an empty sketch)
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
+  showParts(shape && (viewer.selectMode || selected));
   // the next step, for someone who has never seen the studio
   $("viewer-hint").textContent = !shape ? "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom."
-    : !selected ? "Next: press Select (S) and drag a lasso around a part, or click one."
+    : !selected ? "Next: press Select (S) and drag a lasso around a part, click one, or press its number above."
       : "Refine (R) regenerates the orange parts; or draw them anew and press Redraw parts (D).";
 }
+// The parts as buttons beside the 3D view, in select mode or while some are selected: the
+// keyboard's and touch's way to select (a press adds or removes one part, no modifier key)
+function showParts(on) {
+  const list = $("parts-list");
+  list.hidden = !on;
+  if (!on) return;
+  const selection = new Set(state.selection || []);
+  const completed = new Set(viewer.completed || []);
+  const keys = state.shape.parts.map((p) => `${p}:${selection.has(p)}`).join();
+  if (list.dataset.keys === keys) return;   // as it is: keep the buttons (and the focus on one)
+  const focused = document.activeElement?.dataset?.part;
+  list.dataset.keys = keys;
+  list.replaceChildren(...state.shape.parts.map((p) => {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.className = "part-chip";
+    b.dataset.part = p;
+    b.textContent = p;
+    b.style.setProperty("--part", partColour(p).getStyle());
+    b.setAttribute("aria-pressed", String(selection.has(p)));
+    b.setAttribute("aria-label", `Part ${p}${completed.has(p) ? ", completed by the model" : ""}`);
+    b.onclick = () => request("select", { parts: [p], mode: selection.has(p) ? "remove" : "add" }).catch(() => {});
+    return b;
+  }));
+  if (focused !== undefined) list.querySelector(`[data-part="${focused}"]`)?.focus();
+}
+
 setTool("pen");
 refresh();

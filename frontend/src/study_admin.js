@@ -106,25 +106,38 @@ async function showManage() {
     } catch (err) { say(err.message, true); }
   };
   await refresh();
-  setInterval(() => refresh().catch((err) => say(`Could not refresh: ${err.message}`, true)), 10000);
+  setInterval(() => refresh().catch((err) => {
+    const text = `Could not refresh: ${err.message}`;
+    if ($("message").textContent !== text) say(text, true);   // said once, not every 10 s
+  }), 10000);
 }
+
+let shown = null;   // what the page shows now: a refresh that brings nothing new leaves it (and the focus) alone
 
 async function refresh() {
   const data = await api(`/api/studies/${study}`);
+  const report = await api(`/api/studies/${study}/report`);
+  const seen = JSON.stringify([data, report]);
+  if (seen === shown) return;
+  shown = seen;
+  const focused = document.activeElement?.dataset?.replay;
   $("study-name").textContent = data.config.name;
   const rows = data.participants.map((p) => {
     const tr = document.createElement("tr");
     const link = `${location.origin}/#study=${p.token}`;
     const times = data.config.tasks.map((t) => p.task_seconds[t.id] ?? "–").join(" / ");
-    // what the times leave out (a task not ended yet, marks from an older recording) as a tooltip
-    const notes = p.task_notes.length ? ` <span class="notes" title="${escapeHtml(p.task_notes.join("\n"))}">(${p.task_notes.length} note${p.task_notes.length > 1 ? "s" : ""})</span>` : "";
+    // what the times leave out: a task not ended yet, marks from an older recording
+    const notes = p.task_notes.map((n) => `<br><small class="muted">${escapeHtml(n)}</small>`).join("");
     tr.innerHTML = `<td>${escapeHtml(p.label)}</td><td><code>${link}</code></td><td>${p.events}</td><td>${times}${notes}</td>
       <td>${p.sus ?? "–"}</td><td>${p.tlx === null ? "–" : p.tlx.toFixed(1)}</td><td><button class="replay">replay</button></td>`;
-    tr.querySelector(".replay").onclick = () => openReplay(p);
+    const replay = tr.querySelector(".replay");
+    replay.dataset.replay = p.token;
+    replay.setAttribute("aria-label", `Replay ${p.label}'s session`);
+    replay.onclick = () => openReplay(p);
     return tr;
   });
   document.querySelector("#participants tbody").replaceChildren(...rows);
-  const report = await api(`/api/studies/${study}/report`);
+  if (focused) document.querySelector(`[data-replay="${focused}"]`)?.focus();
   const charts = $("charts");
   charts.replaceChildren(
     barChart("SUS per question (mean, sd; 1-5)", report.sus_per_question.map((s, i) => ({ label: `Q${i + 1}`, ...s })), 5),
@@ -159,6 +172,7 @@ async function openReplay(p) {
       return;
     }
     $("scrub-label").textContent = `event ${+scrub.value + 1} of ${events.length}: ${e.kind} at ${(e.mono - t0).toFixed(1)} s`;
+    scrub.setAttribute("aria-valuetext", $("scrub-label").textContent);
     const frame = readMeshFrame(await api(`/api/studies/${study}/sessions/${p.session}/at/${e.id}`, { raw: true }));
     drawStrokes(frame.header.strokes);
     if (frame.header.faces) viewer.setMesh(frame);

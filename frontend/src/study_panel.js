@@ -39,23 +39,41 @@ export async function fetchParticipant(token) {
 export class StudyPanel {
   constructor(root, token, info, conn, say) {
     this.root = root; this.token = token; this.info = info; this.conn = conn; this.say = say;
-    // where the participant is, from the server's record (another browser, a cleared cache
-    // or a reload all come back to the same task): tasks first, in order, then questionnaires
-    const { done, running } = info.tasks;
-    const next = this.tasks.findIndex((t) => (running ? t.id === running : !done.includes(t.id)));
-    this.step = next < 0 ? this.tasks.length : next;
-    this.running = Boolean(running);
+    this.follow();
     root.hidden = false;
     this.render();
   }
 
+  // where the participant is, from the server's record (another browser, a cleared cache or a
+  // reload all come back to the same task): the tasks in turn, then the questionnaires
+  follow() {
+    const { done, running } = this.info.tasks;
+    const next = this.tasks.findIndex((t) => (running ? t.id === running : !done.includes(t.id)));
+    this.step = next < 0 ? this.tasks.length : next;
+    this.running = Boolean(running);
+  }
+
   get tasks() { return this.info.study.tasks; }
 
-  render() {
+  // `news`: what just happened, said aloud; the focus then moves to the step that follows
+  render(news = null) {
     const tasks = this.tasks;
     this.root.replaceChildren(el("h2", {}, `${this.info.study.name}`), el("p", { class: "muted" }, `Participant ${this.info.label}`));
     if (this.step < tasks.length) this.renderTask(tasks[this.step]);
     else this.renderQuestionnaires();
+    if (news === null) return;
+    this.say(news);
+    const step = this.root.querySelector("h3");
+    step.tabIndex = -1;
+    step.focus();
+  }
+
+  // the server's record of the tasks, after it refused a mark (another tab moved on, say)
+  async reload(message) {
+    try { this.info = await fetchParticipant(this.token); } catch (_) { /* keep what we have */ }
+    this.follow();
+    this.render();
+    this.say(message, true);
   }
 
   renderTask(task) {
@@ -72,15 +90,15 @@ export class StudyPanel {
   async start(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "start" });
-      this.running = true; this.render();
-    } catch (err) { this.say(err.message, true); }
+      this.running = true; this.render(`${task.title}: the clock is running.`);
+    } catch (err) { this.reload(err.message); }
   }
 
   async finish(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "end" });
-      this.running = false; this.step += 1; this.render();
-    } catch (err) { this.say(err.message, true); }
+      this.running = false; this.step += 1; this.render(`${task.title}: done.`);
+    } catch (err) { this.reload(err.message); }
   }
 
   renderQuestionnaires() {
@@ -96,7 +114,8 @@ export class StudyPanel {
       this.info.sus_items.forEach((item, i) => {
         const row = el("fieldset", { class: "likert" }, el("legend", {}, `${i + 1}. ${item}`));
         for (let v = 1; v <= 5; v++) {
-          row.append(el("label", { title: LIKERT[v - 1] }, el("input", { type: "radio", name: `sus${i}`, value: v, required: "" }), ` ${v}`));
+          const name = LIKERT[v - 1] ? `${v}, ${LIKERT[v - 1].toLowerCase()}` : String(v);
+          row.append(el("label", { title: LIKERT[v - 1] }, el("input", { type: "radio", name: `sus${i}`, value: v, required: "", "aria-label": name }), ` ${v}`));
         }
         form.append(row);
       });
@@ -104,7 +123,7 @@ export class StudyPanel {
       form.append(el("h3", {}, "NASA Task Load Index"), el("p", { class: "muted" }, "0 = very low, 100 = very high"));
       for (const scale of this.info.tlx_scales) {
         const [title, question] = TLX_LABELS[scale];
-        const out = el("output", {}, "50");
+        const out = el("output", { "aria-hidden": "true" }, "50");   // the slider says its value itself
         const input = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, name: scale, oninput: () => { out.textContent = input.value; } });
         form.append(el("label", { class: "tlx" }, el("strong", {}, title), el("span", { class: "muted" }, question), input, out));
       }
@@ -116,7 +135,7 @@ export class StudyPanel {
         el("label", {}, "Experience with drawing ",
           el("select", { name: "drawing" }, ...["none", "a little", "some", "a lot", "professional"].map((o) => el("option", {}, o)))));
     } else {
-      form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, maxlength: 20000, placeholder: "Anything you liked, disliked or missed" }));
+      form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, maxlength: 20000, "aria-label": "Comments", placeholder: "Anything you liked, disliked or missed" }));
     }
     form.append(el("button", { class: "primary", type: "submit" }, "Submit"));
     this.root.append(form);
@@ -132,7 +151,7 @@ export class StudyPanel {
     try {
       await post(`/api/participant/${encodeURIComponent(this.token)}/answers`, { kind, data: answer });
       this.info.answered.push(kind);
-      this.render();
+      this.render("Your answers are saved.");
     } catch (err) { this.say(err.message, true); }
   }
 }

@@ -11,7 +11,7 @@ const COMPLETED = new THREE.Color("#7fc8c0");
 
 // part i's colour, as model/meshing.py's part_colours gives it to exported files (sRGB)
 const PART_LIGHTNESS = [0.62, 0.45, 0.76];
-function partColour(i) {
+export function partColour(i) {
   return new THREE.Color().setHSL((i * 0.618033988749895) % 1, 0.6, PART_LIGHTNESS[i % 3], THREE.SRGBColorSpace);
 }
 
@@ -62,6 +62,12 @@ export class Viewer extends EventTarget {
     this.lasso = null;
     new ResizeObserver(() => this.resize()).observe(container);
     const dom = this.renderer.domElement;
+    // the keyboard's way to look around: focus the view, arrows turn it, + and - zoom
+    dom.tabIndex = 0;
+    dom.setAttribute("role", "application");
+    dom.setAttribute("aria-roledescription", "3D view");
+    this.describe("no shape yet");
+    dom.addEventListener("keydown", (e) => this.key(e));
     dom.addEventListener("pointerdown", (e) => this.down(e));
     dom.addEventListener("pointermove", (e) => this.move(e));
     dom.addEventListener("pointerup", (e) => this.up(e));
@@ -69,6 +75,39 @@ export class Viewer extends EventTarget {
   }
 
   emit(type, detail) { this.dispatchEvent(new CustomEvent(type, { detail })); }
+
+  // what a screen reader says of the view
+  describe(shape) {
+    this.renderer.domElement.setAttribute("aria-label", `3D view: ${shape}. Arrow keys turn it, plus and minus zoom.`);
+  }
+
+  key(e) {
+    if (e.ctrlKey || e.metaKey || e.altKey) return;
+    const step = Math.PI / 12;
+    const turns = { ArrowLeft: [-step, 0], ArrowRight: [step, 0], ArrowUp: [0, step], ArrowDown: [0, -step] };
+    if (turns[e.key]) this.turn(...turns[e.key]);
+    else if (e.key === "+" || e.key === "=") this.zoom(1 / 1.2);
+    else if (e.key === "-") this.zoom(1.2);
+    else return;
+    e.preventDefault();
+  }
+
+  // turn the camera about its target by azimuth and elevation (radians), as a drag would
+  turn(azimuth, elevation) {
+    const target = this.controls.target, offset = this.camera.position.clone().sub(target);
+    const s = new THREE.Spherical().setFromVector3(offset);
+    s.theta -= azimuth;
+    s.phi = Math.min(Math.PI - 0.05, Math.max(0.05, s.phi - elevation));
+    this.camera.position.copy(target).add(offset.setFromSpherical(s));
+    this.controls.update();
+  }
+
+  zoom(factor) {
+    const target = this.controls.target, offset = this.camera.position.clone().sub(target);
+    const distance = Math.min(this.controls.maxDistance, Math.max(this.controls.minDistance, offset.length() * factor));
+    this.camera.position.copy(target).add(offset.setLength(distance));
+    this.controls.update();
+  }
 
   resize() {
     const w = Math.max(16, this.container.clientWidth), h = Math.max(16, this.container.clientHeight);
@@ -115,6 +154,7 @@ export class Viewer extends EventTarget {
     this.scene.remove(this.mesh);
     this.mesh.geometry.dispose();
     this.mesh = this.frame = null;
+    this.describe("no shape yet");
     this.render();
   }
 
