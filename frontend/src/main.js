@@ -129,7 +129,17 @@ conn.addEventListener("status", ({ detail }) => {
 });
 conn.addEventListener("rtt", ({ detail }) => { $("rtt").textContent = `RTT ${detail.rtt.toFixed(0)} ms`; });
 conn.addEventListener("notice", ({ detail }) => say(detail.message));
-conn.addEventListener("error", ({ detail }) => { $("spinner").hidden = true; failed(detail); });
+let strokeLost = 0;
+conn.addEventListener("error", ({ detail }) => {
+  $("spinner").hidden = true;
+  if (detail.code !== "unknown_stroke") { failed(detail); return; }
+  // the server never had (or dropped) the stroke the pen is drawing: its start was lost while
+  // the connection came back; say so once and show the sketch the server has
+  if (performance.now() - strokeLost < 2000) return;
+  strokeLost = performance.now();
+  say("That stroke did not reach the server (the connection was interrupted): draw it again.", true);
+  resync();
+});
 conn.addEventListener("state", ({ detail }) => applyState(detail));
 conn.addEventListener("busy", () => { $("spinner").hidden = false; });
 conn.addEventListener("selection", ({ detail }) => {
@@ -387,6 +397,8 @@ window.addEventListener("keydown", (e) => {
   if (KEYS[key]) { e.preventDefault(); shortcut(KEYS[key]); }
 });
 
+const TOUCH = matchMedia("(pointer: coarse)").matches;
+
 // Buttons say what can be done now.
 function refresh() {
   const online = conn.open, shape = !!state.shape, selected = (state.selection || []).length > 0;
@@ -407,7 +419,8 @@ function refresh() {
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
   showParts(shape && (viewer.selectMode || selected));
   // the next step, for someone who has never seen the studio
-  $("viewer-hint").textContent = !shape ? "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom."
+  $("viewer-hint").textContent = !shape ? (TOUCH ? "The shape appears here. Drag to orbit, pinch to zoom, two fingers to pan."
+    : "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom.")
     : !selected ? "Next: press Select (S) and drag a lasso around a part, click one, or press its number above."
       : "Refine (R) regenerates the orange parts; or draw them anew and press Redraw parts (D).";
 }

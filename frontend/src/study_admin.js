@@ -47,7 +47,7 @@ function taskEditor(task = { title: "", instructions: "" }) {
     <button type="button" class="remove">Remove task</button>`;
   box.querySelector("[name=title]").value = task.title;
   box.querySelector("[name=instructions]").value = task.instructions;
-  box.querySelector(".remove").onclick = () => box.remove();
+  box.querySelector(".remove").onclick = () => { box.remove(); $("add-task").focus(); };
   box.querySelector("[name=reference]").onchange = (e) => {
     const file = e.target.files[0];
     if (!file) return;
@@ -82,6 +82,8 @@ function showCreate() {
       $("create").hidden = true;
       say("Study created. Bookmark this page: its address is the key to the study.");
       await showManage();
+      $("study-name").tabIndex = -1;
+      $("study-name").focus();
     } catch (err) { say(err.message, true); }
   };
 }
