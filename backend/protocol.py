@@ -78,13 +78,16 @@ def _string(value, name: str, max_length: int = 64) -> str:
     if not isinstance(value, str) or not 0 < len(value) <= max_length:
         raise ProtocolError("bad_field", f"{name} must be a string of 1 to {max_length} characters")
     if not is_text(value):
-        raise ProtocolError("bad_field", f"{name} must be Unicode text (it holds a lone surrogate)")
+        raise ProtocolError("bad_field", f"{name} must be Unicode text without NUL (it holds a lone surrogate or a NUL)")
     return value
 
 
 def is_text(value: str) -> bool:
     """False for a string that no UTF-8 file, database or reply can hold: JSON's \\ud800-style
-    escapes can spell lone UTF-16 surrogates, which Python keeps and every encoder refuses."""
+    escapes can spell lone UTF-16 surrogates, which Python keeps and every encoder refuses,
+    and NUL (\\u0000), which PostgreSQL's text refuses."""
+    if "\x00" in value:
+        return False
     try:
         value.encode("utf-8")
         return True

@@ -6,18 +6,25 @@ latents, the presence scores and the mesh. The log is enough to rebuild a sessio
 event (`backend.replay`), so sessions also survive a restart of the server.
 
 SQLite (WAL, synchronous FULL) is the embedded default; `postgresql://` URLs use psycopg
-when it is installed. All calls come from one thread (the server's recording worker).
+when it is installed. All calls come from one thread (the server's recording worker). A
+database that refuses or loses a call raises RecordingError, and nothing of that call is
+kept; a PostgreSQL connection that was lost (a restart of the database) is opened again at the
+next call.
 """
 from __future__ import annotations
 
 import io
 import json
+import logging
 import sqlite3
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger("sens.recording")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS sessions (
@@ -72,6 +79,10 @@ class Event:
     arrays: dict[str, np.ndarray]
 
 
+class RecordingError(Exception):
+    """The database refused or lost a call: nothing of it was recorded."""
+
+
 class Store:
     """The event log. `url`: a file path or sqlite:///path (the default), or postgresql://..."""
 
@@ -82,6 +93,8 @@ class Store:
 
             self.db = psycopg.connect(url)
             self.postgres = True
+            self.claimed: set[str] = set()
+            self.errors: tuple[type[BaseException], ...] = (psycopg.Error,)
         else:
             path = Path(url.removeprefix("sqlite:///"))
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -89,6 +102,8 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")   # committed means on disk
             self.postgres = False
+            self.errors = (sqlite3.Error,)
+            self.claimed = set()
         self.create_tables(SCHEMA)
 
     def create_tables(self, schema: str) -> None:
@@ -109,15 +124,85 @@ class Store:
                 .replace(" BLOB", " BYTEA"))
 
     def _execute(self, sql: str, args=()):
-        cur = self.db.cursor()
-        cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
-        return cur
+        if self.postgres and (self.db.closed or self.db.broken):   # lost: the database restarted, say
+            self._reconnect()
+        try:
+            cur = self.db.cursor()
+            cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
+            return cur
+        except self.errors as exc:
+            self._rollback()
+            raise RecordingError(f"the recording refused this ({str(exc).strip()[:200]})") from exc
 
     def _commit(self) -> None:
-        self.db.commit()
+        try:
+            self.db.commit()
+        except self.errors as exc:
+            self._rollback()
+            raise RecordingError(f"the recording could not commit this ({str(exc).strip()[:200]})") from exc
 
     def _rollback(self) -> None:
-        self.db.rollback()
+        try:
+            self.db.rollback()
+        except self.errors:   # a lost connection has nothing to roll back
+            pass
+
+    @contextmanager
+    def locked(self, key: str):
+        """Hold `key` against every other server on the database until the transaction that the
+        block ends with commits (or fails, rolled back): a check and the write it allows are
+        then one step. SQLite has one writer anyway."""
+        try:
+            if self.postgres:
+                self._execute("SELECT pg_advisory_xact_lock(hashtext(?))", (key,))
+            yield
+        except BaseException:
+            self._rollback()
+            raise
+
+    # ------------------------------------------------------------ rooms held by one server
+
+    # a session's 64-bit key for PostgreSQL's advisory locks (two 32-bit halves)
+    _KEY = "hashtext(?), hashtext(reverse(?))"
+
+    def claim(self, session: str) -> bool:
+        """Hold `session` for this server, whose memory now has it live, against every other
+        server on the database (PostgreSQL): False if another holds it. A server that dies lets
+        go with its connection. SQLite has one server."""
+        if not self.postgres or session in self.claimed:
+            return True
+        held = self._execute(f"SELECT pg_try_advisory_lock({self._KEY})", (session, session)).fetchone()[0]
+        self._commit()
+        if held:
+            self.claimed.add(session)
+        return bool(held)
+
+    def release(self, session: str) -> None:
+        """Let another server take `session` (this one has let it go from memory)."""
+        if session not in self.claimed:
+            return
+        self.claimed.discard(session)
+        try:
+            self._execute(f"SELECT pg_advisory_unlock({self._KEY})", (session, session)).fetchone()
+            self._commit()
+        except RecordingError:   # a lost connection holds no lock
+            pass
+
+    def _reconnect(self) -> None:
+        """A new connection, claiming again what the lost one held (best effort: a room that
+        another server took while the database was away is only logged)."""
+        import psycopg
+
+        self.db = psycopg.connect(self.url)
+        held, self.claimed = self.claimed, set()
+        for session in held:
+            if not self.claim(session):
+                log.warning("session %s was taken by another server while the database was away", session)
+
+    def ping(self) -> None:
+        """A round trip to the database; RecordingError if it does not answer."""
+        self._execute("SELECT 1").fetchone()
+        self._commit()
 
     # ------------------------------------------------------------ writing
 

@@ -33,7 +33,7 @@ from model.meshing import Cancelled
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View, trace_image
 from .metrics import Metrics
-from .recording import Store
+from .recording import RecordingError, Store
 from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
 from .study import Studies, StudyError
@@ -108,6 +108,13 @@ class Outbox:
         return self.items.popleft()[1]
 
 
+@dataclass(frozen=True)
+class Closing:
+    """An outbox's last item: the connection closes with this code and reason."""
+    code: int
+    reason: str
+
+
 class Connection:
     def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int):
         self.ws = ws
@@ -130,9 +137,17 @@ class Connection:
     def send(self, message: dict) -> None:
         self.outbox.put(json.dumps(message, separators=(",", ":")))
 
+    def close_soon(self, code: int, reason: str) -> None:
+        """Close the connection once the frames queued so far (and the answer to the message
+        being handled now) have gone out."""
+        asyncio.get_running_loop().call_soon(self.outbox.put, Closing(code, reason))
+
     async def pump(self) -> None:
         while True:
             frame = await self.outbox.get()
+            if isinstance(frame, Closing):
+                await self.ws.close(frame.code, frame.reason)
+                return
             if isinstance(frame, bytes):
                 await self.ws.send_bytes(frame)
             else:
@@ -204,13 +219,30 @@ class Hub:
 
     def record(self, session: Session, who: Participant | None, kind: str, data: dict, arrays=None):
         """Commit one event to the log; await the result before acknowledging. The write is
-        queued at once, so the log's order is the order in which the server applied things."""
-        return self.database(self.store.append, session.token, who.id if who else None, kind, data, arrays)
+        queued at once, so the log's order is the order in which the server applied things.
+        A write the database refuses leaves the session ahead of its log: `lose` it."""
+        written = self.database(self.store.append, session.token, who.id if who else None, kind, data, arrays)
+        written.add_done_callback(lambda w: w.cancelled() or isinstance(w.exception(), RecordingError)
+                                  and self.lose(session))
+        return written
+
+    def lose(self, session: Session) -> None:
+        """Forget a session whose changes the log did not take, and close its members'
+        connections: they come back with hello and resume from the log, which is the truth."""
+        if self.sessions.get(session.token) is session:
+            del self.sessions[session.token]
+            self.database(self.store.release, session.token)
+        for conn in self.members.pop(session.token, set()):
+            conn.session = conn.participant = None
+            conn.close_soon(1011, "the recording failed; reconnect to resume from it")
+        log.warning("session %s left memory: the recording refused a write", session.token)
 
     # ------------------------------------------------------------ membership
 
     async def _from_log(self, token: str) -> Session | None:
         """Session `token` rebuilt from the recording; None when the log never heard of it."""
+        if not P.is_text(token):   # a NUL, say, from a download's address: no log holds it
+            return None
         events = await self.database(self.store.events, token)
         if not events and not await self.database(self.store.has_session, token):
             return None
@@ -232,11 +264,22 @@ class Hub:
         session = await self._from_log(token)
         if token in self.sessions:       # another hello made it meanwhile
             return self.sessions[token]
+        if session is None and not create:
+            raise SessionError("unknown_session", f"no session {token!r}; start a new one")
+        # live in one server's memory only: two copies of a room would each write to its log
+        if not await self.database(self.store.claim, token):
+            raise SessionError("elsewhere", f"session {token!r} is open on another server just now (it moved "
+                               "there while this one was away); it comes back here a minute after its last "
+                               "member there leaves: try again then")
+        if token in self.sessions:       # another hello made it meanwhile
+            return self.sessions[token]
         if session is None:
-            if not create:
-                raise SessionError("unknown_session", f"no session {token!r}; start a new one")
             session = Session(token, self.config.limits)
-            await self.database(self.store.open_session, token)
+            try:
+                await self.database(self.store.open_session, token)
+            except RecordingError:
+                self.database(self.store.release, token)
+                raise
         else:   # nobody is connected to a session rebuilt from the log: its unfinished strokes have no pen
             self.drop_drawing(session, None, session.drawn_by(None))
         return self.sessions.setdefault(token, session)
@@ -248,6 +291,7 @@ class Hub:
         if token is None:
             session = Session(limits=self.config.limits)
             await self.database(self.store.open_session, session.token)
+            await self.database(self.store.claim, session.token)
         else:
             session = await self.restore(token, create)
         known = set(session.participants)
@@ -255,7 +299,8 @@ class Hub:
         if who.id not in known or name:
             await self.record(session, who, "join", {"participant": who.id, "name": who.name, "colour": who.colour})
         self.sessions[session.token] = session
-        self.detach(conn)
+        if conn.session is not session:   # a hello again in the same session (a new name) keeps the pen's stroke
+            self.detach(conn)
         conn.session, conn.participant = session, who
         self.members.setdefault(session.token, set()).add(conn)
         self.roster(session)
@@ -282,11 +327,16 @@ class Hub:
             self.broadcast(session, {"op": "stroke.drop", "ids": ids})
 
     def expire(self) -> None:
+        """Let sessions nobody is in go from memory (the log keeps them), and let other servers
+        take them; with several servers (PostgreSQL) after a minute, so that a room that moved
+        during a failover can come back to the server the router sends it to."""
         now = time.time()
+        ttl = min(self.config.session_ttl, 60.0) if self.store.postgres else self.config.session_ttl
         for token, session in list(self.sessions.items()):
-            if not self.members.get(token) and now - session.touched > self.config.session_ttl:
+            if not self.members.get(token) and now - session.touched > ttl and token not in self.pending:
                 del self.sessions[token]
                 self.members.pop(token, None)
+                self.database(self.store.release, token)
 
     def broadcast(self, session: Session, message: dict | bytes, skip: Connection | None = None, slot=None) -> None:
         frame = message if isinstance(message, bytes) else json.dumps(message, separators=(",", ":"))
@@ -612,9 +662,14 @@ async def websocket_endpoint(ws: WebSocket) -> None:
             except SessionError as exc:
                 hub.metrics.errors[exc.code] += 1
                 conn.send(P.error_frame(exc.code, str(exc), op, seq))
+            except RecordingError as exc:   # the database: nothing was applied (see Hub.lose)
+                hub.metrics.errors["unavailable"] += 1
+                conn.send(P.error_frame("unavailable", f"{exc}: nothing was applied", op, seq))
             except ValueError as exc:   # the model refused (a blank sketch, an empty decode)
+                hub.metrics.errors["failed"] += 1
                 conn.send(P.error_frame("failed", str(exc), op, seq))
             except Exception as exc:    # a bug: reported, logged, and the connection goes on
+                hub.metrics.errors["internal"] += 1
                 log.exception("while handling %s", op)
                 conn.send(P.error_frame("internal", f"internal error: {exc}", op, seq))
     except WebSocketDisconnect:
@@ -625,7 +680,13 @@ async def websocket_endpoint(ws: WebSocket) -> None:
 
 
 async def health(request: Request) -> JSONResponse:
+    """503 while the database does not answer: a replica that cannot record serves nobody."""
     hub: Hub = request.app.state.hub
+    try:
+        await asyncio.wait_for(hub.database(hub.store.ping), 5)
+    except (RecordingError, asyncio.TimeoutError) as exc:
+        return JSONResponse({"status": "database unavailable", "error": str(exc) or "no answer in 5 s",
+                             "replica": hub.config.replica}, 503)
     return JSONResponse({"status": "ok", "protocol": P.VERSION, "model": hub.config.engine.model,
                          "replica": hub.config.replica,
                          "sessions": len(hub.sessions), "connections": sum(len(c) for c in hub.members.values()),
@@ -661,6 +722,8 @@ async def export(request: Request) -> Response:
         data, revision = await hub.export(token, file_type, None if asked is None else int(asked))
     except SessionError as exc:
         return JSONResponse({"error": str(exc), "code": exc.code}, 410 if exc.code == "stale_export" else 404)
+    except RecordingError as exc:
+        return JSONResponse({"error": f"{exc}; try again shortly", "code": "unavailable"}, 503)
     name = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
     return Response(data, media_type=MEDIA_TYPES[file_type],
                     headers={"Content-Disposition": f'attachment; filename="{name}"'})
@@ -668,7 +731,7 @@ async def export(request: Request) -> Response:
 
 async def _expire_sessions(hub: Hub) -> None:
     while True:
-        await asyncio.sleep(60)
+        await asyncio.sleep(15)
         hub.expire()
 
 

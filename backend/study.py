@@ -312,15 +312,17 @@ class Studies:
         """A participant: an unguessable link token and their own recorded session."""
         if label is not None and not isinstance(label, str):
             raise StudyError("a participant's label is text")
-        # the report, the scores and the zip's folders go by label: two of one label would merge
-        taken = {p["label"] for p in self.participants(study)}
-        label = (label or "").strip()[:60] or next(f"P{n}" for n in itertools.count(len(taken) + 1) if f"P{n}" not in taken)
-        if label in taken:
-            raise StudyError(f"this study has a participant labelled {label!r} already")
-        token, session = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
-        self.store._execute("INSERT INTO study_participants (token, study, label, session, created) "
-                            "VALUES (?, ?, ?, ?, ?)", (token, study, label, session, time.time()))
-        self.store._commit()
+        with self.store.locked(f"labels of {study}"):
+            # the report, the scores and the zip's folders go by label: two of one label would merge
+            taken = {p["label"] for p in self.participants(study)}
+            label = (label or "").strip()[:60] or next(f"P{n}" for n in itertools.count(len(taken) + 1)
+                                                       if f"P{n}" not in taken)
+            if label in taken:
+                raise StudyError(f"this study has a participant labelled {label!r} already")
+            token, session = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
+            self.store._execute("INSERT INTO study_participants (token, study, label, session, created) "
+                                "VALUES (?, ?, ?, ?, ?)", (token, study, label, session, time.time()))
+            self.store._commit()
         self.store.open_session(session, study, token)
         return {"token": token, "label": label, "session": session}
 
@@ -343,15 +345,12 @@ class Studies:
         if kind not in self.config(participant["study"])["questionnaires"]:
             raise StudyError(f"this study does not ask {kind!r}")
         value = score(kind, data)
-        if self._one("SELECT 1 FROM answers WHERE participant = ? AND kind = ?", (token, kind)) is not None:
-            raise StudyError(f"{kind} is answered already; answers are final", 409)
-        try:   # the answer and its event in one transaction: append commits both
+        with self.store.locked(f"answers of {token}"):   # the answer and its event in one transaction
+            if self._one("SELECT 1 FROM answers WHERE participant = ? AND kind = ?", (token, kind)) is not None:
+                raise StudyError(f"{kind} is answered already; answers are final", 409)
             self.store._execute("INSERT INTO answers (participant, kind, data, score, wall) VALUES (?, ?, ?, ?, ?)",
                                 (token, kind, json.dumps(data), value, time.time()))
             self.store.append(participant["session"], None, "answer", {"kind": kind, "data": data, "score": value})
-        except BaseException:
-            self.store._rollback()
-            raise
         return value
 
     def all_answers(self, token: str) -> list[dict]:
@@ -385,17 +384,18 @@ class Studies:
         tasks = [t["id"] for t in self.config(row[0])["tasks"]]
         if task not in tasks:
             raise StudyError(f"this study has no task {task!r}; its tasks are {tasks}")
-        done, running = task_state(self._task_marks(session))
-        if action == "start" and task in done:
-            raise StudyError(f"task {task} is done already")
-        if action == "start" and running is not None:
-            raise StudyError(f"task {running} is running: end it before starting {task}" if running != task
-                             else f"task {task} is running already")
-        if action == "start" and task != (next_task := next(t for t in tasks if t not in done)):
-            raise StudyError(f"the tasks go in order: the next is {next_task}")
-        if action == "end" and running != task:
-            raise StudyError(f"task {task} is not running")
-        return self.store.append(session, participant, f"task.{action}", {"task": task})
+        with self.store.locked(f"tasks of {session}"):
+            done, running = task_state(self._task_marks(session))
+            if action == "start" and task in done:
+                raise StudyError(f"task {task} is done already")
+            if action == "start" and running is not None:
+                raise StudyError(f"task {running} is running: end it before starting {task}" if running != task
+                                 else f"task {task} is running already")
+            if action == "start" and task != (next_task := next(t for t in tasks if t not in done)):
+                raise StudyError(f"the tasks go in order: the next is {next_task}")
+            if action == "end" and running != task:
+                raise StudyError(f"task {task} is not running")
+            return self.store.append(session, participant, f"task.{action}", {"task": task})
 
     # ------------------------------------------------------------ analysis
 

@@ -15,6 +15,7 @@ from starlette.routing import Route
 from model.meshing import export_mesh
 
 from . import protocol as P
+from .recording import RecordingError
 from .replay import replay
 from .study import SUS_ITEMS, TLX_SCALES, StudyError
 
@@ -31,7 +32,7 @@ def _check_text(value) -> None:
     """Refuse a body holding a string that no reply, file or database can encode (a lone
     UTF-16 surrogate, which JSON's \\ud800 escapes can spell)."""
     if isinstance(value, str) and not P.is_text(value):
-        raise StudyError("the request holds text that is not Unicode (a lone surrogate)")
+        raise StudyError("the request holds text that no database can keep (a lone surrogate or a NUL)")
     if isinstance(value, dict):
         for key, item in value.items():
             _check_text(key)
@@ -84,6 +85,8 @@ def _guarded(handler):
             return await handler(request)
         except StudyError as exc:
             return _Reply({"error": str(exc)}, exc.status)
+        except RecordingError as exc:   # the database is away: nothing was changed
+            return _Reply({"error": f"{exc}; try again shortly"}, 503)
     return wrapped
 
 

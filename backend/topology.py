@@ -103,16 +103,23 @@ class LocalPostgres:
     def start(self) -> "LocalPostgres":
         if os.geteuid() == 0:
             shutil.chown(self.root, "postgres")
-        data = os.path.join(self.root, "data")
-        self._run(f"{self.bin}/initdb", "-D", data, "-A", "trust", "-U", "postgres")
-        self._run(f"{self.bin}/pg_ctl", "-D", data, "-l", os.path.join(self.root, "log"), "-w",
-                  "-o", f"-p {self.port} -k {self.root} -c listen_addresses=''", "start")
+        self._run(f"{self.bin}/initdb", "-D", os.path.join(self.root, "data"), "-A", "trust", "-U", "postgres")
+        self.up()
         self._run(f"{self.bin}/createdb", "-h", self.root, "-p", str(self.port), "-U", "postgres", "sens")
         return self
 
+    def up(self) -> None:
+        """The server of the cluster running (again, after `down`)."""
+        self._run(f"{self.bin}/pg_ctl", "-D", os.path.join(self.root, "data"), "-l", os.path.join(self.root, "log"),
+                  "-w", "-o", f"-p {self.port} -k {self.root} -c listen_addresses=''", "start")
+
+    def down(self) -> None:
+        """The server stopped, every connection to it cut; the cluster's data stay for `up`."""
+        self._run(f"{self.bin}/pg_ctl", "-D", os.path.join(self.root, "data"), "-m", "fast", "-w", "stop")
+
     def stop(self) -> None:
         try:
-            self._run(f"{self.bin}/pg_ctl", "-D", os.path.join(self.root, "data"), "-m", "fast", "stop")
+            self.down()
         finally:
             shutil.rmtree(self.root, ignore_errors=True)
 

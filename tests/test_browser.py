@@ -381,6 +381,12 @@ def test_a_keyboard_alone_selects_parts_refines_them_and_turns_the_view(page):
     page.keyboard.press("-")
     turned = page.evaluate("window.sens.viewer.view().eye")
     assert np.linalg.norm(np.subtract(turned, eye)) > 0.3
+    # out of select mode with nothing selected, the parts' buttons go (and with them their Tab stops)
+    page.click("#tool-pen")
+    page.keyboard.press("Escape")
+    page.wait_for_function(polling=POLL_MS, expression="document.getElementById('parts-list').offsetParent === null",
+                           timeout=10_000)
+    assert page.locator("#parts-list .part-chip").count() == 0
     # shortcuts off: N is a letter, not New
     page.uncheck("#shortcuts")
     page.locator("#viewer canvas").focus()

@@ -18,10 +18,15 @@ from conftest import RunningServer
 
 
 @pytest.fixture(scope="module")
-def postgres_url():
+def postgres():
     pg = LocalPostgres().start()
-    yield pg.url
+    yield pg
     pg.stop()
+
+
+@pytest.fixture(scope="module")
+def postgres_url(postgres):
+    return postgres.url
 
 
 def test_events_studies_and_shapes_round_trip(postgres_url):
@@ -59,3 +64,87 @@ def test_the_server_records_into_postgres(postgres_url):
         server.app.state.hub.recorder.submit(lambda: None).result()
     kinds = [e.kind for e in Store(postgres_url).events(token, with_arrays=False)]
     assert kinds.count("stroke.end") == 3 and "generated" in kinds and kinds[0] == "join"
+
+
+def test_a_database_restart_refuses_what_it_cut_and_the_session_resumes_from_its_log(postgres):
+    """The writes a restart of PostgreSQL cuts are refused in words (`unavailable`), the
+    session leaves memory (it was ahead of its log) and its members resume from the log; the
+    server opens a new connection by itself; /health says 503 while the database is away."""
+    import json
+    import urllib.error
+    import urllib.request
+
+    from backend.server import ServerConfig, create_app
+
+    def health(server):
+        try:
+            with urllib.request.urlopen(server.url + "/health", timeout=30) as r:
+                return r.status
+        except urllib.error.HTTPError as err:
+            return err.code
+
+    config = ServerConfig(database=postgres.url)
+    config.engine.threads = 2
+    strokes = drawn_strokes("chair", 3)
+    with RunningServer(create_app(config), free_port()) as server:
+        async def main():
+            async with Client.connect(server.ws) as c:
+                await c.request("live", on=False)
+                kept = await c.draw(strokes[0] * 2 + 30)
+                session = c.state["session"]
+                postgres.down()   # a restart: the server's connection is cut, and it does not know yet
+                postgres.up()
+                await c.send_raw(json.dumps({"op": "stroke.begin", "seq": 99, "id": "cut", "width": 2,
+                                             "points": [[10, 10], [20, 20]]}))
+                reply = {}
+                while reply.get("seq") != 99:
+                    reply = await asyncio.wait_for(c.events.get(), 30)
+                assert reply["op"] == "error" and reply["code"] == "unavailable", reply
+            async with Client.connect(server.ws, session=session) as c:   # back, from the log
+                assert [s["id"] for s in c.state["strokes"]] == [kept]
+                await c.draw(strokes[1] * 2 + 30)
+                return session
+        session = asyncio.run(asyncio.wait_for(main(), 120))
+        assert health(server) == 200
+        postgres.down()
+        assert health(server) == 503
+        postgres.up()
+        assert health(server) == 200
+        server.app.state.hub.recorder.submit(lambda: None).result()
+    kinds = [e.kind for e in Store(postgres.url).events(session, with_arrays=False)]
+    assert kinds.count("stroke.end") == 2 and "cut" not in json.dumps([e.data for e in Store(postgres.url).events(session)])
+
+
+def test_a_room_lives_on_one_server_until_it_lets_it_go(postgres):
+    """Two servers on one database (a replica back after a failover, say): a room live on one
+    is refused by the other (`elsewhere`), which takes it once the first lets it go; its
+    members then see one history, not two."""
+    from backend.client import ServerError
+    from backend.server import ServerConfig, create_app
+
+    def config():
+        c = ServerConfig(database=postgres.url, session_ttl=0.0)
+        c.engine.threads = 1
+        return c
+
+    with RunningServer(create_app(config()), free_port()) as a, RunningServer(create_app(config()), free_port()) as b:
+        async def main():
+            async with Client.connect(a.ws) as first:
+                await first.request("live", on=False)
+                await first.draw(drawn_strokes("chair", 3)[0] * 2 + 30, stroke_id="on-a")
+                session = first.state["session"]
+                with pytest.raises(ServerError) as refused:
+                    async with Client.connect(b.ws, session=session):
+                        pass
+                assert refused.value.code == "elsewhere"
+            await asyncio.sleep(0.2)
+            a.app.state.hub.expire()                          # nobody left in it on a: let go
+            a.app.state.hub.recorder.submit(lambda: None).result()
+            async with Client.connect(b.ws, session=session) as second:   # now b takes it, from the log
+                assert [s["id"] for s in second.state["strokes"]] == ["on-a"]
+                await second.draw(drawn_strokes("chair", 3)[1] * 2 + 30, stroke_id="on-b")
+                with pytest.raises(ServerError) as back:
+                    async with Client.connect(a.ws, session=session):
+                        pass
+                assert back.value.code == "elsewhere"
+        asyncio.run(asyncio.wait_for(main(), 120))

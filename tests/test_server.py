@@ -191,6 +191,17 @@ def test_lasso_selects_visible_parts_and_exports_parse(server):
     run(main())
 
 
+def test_a_new_name_midway_through_a_stroke_keeps_the_stroke(server):
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await c.request("live", on=False)
+            await c.send("stroke.begin", id="a", width=2, points=[[10, 10], [20, 20]])
+            await c.request("hello", version=1, session=c.state["session"], participant=c.state["you"]["id"], name="Ann")
+            await c.request("stroke.end", id="a", points=[[30, 30]])
+            assert [s.id for s in hub_session(server, c).doc.strokes] == ["a"]
+    run(main())
+
+
 def test_an_export_link_downloads_the_shape_it_was_asked_for_made_once(server):
     def fetch(url):
         try:

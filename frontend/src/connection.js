@@ -50,9 +50,9 @@ export class Connection extends EventTarget {
     ws.binaryType = "arraybuffer";
     this.ws = ws;
     ws.onopen = async () => {
-      this.delay = 500;
       try {
         const state = await this.hello();
+        this.delay = 500;
         this.open = true;
         this.emit("status", { state: "online" });
         this.emit("state", state);
@@ -60,6 +60,9 @@ export class Connection extends EventTarget {
         if (err.code === "unknown_session" || err.code === "unknown_participant") {     // expired: start afresh
           this.session = this.participant = null;
           this.emit("notice", { message: "The previous session has expired; this is a new one." });
+          ws.close();
+        } else if (err.code === "elsewhere") {   // the room is live on another server for a while: try again, less and less often
+          this.emit("notice", { message: `${err.message} Trying again by itself.` });
           ws.close();
         } else this.emit("error", err.frame || { message: String(err) });
       }

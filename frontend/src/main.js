@@ -50,8 +50,14 @@ function say(text, error = false) {
   say.timer = setTimeout(() => { m.textContent = ""; }, error ? 8000 : 4000);
 }
 
+let strokeLost = 0;
 function failed(err) {
   if (err && err.code === "disconnected") return;
+  if (err && err.code === "unknown_stroke") {   // said once: every later piece of that stroke is refused too
+    if (performance.now() - strokeLost > 2000) say("That stroke did not reach the server: draw it again.", true);
+    strokeLost = performance.now();
+    return;
+  }
   say(err && err.message ? err.message : String(err), true);
 }
 
@@ -71,7 +77,7 @@ function applyState(detail) {
   pad.setStrokes(detail.strokes);
   viewer.setSelection(detail.selection);
   $("live").checked = detail.live;
-  if (!detail.shape) viewer.clear();
+  if (!detail.shape) { viewer.clear(); $("announce").textContent = ""; }
   refresh();
 }
 
@@ -129,16 +135,12 @@ conn.addEventListener("status", ({ detail }) => {
 });
 conn.addEventListener("rtt", ({ detail }) => { $("rtt").textContent = `RTT ${detail.rtt.toFixed(0)} ms`; });
 conn.addEventListener("notice", ({ detail }) => say(detail.message));
-let strokeLost = 0;
 conn.addEventListener("error", ({ detail }) => {
   $("spinner").hidden = true;
-  if (detail.code !== "unknown_stroke") { failed(detail); return; }
-  // the server never had (or dropped) the stroke the pen is drawing: its start was lost while
-  // the connection came back; say so once and show the sketch the server has
-  if (performance.now() - strokeLost < 2000) return;
-  strokeLost = performance.now();
-  say("That stroke did not reach the server (the connection was interrupted): draw it again.", true);
-  resync();
+  // a stroke the server never had (its start lost while the connection came back): the
+  // sketch is taken from the server, once
+  if (detail.code === "unknown_stroke" && performance.now() - strokeLost > 2000) resync();
+  failed(detail);
 });
 conn.addEventListener("state", ({ detail }) => applyState(detail));
 conn.addEventListener("busy", () => { $("spinner").hidden = false; });
@@ -421,18 +423,25 @@ function refresh() {
   // the next step, for someone who has never seen the studio
   $("viewer-hint").textContent = !shape ? (TOUCH ? "The shape appears here. Drag to orbit, pinch to zoom, two fingers to pan."
     : "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom.")
-    : !selected ? "Next: press Select (S) and drag a lasso around a part, click one, or press its number above."
+    : !selected ? "Next: press Select (S) and drag a lasso around a part, click one, or press its button above."
       : "Refine (R) regenerates the orange parts; or draw them anew and press Redraw parts (D).";
 }
+
 // The parts as buttons beside the 3D view, in select mode or while some are selected: the
 // keyboard's and touch's way to select (a press adds or removes one part, no modifier key)
 function showParts(on) {
   const list = $("parts-list");
-  list.hidden = !on;
-  if (!on) return;
+  if (!on) {
+    if (!list.hidden && list.contains(document.activeElement)) viewer.renderer.domElement.focus();   // not lost to the page
+    list.hidden = true;
+    list.replaceChildren();
+    delete list.dataset.keys;
+    return;
+  }
+  list.hidden = false;
   const selection = new Set(state.selection || []);
   const completed = new Set(viewer.completed || []);
-  const keys = state.shape.parts.map((p) => `${p}:${selection.has(p)}`).join();
+  const keys = state.shape.parts.map((p) => `${p}:${selection.has(p)}:${completed.has(p)}`).join();
   if (list.dataset.keys === keys) return;   // as it is: keep the buttons (and the focus on one)
   const focused = document.activeElement?.dataset?.part;
   list.dataset.keys = keys;

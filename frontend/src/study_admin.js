@@ -120,6 +120,7 @@ async function refresh() {
   const data = await api(`/api/studies/${study}`);
   const report = await api(`/api/studies/${study}/report`);
   const seen = JSON.stringify([data, report]);
+  if ($("message").textContent.startsWith("Could not refresh")) say("");   // it works again
   if (seen === shown) return;
   shown = seen;
   const focused = document.activeElement?.dataset?.replay;
@@ -177,8 +178,10 @@ async function openReplay(p) {
     scrub.setAttribute("aria-valuetext", $("scrub-label").textContent);
     const frame = readMeshFrame(await api(`/api/studies/${study}/sessions/${p.session}/at/${e.id}`, { raw: true }));
     drawStrokes(frame.header.strokes);
-    if (frame.header.faces) viewer.setMesh(frame);
-    else viewer.clear();   // before the first shape, or after New
+    if (frame.header.faces) {
+      viewer.setMesh(frame);
+      viewer.describe(`the shape at this event, ${frame.header.parts.length} parts`);
+    } else viewer.clear();   // before the first shape, or after New
   };
   scrub.oninput = () => { clearTimeout(pending); pending = setTimeout(show, 60); };
   await show();

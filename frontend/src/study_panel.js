@@ -55,14 +55,14 @@ export class StudyPanel {
 
   get tasks() { return this.info.study.tasks; }
 
-  // `news`: what just happened, said aloud; the focus then moves to the step that follows
-  render(news = null) {
+  // `news`: what just happened, said aloud (an error if `error`); the focus then moves to the step that follows
+  render(news = null, error = false) {
     const tasks = this.tasks;
     this.root.replaceChildren(el("h2", {}, `${this.info.study.name}`), el("p", { class: "muted" }, `Participant ${this.info.label}`));
     if (this.step < tasks.length) this.renderTask(tasks[this.step]);
     else this.renderQuestionnaires();
     if (news === null) return;
-    this.say(news);
+    this.say(news, error);
     const step = this.root.querySelector("h3");
     step.tabIndex = -1;
     step.focus();
@@ -72,8 +72,7 @@ export class StudyPanel {
   async reload(message) {
     try { this.info = await fetchParticipant(this.token); } catch (_) { /* keep what we have */ }
     this.follow();
-    this.render();
-    this.say(message, true);
+    this.render(message, true);
   }
 
   renderTask(task) {
