@@ -124,9 +124,9 @@ class Store:
                 .replace(" BLOB", " BYTEA"))
 
     def _execute(self, sql: str, args=()):
-        if self.postgres and (self.db.closed or self.db.broken):   # lost: the database restarted, say
-            self._reconnect()
         try:
+            if self.postgres and (self.db.closed or self.db.broken):   # lost: the database restarted, say
+                self._reconnect()
             cur = self.db.cursor()
             cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
             return cur

@@ -261,27 +261,26 @@ class Hub:
         with `create`, a new session of that id if there is none."""
         if token in self.sessions:
             return self.sessions[token]
-        session = await self._from_log(token)
-        if token in self.sessions:       # another hello made it meanwhile
-            return self.sessions[token]
-        if session is None and not create:
-            raise SessionError("unknown_session", f"no session {token!r}; start a new one")
         # live in one server's memory only: two copies of a room would each write to its log
         if not await self.database(self.store.claim, token):
             raise SessionError("elsewhere", f"session {token!r} is open on another server just now (it moved "
                                "there while this one was away); it comes back here a minute after its last "
                                "member there leaves: try again then")
-        if token in self.sessions:       # another hello made it meanwhile
-            return self.sessions[token]
-        if session is None:
-            session = Session(token, self.config.limits)
-            try:
+        try:
+            session = await self._from_log(token)   # read once claimed: nobody else adds to the log now
+            if token in self.sessions:       # another hello made it meanwhile
+                return self.sessions[token]
+            if session is None:
+                if not create:
+                    raise SessionError("unknown_session", f"no session {token!r}; start a new one")
+                session = Session(token, self.config.limits)
                 await self.database(self.store.open_session, token)
-            except RecordingError:
+            else:   # nobody is connected to a session rebuilt from the log: its unfinished strokes have no pen
+                self.drop_drawing(session, None, session.drawn_by(None))
+        except BaseException:
+            if token not in self.sessions:
                 self.database(self.store.release, token)
-                raise
-        else:   # nobody is connected to a session rebuilt from the log: its unfinished strokes have no pen
-            self.drop_drawing(session, None, session.drawn_by(None))
+            raise
         return self.sessions.setdefault(token, session)
 
     async def attach(self, conn: Connection, token: str | None, participant: str | None = None,
