@@ -93,7 +93,6 @@ class Store:
 
             self.db = psycopg.connect(url)
             self.postgres = True
-            self.claimed: set[str] = set()
             self.errors: tuple[type[BaseException], ...] = (psycopg.Error,)
         else:
             path = Path(url.removeprefix("sqlite:///"))
@@ -103,7 +102,9 @@ class Store:
             self.db.execute("PRAGMA synchronous=FULL")   # committed means on disk
             self.postgres = False
             self.errors = (sqlite3.Error,)
-            self.claimed = set()
+        self.in_transaction = False      # this transaction has written or locked something
+        self.claimed: set[str] = set()   # the sessions this server holds (claim)
+        self.lost: set[str] = set()      # ...and those it held and another took while the database was away
         self.create_tables(SCHEMA)
 
     def create_tables(self, schema: str) -> None:
@@ -125,23 +126,37 @@ class Store:
 
     def _execute(self, sql: str, args=()):
         try:
-            if self.postgres and (self.db.closed or self.db.broken):   # lost: the database restarted, say
-                self._reconnect()
-            cur = self.db.cursor()
-            cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
-            return cur
+            return self._cursor(sql, args)
+        except self.errors as exc:
+            # a connection found lost (the database restarted) before this transaction wrote or
+            # locked anything has lost nothing: the statement runs again on a new connection
+            if not (self.postgres and self.db.broken and not self.in_transaction):
+                self._rollback()
+                raise RecordingError(f"the recording refused this ({str(exc).strip()[:200]})") from exc
+        try:
+            return self._cursor(sql, args)
         except self.errors as exc:
             self._rollback()
             raise RecordingError(f"the recording refused this ({str(exc).strip()[:200]})") from exc
 
+    def _cursor(self, sql: str, args):
+        if self.postgres and (self.db.closed or self.db.broken):
+            self._reconnect()
+        cur = self.db.cursor()
+        cur.execute(sql.replace("?", "%s") if self.postgres else sql, args)
+        self.in_transaction = self.in_transaction or not sql.lstrip().upper().startswith("SELECT")
+        return cur
+
     def _commit(self) -> None:
         try:
             self.db.commit()
+            self.in_transaction = False
         except self.errors as exc:
             self._rollback()
             raise RecordingError(f"the recording could not commit this ({str(exc).strip()[:200]})") from exc
 
     def _rollback(self) -> None:
+        self.in_transaction = False
         try:
             self.db.rollback()
         except self.errors:   # a lost connection has nothing to roll back
@@ -155,6 +170,7 @@ class Store:
         try:
             if self.postgres:
                 self._execute("SELECT pg_advisory_xact_lock(hashtext(?))", (key,))
+                self.in_transaction = True   # the lock dies with the connection: no silent retry past it
             yield
         except BaseException:
             self._rollback()
@@ -189,15 +205,17 @@ class Store:
             pass
 
     def _reconnect(self) -> None:
-        """A new connection, claiming again what the lost one held (best effort: a room that
-        another server took while the database was away is only logged)."""
+        """A new connection, claiming again what the lost one held: a room that another server
+        took while the database was away goes to `lost`, for the server to let go of."""
         import psycopg
 
         self.db = psycopg.connect(self.url)
+        self.in_transaction = False
         held, self.claimed = self.claimed, set()
         for session in held:
             if not self.claim(session):
                 log.warning("session %s was taken by another server while the database was away", session)
+                self.lost.add(session)
 
     def ping(self) -> None:
         """A round trip to the database; RecordingError if it does not answer."""

@@ -215,7 +215,17 @@ class Hub:
 
     def database(self, fn, *args) -> asyncio.Future:
         """`fn(*args)` on the recorder's thread, the one thread that touches the database."""
-        return asyncio.get_running_loop().run_in_executor(self.recorder, fn, *args)
+        done = asyncio.get_running_loop().run_in_executor(self.recorder, fn, *args)
+        done.add_done_callback(lambda _: self._let_go_of_lost())
+        return done
+
+    def _let_go_of_lost(self) -> None:
+        """Rooms another server took while the database was away (Store.lost): this server's
+        copies must not write on, so they `lose` their members, who then find the room there."""
+        while self.store.lost:
+            session = self.sessions.get(self.store.lost.pop())
+            if session is not None:
+                self.lose(session)
 
     def record(self, session: Session, who: Participant | None, kind: str, data: dict, arrays=None):
         """Commit one event to the log; await the result before acknowledging. The write is
@@ -331,6 +341,8 @@ class Hub:
         during a failover can come back to the server the router sends it to."""
         now = time.time()
         ttl = min(self.config.session_ttl, 60.0) if self.store.postgres else self.config.session_ttl
+        if self.store.postgres:   # a database that restarted is found now, and the rooms' claims taken again
+            self.database(self.store.ping).add_done_callback(lambda f: f.cancelled() or f.exception())
         for token, session in list(self.sessions.items()):
             if not self.members.get(token) and now - session.touched > ttl and token not in self.pending:
                 del self.sessions[token]

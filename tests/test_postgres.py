@@ -66,10 +66,11 @@ def test_the_server_records_into_postgres(postgres_url):
     assert kinds.count("stroke.end") == 3 and "generated" in kinds and kinds[0] == "join"
 
 
-def test_a_database_restart_refuses_what_it_cut_and_the_session_resumes_from_its_log(postgres):
-    """The writes a restart of PostgreSQL cuts are refused in words (`unavailable`), the
-    session leaves memory (it was ahead of its log) and its members resume from the log; the
-    server opens a new connection by itself; /health says 503 while the database is away."""
+def test_a_database_away_refuses_writes_and_the_session_resumes_from_its_log(postgres):
+    """A restart of PostgreSQL costs nothing: the lost connection is found at the next call and
+    opened again. While the database is away, writes are refused in words (`unavailable`), the
+    session leaves memory (it was ahead of its log) and its members resume from the log;
+    /health says 503."""
     import json
     import urllib.error
     import urllib.request
@@ -94,25 +95,25 @@ def test_a_database_restart_refuses_what_it_cut_and_the_session_resumes_from_its
                 session = c.state["session"]
                 postgres.down()   # a restart: the server's connection is cut, and it does not know yet
                 postgres.up()
+                kept = [kept, await c.draw(strokes[1] * 2 + 30)]   # drawn on a new connection
+                postgres.down()
                 await c.send_raw(json.dumps({"op": "stroke.begin", "seq": 99, "id": "cut", "width": 2,
                                              "points": [[10, 10], [20, 20]]}))
                 reply = {}
                 while reply.get("seq") != 99:
                     reply = await asyncio.wait_for(c.events.get(), 30)
                 assert reply["op"] == "error" and reply["code"] == "unavailable", reply
+                assert health(server) == 503
+                postgres.up()
             async with Client.connect(server.ws, session=session) as c:   # back, from the log
-                assert [s["id"] for s in c.state["strokes"]] == [kept]
-                await c.draw(strokes[1] * 2 + 30)
+                assert [s["id"] for s in c.state["strokes"]] == kept
+                await c.draw(strokes[2] * 2 + 30)
                 return session
         session = asyncio.run(asyncio.wait_for(main(), 120))
         assert health(server) == 200
-        postgres.down()
-        assert health(server) == 503
-        postgres.up()
-        assert health(server) == 200
         server.app.state.hub.recorder.submit(lambda: None).result()
     kinds = [e.kind for e in Store(postgres.url).events(session, with_arrays=False)]
-    assert kinds.count("stroke.end") == 2 and "cut" not in json.dumps([e.data for e in Store(postgres.url).events(session)])
+    assert kinds.count("stroke.end") == 3 and "cut" not in json.dumps([e.data for e in Store(postgres.url).events(session)])
 
 
 def test_a_room_lives_on_one_server_until_it_lets_it_go(postgres):
@@ -147,4 +148,33 @@ def test_a_room_lives_on_one_server_until_it_lets_it_go(postgres):
                     async with Client.connect(a.ws, session=session):
                         pass
                 assert back.value.code == "elsewhere"
+        asyncio.run(asyncio.wait_for(main(), 120))
+
+
+def test_a_room_another_server_took_while_the_database_was_away_leaves_the_first(postgres):
+    """A database restart cuts every server's locks: a room idle on one may be taken by another
+    before the first calls the database again. The first then lets its copy go and closes its
+    members' connections (they come back to the room where it lives), so only one writes."""
+    import urllib.request
+
+    from backend.server import ServerConfig, create_app
+
+    def config():
+        c = ServerConfig(database=postgres.url)
+        c.engine.threads = 1
+        return c
+
+    with RunningServer(create_app(config()), free_port()) as a, RunningServer(create_app(config()), free_port()) as b:
+        async def main():
+            async with Client.connect(a.ws) as member:
+                await member.request("live", on=False)
+                await member.draw(drawn_strokes("chair", 3)[0] * 2 + 30)
+                session = member.state["session"]
+                postgres.down()
+                postgres.up()
+                async with Client.connect(b.ws, session=session):      # b takes the room: a's lock went
+                    urllib.request.urlopen(a.url + "/health", timeout=30).read()   # a calls the database again
+                    await asyncio.wait_for(member.ws.wait_closed(), 10)
+                    assert member.ws.close_code == 1011
+                    assert session not in a.app.state.hub.sessions and session in b.app.state.hub.sessions
         asyncio.run(asyncio.wait_for(main(), 120))
