@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -27,6 +28,20 @@ def postgres():
 @pytest.fixture(scope="module")
 def postgres_url(postgres):
     return postgres.url
+
+
+@contextmanager
+def two_servers(url: str, **config):
+    """Two servers on one database, as two replicas are."""
+    from backend.server import ServerConfig, create_app
+
+    def app():
+        c = ServerConfig(database=url, **config)
+        c.engine.threads = 1
+        return create_app(c)
+
+    with RunningServer(app(), free_port()) as a, RunningServer(app(), free_port()) as b:
+        yield a, b
 
 
 def test_events_studies_and_shapes_round_trip(postgres_url):
@@ -121,14 +136,8 @@ def test_a_room_lives_on_one_server_until_it_lets_it_go(postgres):
     is refused by the other (`elsewhere`), which takes it once the first lets it go; its
     members then see one history, not two."""
     from backend.client import ServerError
-    from backend.server import ServerConfig, create_app
 
-    def config():
-        c = ServerConfig(database=postgres.url, session_ttl=0.0)
-        c.engine.threads = 1
-        return c
-
-    with RunningServer(create_app(config()), free_port()) as a, RunningServer(create_app(config()), free_port()) as b:
+    with two_servers(postgres.url, session_ttl=0.0) as (a, b):
         async def main():
             async with Client.connect(a.ws) as first:
                 await first.request("live", on=False)
@@ -157,14 +166,7 @@ def test_a_room_another_server_took_while_the_database_was_away_leaves_the_first
     members' connections (they come back to the room where it lives), so only one writes."""
     import urllib.request
 
-    from backend.server import ServerConfig, create_app
-
-    def config():
-        c = ServerConfig(database=postgres.url)
-        c.engine.threads = 1
-        return c
-
-    with RunningServer(create_app(config()), free_port()) as a, RunningServer(create_app(config()), free_port()) as b:
+    with two_servers(postgres.url) as (a, b):
         async def main():
             async with Client.connect(a.ws) as member:
                 await member.request("live", on=False)
