@@ -78,7 +78,7 @@ def _string(value, name: str, max_length: int = 64) -> str:
     if not isinstance(value, str) or not 0 < len(value) <= max_length:
         raise ProtocolError("bad_field", f"{name} must be a string of 1 to {max_length} characters")
     if not is_text(value):
-        raise ProtocolError("bad_field", f"{name} must be Unicode text without NUL (it holds a lone surrogate or a NUL)")
+        raise ProtocolError("bad_field", f"{name} must be text a database can keep: it holds a lone surrogate or a NUL")
     return value
 
 

@@ -29,8 +29,8 @@ def _refuse_constant(name: str):
 
 
 def _check_text(value) -> None:
-    """Refuse a body holding a string that no reply, file or database can encode (a lone
-    UTF-16 surrogate, which JSON's \\ud800 escapes can spell)."""
+    """Refuse a body holding a string that no reply, file or database can keep (a lone
+    UTF-16 surrogate, which JSON's \\ud800 escapes can spell, or a NUL)."""
     if isinstance(value, str) and not P.is_text(value):
         raise StudyError("the request holds text that no database can keep (a lone surrogate or a NUL)")
     if isinstance(value, dict):
