@@ -378,10 +378,12 @@ $("take-from-link").addEventListener("click", (e) => {
   if (!token) { e.preventDefault(); return; }
   modelOp("take", { session: token });
 });
-// a shortcut does what its button does, and nothing while the button is disabled
+// a shortcut does what its button does; while the button is disabled, it says why if it can
 const BUTTON = { pen: "tool-pen", eraser: "tool-eraser", select: "tool-select" };
+const WANTS_SELECTION = new Set(["refine", "replace", "take"]);
 function shortcut(action) {
   if (!$(BUTTON[action] || action)?.disabled) actions[action]();
+  else if (conn.open && WANTS_SELECTION.has(action)) say(state.shape ? "Select parts first: press S, then pick them." : "There is no shape yet: draw first.");
 }
 $("shortcuts").checked = localStorage.getItem("sens-shortcuts") !== "off";
 $("shortcuts").addEventListener("change", () => localStorage.setItem("sens-shortcuts", $("shortcuts").checked ? "on" : "off"));
