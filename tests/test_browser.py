@@ -370,6 +370,9 @@ def test_a_keyboard_alone_selects_parts_refines_them_and_turns_the_view(page):
     page.wait_for_function(polling=POLL_MS, expression="document.querySelector('.part-chip').getAttribute('aria-pressed') === 'true'",
                            timeout=10_000)
     assert page.evaluate("document.activeElement.classList.contains('part-chip')")   # the focus stays on the part
+    page.keyboard.press("ArrowRight")   # the parts are one Tab stop; arrows move between them
+    assert page.evaluate("document.activeElement.dataset.part") == chips.nth(1).inner_text()
+    page.keyboard.press("ArrowLeft")
     part = int(chips.nth(0).inner_text())
     before = meshes(page)
     page.keyboard.press("r")   # refine the selected part

@@ -447,11 +447,12 @@ function showParts(on) {
   if (list.dataset.keys === keys) return;   // as it is: keep the buttons (and the focus on one)
   const focused = document.activeElement?.dataset?.part;
   list.dataset.keys = keys;
-  list.replaceChildren(...state.shape.parts.map((p) => {
+  list.replaceChildren(...state.shape.parts.map((p, i) => {
     const b = document.createElement("button");
     b.type = "button";
     b.className = "part-chip";
     b.dataset.part = p;
+    b.tabIndex = String(p) === focused || (focused === undefined && i === 0) ? 0 : -1;   // one Tab stop; arrows move
     b.textContent = p;
     b.style.setProperty("--part", partColour(p).getStyle());
     b.setAttribute("aria-pressed", String(selection.has(p)));
@@ -461,6 +462,16 @@ function showParts(on) {
   }));
   if (focused !== undefined) list.querySelector(`[data-part="${focused}"]`)?.focus();
 }
+$("parts-list").addEventListener("keydown", (e) => {
+  const chips = [...$("parts-list").querySelectorAll(".part-chip")];
+  const at = chips.indexOf(document.activeElement);
+  const to = { ArrowRight: at + 1, ArrowDown: at + 1, ArrowLeft: at - 1, ArrowUp: at - 1, Home: 0, End: chips.length - 1 }[e.key];
+  if (at < 0 || to === undefined) return;
+  e.preventDefault();
+  const chip = chips[(to + chips.length) % chips.length];
+  for (const c of chips) c.tabIndex = c === chip ? 0 : -1;
+  chip.focus();
+});
 
 setTool("pen");
 refresh();
