@@ -44,6 +44,7 @@ FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)...
 PINNED_PER_SESSION = 8               # ...of them a session's newest, so one session cannot push out the others' links
 EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
+UNAVAILABLE = "The server cannot save right now (its database does not answer), so nothing was applied."
 MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
 
@@ -273,9 +274,8 @@ class Hub:
             return self.sessions[token]
         # live in one server's memory only: two copies of a room would each write to its log
         if not await self.database(self.store.claim, token):
-            raise SessionError("elsewhere", f"session {token!r} is open on another server just now (it moved "
-                               "there while this one was away); it comes back here a minute after its last "
-                               "member there leaves: try again then")
+            raise SessionError("elsewhere", "This session is open on another server just now (it moved there "
+                               "while this one was away). It comes back here a minute after everyone there leaves.")
         try:
             session = await self._from_log(token)   # read once claimed: nobody else adds to the log now
             if token in self.sessions:       # another hello made it meanwhile
@@ -675,7 +675,8 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 conn.send(P.error_frame(exc.code, str(exc), op, seq))
             except RecordingError as exc:   # the database: nothing was applied (see Hub.lose)
                 hub.metrics.errors["unavailable"] += 1
-                conn.send(P.error_frame("unavailable", f"{exc}: nothing was applied", op, seq))
+                log.warning("while handling %s: %s", op, exc)
+                conn.send(P.error_frame("unavailable", UNAVAILABLE, op, seq))
             except ValueError as exc:   # the model refused (a blank sketch, an empty decode)
                 hub.metrics.errors["failed"] += 1
                 conn.send(P.error_frame("failed", str(exc), op, seq))
@@ -734,7 +735,8 @@ async def export(request: Request) -> Response:
     except SessionError as exc:
         return JSONResponse({"error": str(exc), "code": exc.code}, 410 if exc.code == "stale_export" else 404)
     except RecordingError as exc:
-        return JSONResponse({"error": f"{exc}; try again shortly", "code": "unavailable"}, 503)
+        log.warning("export %s: %s", name, exc)
+        return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
     name = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
     return Response(data, media_type=MEDIA_TYPES[file_type],
                     headers={"Content-Disposition": f'attachment; filename="{name}"'})

@@ -6,6 +6,7 @@ endpoints need the study's admin token, as `X-Admin-Token` or `?admin=`.
 from __future__ import annotations
 
 import json
+import logging
 import math
 
 from starlette.requests import Request
@@ -18,6 +19,9 @@ from . import protocol as P
 from .recording import RecordingError
 from .replay import replay
 from .study import SUS_ITEMS, TLX_SCALES, StudyError
+
+
+log = logging.getLogger("sens.study")
 
 
 async def _db(request: Request, fn, *args):
@@ -86,7 +90,9 @@ def _guarded(handler):
         except StudyError as exc:
             return _Reply({"error": str(exc)}, exc.status)
         except RecordingError as exc:   # the database is away: nothing was changed
-            return _Reply({"error": f"{exc}; try again shortly"}, 503)
+            log.warning("%s %s: %s", request.method, request.url.path, exc)
+            return _Reply({"error": "The server cannot save right now (its database does not answer): "
+                                    "nothing was changed. Try again shortly."}, 503)
     return wrapped
 
 

@@ -61,8 +61,10 @@ export class Connection extends EventTarget {
           this.session = this.participant = null;
           this.emit("notice", { message: "The previous session has expired; this is a new one." });
           ws.close();
-        } else if (err.code === "elsewhere") {   // the room is live on another server for a while: try again, less and less often
-          this.emit("notice", { message: `${err.message} Trying again by itself.` });
+        } else if (err.code === "elsewhere" || err.code === "unavailable") {
+          // the room is live on another server for a while, or the database is away: try
+          // again by itself, less and less often (at most every 8 s)
+          this.emit("notice", { message: `${err.message} Trying again by itself.`, seconds: 9 });
           ws.close();
         } else this.emit("error", err.frame || { message: String(err) });
       }

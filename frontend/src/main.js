@@ -41,13 +41,13 @@ Object.defineProperty(stats, "awaiting", { get: () => penUp !== null });
 
 // ---------------------------------------------------------------- messages
 
-function say(text, error = false) {
+function say(text, error = false, seconds = error ? 8 : 4) {
   const m = $("message");
   m.textContent = text;
   m.className = error ? "error" : "";
   if (error) stats.errors.push(text);
   clearTimeout(say.timer);
-  say.timer = setTimeout(() => { m.textContent = ""; }, error ? 8000 : 4000);
+  say.timer = setTimeout(() => { m.textContent = ""; }, seconds * 1000);
 }
 
 let strokeLost = 0;
@@ -134,7 +134,7 @@ conn.addEventListener("status", ({ detail }) => {
   refresh();
 });
 conn.addEventListener("rtt", ({ detail }) => { $("rtt").textContent = `RTT ${detail.rtt.toFixed(0)} ms`; });
-conn.addEventListener("notice", ({ detail }) => say(detail.message));
+conn.addEventListener("notice", ({ detail }) => say(detail.message, false, detail.seconds));
 conn.addEventListener("error", ({ detail }) => {
   $("spinner").hidden = true;
   // a stroke the server never had (its start lost while the connection came back): the
