@@ -180,3 +180,39 @@ def test_a_room_another_server_took_while_the_database_was_away_leaves_the_first
                     assert member.ws.close_code == 1011
                     assert session not in a.app.state.hub.sessions and session in b.app.state.hub.sessions
         asyncio.run(asyncio.wait_for(main(), 120))
+
+
+def test_the_studio_page_comes_back_by_itself_once_the_database_does(postgres):
+    """In the browser: strokes refused while the database is away, the page offline and
+    trying again, then online by itself once the database is back, showing what the server
+    recorded (not the stroke it refused), and drawing on."""
+    from playwright.sync_api import sync_playwright
+
+    from backend.server import ServerConfig, create_app
+    from test_browser import CHROMIUM, POLL_MS, draw
+
+    config = ServerConfig(database=postgres.url)
+    config.engine.threads = 1
+    strokes = drawn_strokes("chair", 3)
+    with RunningServer(create_app(config), free_port()) as server, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        page = browser.new_page(viewport={"width": 1280, "height": 760})
+        page.goto(server.url + "/")
+        page.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
+        draw(page, strokes[:1])
+        page.wait_for_function(polling=POLL_MS, expression="window.sens.stats.meshes >= 1", timeout=60_000)
+        postgres.down()
+        try:
+            draw(page, strokes[1:2])
+            page.wait_for_function(polling=POLL_MS, expression="!window.sens.conn.open", timeout=30_000)
+        finally:
+            postgres.up()
+        page.wait_for_function(polling=POLL_MS, expression="window.sens.conn.open", timeout=60_000)
+        page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 1", timeout=10_000)
+        session = page.evaluate("window.sens.conn.session")
+        assert len(Store(postgres.url).events(session, with_arrays=False)) > 0
+        draw(page, strokes[2:3])
+        page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 2", timeout=30_000)
+        recorded = [e.data["id"] for e in Store(postgres.url).events(session, with_arrays=False) if e.kind == "stroke.end"]
+        assert sorted(recorded) == sorted(page.evaluate("[...window.sens.pad.strokes.keys()]"))
+        browser.close()
