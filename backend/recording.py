@@ -83,6 +83,10 @@ class RecordingError(Exception):
     """The database refused or lost a call: nothing of it was recorded."""
 
 
+# what a person is told of a RecordingError (its own text, the driver's, goes to the log)
+UNAVAILABLE = "The server cannot save right now (its database does not answer), so nothing was applied."
+
+
 class Store:
     """The event log. `url`: a file path or sqlite:///path (the default), or postgresql://..."""
 
@@ -131,13 +135,16 @@ class Store:
             # a connection found lost (the database restarted) before this transaction wrote or
             # locked anything has lost nothing: the statement runs again on a new connection
             if not (self.postgres and self.db.broken and not self.in_transaction):
-                self._rollback()
-                raise RecordingError(f"the recording refused this ({str(exc).strip()[:200]})") from exc
+                raise self._refused("refused this", exc) from exc
         try:
             return self._cursor(sql, args)
         except self.errors as exc:
-            self._rollback()
-            raise RecordingError(f"the recording refused this ({str(exc).strip()[:200]})") from exc
+            raise self._refused("refused this", exc) from exc
+
+    def _refused(self, what: str, exc: BaseException) -> "RecordingError":
+        """The error for a call the database refused, its transaction rolled back."""
+        self._rollback()
+        return RecordingError(f"the recording {what} ({str(exc).strip()[:200]})")
 
     def _cursor(self, sql: str, args):
         if self.postgres and (self.db.closed or self.db.broken):
@@ -152,8 +159,7 @@ class Store:
             self.db.commit()
             self.in_transaction = False
         except self.errors as exc:
-            self._rollback()
-            raise RecordingError(f"the recording could not commit this ({str(exc).strip()[:200]})") from exc
+            raise self._refused("could not commit this", exc) from exc
 
     def _rollback(self) -> None:
         self.in_transaction = False

@@ -33,7 +33,7 @@ from model.meshing import Cancelled
 from . import protocol as P
 from .engine import Engine, EngineConfig, Shape, Stroke, View, trace_image
 from .metrics import Metrics
-from .recording import RecordingError, Store
+from .recording import UNAVAILABLE, RecordingError, Store
 from .replay import replay, shape_arrays
 from .session import Participant, Session, SessionError
 from .study import Studies, StudyError
@@ -44,7 +44,6 @@ FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)...
 PINNED_PER_SESSION = 8               # ...of them a session's newest, so one session cannot push out the others' links
 EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
-UNAVAILABLE = "The server cannot save right now (its database does not answer), so nothing was applied."
 MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
 
@@ -232,9 +231,12 @@ class Hub:
         """Commit one event to the log; await the result before acknowledging. The write is
         queued at once, so the log's order is the order in which the server applied things.
         A write the database refuses leaves the session ahead of its log: `lose` it."""
+        def refused(write: asyncio.Future) -> None:
+            if not write.cancelled() and isinstance(write.exception(), RecordingError):
+                self.lose(session)
+
         written = self.database(self.store.append, session.token, who.id if who else None, kind, data, arrays)
-        written.add_done_callback(lambda w: w.cancelled() or isinstance(w.exception(), RecordingError)
-                                  and self.lose(session))
+        written.add_done_callback(refused)
         return written
 
     def lose(self, session: Session) -> None:
@@ -737,9 +739,9 @@ async def export(request: Request) -> Response:
     except RecordingError as exc:
         log.warning("export %s: %s", name, exc)
         return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
-    name = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
+    filename = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
     return Response(data, media_type=MEDIA_TYPES[file_type],
-                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 async def _expire_sessions(hub: Hub) -> None:

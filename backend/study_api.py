@@ -16,7 +16,7 @@ from starlette.routing import Route
 from model.meshing import export_mesh
 
 from . import protocol as P
-from .recording import RecordingError
+from .recording import UNAVAILABLE, RecordingError
 from .replay import replay
 from .study import SUS_ITEMS, TLX_SCALES, StudyError
 
@@ -48,7 +48,7 @@ def _check_text(value) -> None:
 
 async def _json_body(request: Request, limit: int = 8_000_000) -> dict:
     """The request's JSON object, checked: within `limit` bytes, UTF-8, no NaN or Infinity
-    (no reply could carry them back), no lone surrogates."""
+    (no reply could carry them back), no lone surrogates or NULs."""
     body = await request.body()
     if len(body) > limit:
         raise StudyError(f"the request is larger than {limit} bytes", 413)
@@ -91,8 +91,7 @@ def _guarded(handler):
             return _Reply({"error": str(exc)}, exc.status)
         except RecordingError as exc:   # the database is away: nothing was changed
             log.warning("%s %s: %s", request.method, request.url.path, exc)
-            return _Reply({"error": "The server cannot save right now (its database does not answer): "
-                                    "nothing was changed. Try again shortly."}, 503)
+            return _Reply({"error": f"{UNAVAILABLE} Try again shortly."}, 503)
     return wrapped
 
 

@@ -89,6 +89,7 @@ class LocalPostgres:
             raise RuntimeError("no PostgreSQL server: install Debian's postgresql package (./dev test does)")
         self.bin = os.path.dirname(found[-1])
         self.root = tempfile.mkdtemp(prefix="sens-pg-")
+        self.data = os.path.join(self.root, "data")   # the cluster's files
         self.port = free_port()
 
     def _run(self, *cmd):
@@ -103,19 +104,19 @@ class LocalPostgres:
     def start(self) -> "LocalPostgres":
         if os.geteuid() == 0:
             shutil.chown(self.root, "postgres")
-        self._run(f"{self.bin}/initdb", "-D", os.path.join(self.root, "data"), "-A", "trust", "-U", "postgres")
+        self._run(f"{self.bin}/initdb", "-D", self.data, "-A", "trust", "-U", "postgres")
         self.up()
         self._run(f"{self.bin}/createdb", "-h", self.root, "-p", str(self.port), "-U", "postgres", "sens")
         return self
 
     def up(self) -> None:
         """The server of the cluster running (again, after `down`)."""
-        self._run(f"{self.bin}/pg_ctl", "-D", os.path.join(self.root, "data"), "-l", os.path.join(self.root, "log"),
+        self._run(f"{self.bin}/pg_ctl", "-D", self.data, "-l", os.path.join(self.root, "log"),
                   "-w", "-o", f"-p {self.port} -k {self.root} -c listen_addresses=''", "start")
 
     def down(self) -> None:
         """The server stopped, every connection to it cut; the cluster's data stay for `up`."""
-        self._run(f"{self.bin}/pg_ctl", "-D", os.path.join(self.root, "data"), "-m", "fast", "-w", "stop")
+        self._run(f"{self.bin}/pg_ctl", "-D", self.data, "-m", "fast", "-w", "stop")
 
     def stop(self) -> None:
         try:

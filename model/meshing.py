@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import copy
 import io
+import json
+import struct
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -396,9 +398,6 @@ def _with_colour_factors(glb: bytes, factors: dict[str, np.ndarray]) -> bytes:
     """The GLB with each named material's baseColorFactor set to the given linear colour in
     full: trimesh keeps factors as bytes, and a linear byte does not convert back to the sRGB
     byte it came from."""
-    import json
-    import struct
-
     length = struct.unpack_from("<I", glb, 12)[0]
     doc = json.loads(glb[20:20 + length])
     for material in doc["materials"]:
