@@ -212,6 +212,10 @@ def _select(m, limits):
     if len(given) != 1:
         raise ProtocolError("bad_field", "select takes exactly one of parts, faces or lasso")
     out = {"mode": mode}
+    if "revision" in m:   # of the mesh frame the faces or the lasso were picked on
+        if "parts" in m:
+            raise ProtocolError("bad_field", "revision goes with faces or a lasso, which name a mesh frame")
+        out["revision"] = _integer(m["revision"], "revision", 0, 2 ** 53)
     if "parts" in m:
         out["parts"] = _int_list(m["parts"], "parts", 1024, 10 ** 6)
     elif "faces" in m:
@@ -312,7 +316,7 @@ OPERATIONS = {
     "clear": (set(), _nothing),
     "generate": (set(), _nothing),
     "live": ({"on"}, _live),
-    "select": ({"mode", "parts", "faces", "lasso", "view"}, _select),
+    "select": ({"mode", "parts", "faces", "lasso", "view", "revision"}, _select),
     "refine": (set(), _nothing),
     "replace": (set(), _nothing),
     "outline": ({"view", "canvas", "mode"}, _outline),

@@ -66,7 +66,7 @@ def apply(session: Session, event: Event) -> None:
     elif kind == "select":
         who.selection = set(d["parts"])
     elif kind == "generated":
-        session.generated(session.doc.strokes, shape_of(event.arrays))
+        session.generated(session.doc, shape_of(event.arrays))
     elif kind in ("refine", "replace", "take"):
         session.edited(shape_of(event.arrays))
     # other kinds (export, questionnaire answers, task marks) change no modelling state

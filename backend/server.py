@@ -10,6 +10,7 @@ so a slow reader never holds up anyone else.
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import logging
 import os
@@ -305,10 +306,8 @@ class Hub:
             await self.database(self.store.claim, session.token)
         else:
             session = await self.restore(token, create)
-        known = set(session.participants)
-        who = session.join(participant, name)
-        if who.id not in known or name:
-            await self.record(session, who, "join", {"participant": who.id, "name": who.name, "colour": who.colour})
+        who = session.join(participant, name)   # recorded at every arrival: the log says who was there when
+        await self.record(session, who, "join", {"participant": who.id, "name": who.name, "colour": who.colour})
         self.sessions[session.token] = session
         if conn.session is not session:   # a hello again in the same session (a new name) keeps the pen's stroke
             self.detach(conn)
@@ -322,19 +321,24 @@ class Hub:
             session = conn.session
             self.members.get(session.token, set()).discard(conn)
             self.drop_drawing(session, conn.participant, session.drawn_by(conn))
+            self._note(session, conn.participant, "leave", {"participant": conn.participant.id})
             session.touched = time.time()
             conn.session = conn.participant = None
             self.roster(session)
+
+    def _note(self, session: Session, who: Participant | None, kind: str, data: dict) -> None:
+        """Record an event nobody waits for (a pen or a member gone), queued now, in the log's order."""
+        try:
+            self.record(session, who, kind, data)
+        except RuntimeError:   # the server is stopping: rebuilt from the log, the session drops what it must anyway
+            pass
 
     def drop_drawing(self, session: Session, who: Participant | None, ids: list[str]) -> None:
         """Strokes begun and never ended, whose connection is gone: dropped, recorded and told,
         so that they take none of the sketch's places (400 begun strokes would lock the room)."""
         if ids:
             session.drop_drawing(ids)
-            try:
-                self.record(session, who, "stroke.drop", {"ids": ids})   # queued now, in the log's order
-            except RuntimeError:   # the server is stopping: rebuilt from the log, the session drops them anyway
-                pass
+            self._note(session, who, "stroke.drop", {"ids": ids})
             self.broadcast(session, {"op": "stroke.drop", "ids": ids})
 
     def expire(self) -> None:
@@ -391,20 +395,20 @@ class Hub:
         token = session.token
         try:
             while True:
-                strokes = session.doc.strokes
-                if strokes and not session.doc.fresh:
+                doc = session.doc
+                if doc.strokes and not doc.fresh:
                     started = time.perf_counter()
                     self.broadcast(session, {"op": "busy", "what": "generate", "revision": session.revision})
                     try:
-                        # stopped part way once the sketch changes: its result would be dropped
-                        shape = await self.compute(self.engine.generate, list(strokes),
-                                                   lambda: session.doc.strokes is not strokes)
+                        # stopped part way once the document changes: its result would be dropped
+                        shape = await self.compute(self.engine.generate, list(doc.strokes),
+                                                   lambda: session.doc is not doc)
                     except Cancelled:
                         pass                        # the newer sketch's generation follows
                     except ValueError as exc:
                         self.broadcast(session, P.error_frame("generation_failed", str(exc), "generate"))
                     else:
-                        if session.generated(strokes, shape):
+                        if session.generated(doc, shape):
                             # queued first (the log keeps the order), sent while it is written; the
                             # next generation does not wait for the disk either
                             written = self.record(session, None, "generated", {"revision": session.revision},
@@ -439,8 +443,15 @@ class Hub:
             return
         reply = await getattr(self, "op_" + op.replace(".", "_"))(conn, session, args)
         self.metrics.messages[op] += 1
-        conn.send({"op": "ack", "about": op, "seq": seq, "revision": session.revision, "undo": len(session.undo_stack),
-                   "redo": len(session.redo_stack), **(reply or {})})
+        # an op that changed the document names the revision it made (others may follow while
+        # it is written), and the history's depths then
+        conn.send({"op": "ack", "about": op, "seq": seq, **applied(session), **(reply or {})})
+
+    @staticmethod
+    def _live(session: Session, conn: Connection) -> bool:
+        """Whether a change by `conn` is followed by a generation: not while its member has
+        parts selected, whose strokes are for Redraw parts (a generation would remake every part)."""
+        return session.live and not conn.participant.selection
 
     async def op_stroke_begin(self, conn, session, args):
         session.begin_stroke(args["id"], args["width"], args["points"], by=conn)
@@ -454,36 +465,40 @@ class Hub:
 
     async def op_stroke_end(self, conn, session, args):
         stroke = session.end_stroke(args["id"], args["points"])
+        done = applied(session)
         await self.record(session, conn.participant, "stroke.end", jsonable(args))
-        self.broadcast(session, {"op": "stroke.end", "stroke": stroke.as_json(), "revision": session.revision}, skip=conn)
-        if session.live:
+        self.broadcast(session, {"op": "stroke.end", "stroke": stroke.as_json(), "revision": done["revision"]}, skip=conn)
+        if self._live(session, conn):
             self.want_generation(session)
+        return done
 
-    async def _changed(self, conn, session: Session, op: str, args: dict, regenerate: bool = True) -> None:
+    async def _changed(self, conn, session: Session, op: str, args: dict, regenerate: bool = True) -> dict:
+        done = applied(session)
         await self.record(session, conn.participant, op, jsonable(args))
         self.publish(session)
-        if regenerate and session.live and not session.doc.fresh:
+        if regenerate and self._live(session, conn) and not session.doc.fresh:
             self.want_generation(session)
+        return done
 
     async def op_erase(self, conn, session, args):
         session.erase(args["ids"], args["pieces"])
-        await self._changed(conn, session, "erase", args)
+        return await self._changed(conn, session, "erase", args)
 
     async def op_undo(self, conn, session, args):
         session.undo()
-        await self._changed(conn, session, "undo", args)
+        return await self._changed(conn, session, "undo", args)
 
     async def op_redo(self, conn, session, args):
         session.redo()
-        await self._changed(conn, session, "redo", args)
+        return await self._changed(conn, session, "redo", args)
 
     async def op_clear(self, conn, session, args):
         session.clear()
-        await self._changed(conn, session, "clear", args, regenerate=False)
+        return await self._changed(conn, session, "clear", args, regenerate=False)
 
     async def op_live(self, conn, session, args):
         session.live = args["on"]
-        await self._changed(conn, session, "live", args)
+        return await self._changed(conn, session, "live", args)
 
     async def op_generate(self, conn, session, args):
         if not session.doc.strokes:
@@ -495,9 +510,12 @@ class Hub:
         self.want_generation(session)
 
     async def op_select(self, conn, session, args):
+        session.require_shown(args.get("revision"))
         if "lasso" in args:
             shape = session.require_shape()
             parts = await self.compute(self.engine.parts_in_lasso, shape, View(**args["view"]), args["lasso"])
+            if session.doc.shape is not shape:
+                raise SessionError("stale", "the shape changed before your pick arrived: pick again on the new one")
         elif "faces" in args:
             parts = session.parts_of_faces(args["faces"])
         else:
@@ -507,41 +525,53 @@ class Hub:
         await self.record(session, who, "select", {**jsonable(args), "picked": parts, "parts": sorted(who.selection)})
         self.broadcast(session, {"op": "selection", "participant": who.id, "parts": sorted(who.selection),
                                  "revision": session.revision})
+        if not who.selection and self._live(session, conn) and session.doc.strokes and not session.doc.fresh:
+            self.want_generation(session)   # the strokes drawn for Redraw parts: Live takes them now
         return {"parts": parts}
 
-    async def _edit(self, conn, session: Session, op: str, parts: list[int], fn, *args) -> None:
-        revision = session.revision
+    async def _edit(self, conn, session: Session, op: str, parts: list[int], shape: Shape, revision: int, fn, *args,
+                    source: dict | None = None) -> dict:
+        """`fn(shape, *args)`, a model edit of `shape` in the document of `revision` (both
+        taken when it was asked, before any wait): refused with `stale` if the document has
+        changed since. The ack names the selected parts that came out with no surface
+        (`empty`), which undo brings back."""
         started = time.perf_counter()
-        shape = await self.compute(fn, *args)
-        if session.revision != revision:
-            raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
-        session.edited(shape)
-        written = self.record(session, conn.participant, op, {"parts": parts}, shape_arrays(shape))
+        edited = await self.compute(fn, shape, *args)
+        _unchanged_since(session, revision)
+        session.edited(edited)
+        done = applied(session)
+        written = self.record(session, conn.participant, op, {"parts": parts, **({"from": source} if source else {})},
+                              shape_arrays(edited))
         self.publish(session, started)
         await written   # the ack waits for the commit
+        empty = sorted(set(shape.parts).intersection(parts) - set(edited.parts))
+        return done | ({"empty": empty} if empty else {})
 
     async def op_refine(self, conn, session, args):
         parts = session.require_selection(conn.participant)
-        await self._edit(conn, session, "refine", parts, self.engine.refine, session.doc.shape, parts)
+        return await self._edit(conn, session, "refine", parts, session.current_shape(), session.revision,
+                                self.engine.refine, parts)
 
     async def op_replace(self, conn, session, args):
         parts = session.require_selection(conn.participant)
         if not session.doc.strokes:
             raise SessionError("blank_sketch", "draw the new parts first")
-        await self._edit(conn, session, "replace", parts, self.engine.replace, session.doc.shape,
-                         list(session.doc.strokes), parts)
+        return await self._edit(conn, session, "replace", parts, session.doc.shape, session.revision,
+                                self.engine.replace, list(session.doc.strokes), parts)
 
     async def op_outline(self, conn, session, args):
-        shape = session.require_shape()
+        shape, revision = session.require_shape(), session.revision
         lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
+        _unchanged_since(session, revision)   # an outline of the shape of then, on the sketch of then
         strokes = _server_strokes(f"o{session.revision}", lines, width)
         if not strokes:   # replacing the sketch by nothing would wipe it
             raise SessionError("empty_outline", "the shape shows no outline from this view: turn it into sight first")
         session.add_strokes(strokes, args["mode"] == "replace")
+        done = applied(session)
         await self.record(session, conn.participant, "outline",
                           {**jsonable(args), "strokes": [s.as_json(precise=True) for s in strokes]})
         self.publish(session)
-        return {"strokes": len(strokes), "width": width}
+        return done | {"strokes": len(strokes), "width": width}
 
     async def op_trace(self, conn, session, args):
         """A drawing on paper, photographed or scanned, as ordinary strokes on the canvas (one
@@ -549,20 +579,24 @@ class Hub:
         room = session.limits.strokes - (0 if args["mode"] == "replace" else len(session.doc.strokes))
         if room < 1:
             raise SessionError("too_many_strokes", f"a sketch holds at most {session.limits.strokes} strokes")
+        revision = session.revision
         try:
             lines, width = await self.compute(trace_image, args["image"], args["canvas"], room)
         except ValueError as exc:
             raise SessionError("bad_image", str(exc)) from None
+        if args["mode"] == "replace":   # the sketch it replaces is the one of when it was asked
+            _unchanged_since(session, revision)
         strokes = _server_strokes(f"i{session.revision}", lines, width)
         session.add_strokes(strokes, args["mode"] == "replace", new_drawing=True)
+        done = applied(session)
         await self.record(session, conn.participant, "trace",
                           {"canvas": jsonable(args["canvas"]), "mode": args["mode"],
                            "strokes": [s.as_json(precise=True) for s in strokes]},
                           {"image": np.frombuffer(args["image"], np.uint8)})
         self.publish(session)
-        if session.live:
+        if self._live(session, conn):
             self.want_generation(session)
-        return {"strokes": len(strokes), "width": width}
+        return done | {"strokes": len(strokes), "width": width}
 
     async def op_save(self, conn, session, args):
         shape = session.require_shape()
@@ -571,21 +605,25 @@ class Hub:
         return {"shape": shape_id}
 
     async def op_take(self, conn, session, args):
-        """Part-based modelling across people: parts of another session's shape, or of a saved one."""
-        shape = session.require_shape()
+        """Part-based modelling across people: parts of another session's shape, or of a saved
+        one. The log names the source: a saved shape by its id, a session by a digest of its
+        id (the id is the key to it, and study exports hold the log)."""
+        shape, revision = session.current_shape(), session.revision
+        parts = args.get("parts") or session.require_selection(conn.participant)
+        if any(p >= len(shape.z) for p in parts):
+            raise SessionError("unknown_part", f"part slots go from 0 to {len(shape.z) - 1}")
         if "session" in args:
-            source = (await self.snapshot(args["session"])).require_shape()
-            z, presence = source.z, source.presence
+            taken = (await self.snapshot(args["session"])).require_shape()
+            z, presence = taken.z, taken.presence
+            source = {"session": hashlib.sha256(args["session"].encode()).hexdigest()[:16]}
         else:
             arrays = await self.database(self.store.shape, args["shape"])
             if arrays is None:
                 raise SessionError("unknown_shape", f"no saved shape {args['shape']}")
             z, presence = arrays["z"], arrays["presence"]
-        parts = args.get("parts") or session.require_selection(conn.participant)
-        if any(p >= len(shape.z) for p in parts):
-            raise SessionError("unknown_part", f"part slots go from 0 to {len(shape.z) - 1}")
-        await self._edit(conn, session, "take", parts, self.engine.take, shape, z, presence, parts)
-        return {"parts": parts}
+            source = {"shape": args["shape"]}
+        return await self._edit(conn, session, "take", parts, shape, revision, self.engine.take, z, presence, parts,
+                                source=source) | {"parts": parts}
 
     async def op_task(self, conn, session, args):
         try:   # checked and recorded in one call on the recording thread: nothing comes between
@@ -639,6 +677,17 @@ class Hub:
                 held += 0 if _failed(job) else len(job.result())
                 if held > EXPORT_CACHE_BYTES or _failed(job):
                     del self.exports[key]
+
+
+def applied(session: Session) -> dict:
+    """What an ack names of the change it answers: the revision it made, the history's depths."""
+    return {"revision": session.revision, "undo": len(session.undo_stack), "redo": len(session.redo_stack)}
+
+
+def _unchanged_since(session: Session, revision: int) -> None:
+    """An operation computed from the document of `revision` applies only to that document."""
+    if session.revision != revision:
+        raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
 
 
 def _failed(job: asyncio.Future) -> bool:

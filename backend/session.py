@@ -69,6 +69,7 @@ class Session:
         self.participants: dict[str, Participant] = {}
         self.live = True
         self.revision = 0           # counts document changes; a mesh frame names the one it shows
+        self.shape_since = 0        # the revision since which the shape is the one it is now
         self.touched = time.time()
 
     # ------------------------------------------------------------ history
@@ -79,6 +80,8 @@ class Session:
         return self._set(doc)
 
     def _set(self, doc: Document) -> Document:
+        if doc.shape is not self.doc.shape:
+            self.shape_since = self.revision + 1
         self.doc = doc
         self.revision += 1
         self.touched = time.time()
@@ -163,7 +166,8 @@ class Session:
         kept = () if replace_all else self.doc.strokes
         if len(kept) + len(strokes) > self.limits.strokes:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
-        self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=self.doc.fresh and not new_drawing))
+        fresh = self.doc.fresh and self.doc.shape is not None and not new_drawing   # strokes without a shape are its to follow
+        self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=fresh))
 
     def clear(self) -> None:
         """A new sketch. Strokes someone is drawing meanwhile are not the sketch's yet: they
@@ -174,23 +178,34 @@ class Session:
 
     # ------------------------------------------------------------ shape and selection
 
-    def generated(self, strokes: tuple[Stroke, ...], shape: Shape) -> bool:
-        """A generation for `strokes` finished: it becomes the shape of the current document
-        if the sketch has not changed meanwhile (the newest sketch wins). No undo step: undo
-        goes back to before the stroke, with the shape of then."""
-        if strokes is not self.doc.strokes:
+    def generated(self, doc: Document, shape: Shape) -> bool:
+        """A generation for document `doc` finished: it becomes the shape of the current
+        document if that is still `doc` (the newest sketch wins, and a model edit made
+        meanwhile is not overwritten). No undo step: undo goes back to before the stroke, with
+        the shape of then."""
+        if doc is not self.doc:
             return False
         self._set(replace(self.doc, shape=shape, fresh=True))
         return True
 
     def edited(self, shape: Shape) -> None:
-        """A model edit (refinement, part replacement): a new undo step."""
+        """A model edit (refinement, part replacement, parts taken): a new undo step, whose
+        shape follows the sketch (refine and take start from a shape that did: `current_shape`)."""
         self._commit(replace(self.doc, shape=shape, fresh=True))
 
     def require_shape(self) -> Shape:
         if self.doc.shape is None:
             raise SessionError("no_shape", "there is no shape yet: draw and generate first")
         return self.doc.shape
+
+    def current_shape(self) -> Shape:
+        """The shape, for an edit that starts from it alone (refine, take), which must follow
+        the sketch: an edit of an older shape would leave the newer strokes out of it for good."""
+        shape = self.require_shape()
+        if not self.doc.fresh:
+            raise SessionError("behind", "the shape is behind the sketch: wait for the new shape (with Live off, "
+                               "press Generate) and try again")
+        return shape
 
     # ------------------------------------------------------------ participants
 
@@ -226,6 +241,12 @@ class Session:
         else:
             who.selection -= set(parts)
 
+    def require_shown(self, revision: int | None) -> None:
+        """Faces and lassos are picked on the mesh frame of `revision`: refused unless that
+        frame shows the shape of now (a face id names a face of one mesh only)."""
+        if revision is not None and not self.shape_since <= revision <= self.revision:
+            raise SessionError("stale", "the shape changed before your pick arrived: pick again on the new one")
+
     def parts_of_faces(self, faces: list[int]) -> list[int]:
         shape = self.require_shape()
         if faces and faces[-1] >= len(shape.mesh.faces):
@@ -233,9 +254,13 @@ class Session:
         return sorted(set(shape.mesh.face_part[faces].tolist()) - {-1})
 
     def summary(self, who: Participant | None = None) -> dict:
+        """The state a member is sent: with the strokes being drawn (`drawing`), so that a
+        member who joins or is sent the state meanwhile sees them too."""
         shape = self.doc.shape
         return {"session": self.token, "revision": self.revision, "live": self.live,
                 "strokes": [s.as_json() for s in self.doc.strokes],
+                "drawing": [{"id": i, "width": d.width, "points": np.round(np.concatenate(d.parts), 2).tolist()
+                             if d.parts else []} for i, d in self.drawing.items()],
                 "you": None if who is None else who.as_json(),
                 "selection": [] if who is None else sorted(who.selection),
                 "undo": len(self.undo_stack), "redo": len(self.redo_stack),

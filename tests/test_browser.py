@@ -10,6 +10,7 @@ import json
 import os
 import re
 import subprocess
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -140,6 +141,10 @@ def test_draw_select_refine_undo_outline_export(page):
     assert first["faces"] > 500 and len(first["parts"]) >= 2
     assert page.text_content("#latency").endswith("read as chair")
     page.screenshot(path=str(OUT / "drawn.png"))
+    page.check("#part-colours")        # each part in its colour: the README's picture
+    page.wait_for_timeout(300)
+    page.screenshot(path=str(OUT / "parts.png"))
+    page.uncheck("#part-colours")
     latencies = page.evaluate("window.sens.stats.latencies")
     (OUT / "latency.json").write_text(json.dumps({"pen_up_to_shape_ms": latencies,
                                                   "breakdown": page.evaluate("window.sens.stats.breakdown"),
@@ -396,3 +401,54 @@ def test_a_keyboard_alone_selects_parts_refines_them_and_turns_the_view(page):
     page.keyboard.press("n")
     page.wait_for_timeout(500)
     assert page.evaluate("window.sens.pad.strokes.size") == 4
+
+
+def test_a_member_in_a_small_window_sees_the_whole_sketch_and_the_strokes_others_are_drawing(browser, server):
+    """Two members draw in larger windows than this page's: their chair is shown whole, and a
+    stroke one of them is drawing stays on screen through the state that the other's new shape
+    brings (it used to vanish until its pen came up)."""
+    context = browser.new_context(viewport={"width": 560, "height": 800})
+    page = context.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url + "/")
+    page.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
+    token = page.evaluate("window.sens.conn.session")
+    ws = server.url.replace("http://", "ws://") + "/ws"
+    shown, looked, news = threading.Event(), threading.Event(), {}
+    head = (drawn_strokes("chair", 5)[0] * 2.8 + 60).round(2)[:6]
+
+    async def others():
+        async with Client.connect(ws, session=token) as bob, Client.connect(ws, session=token) as cat:
+            for i, pts in enumerate(drawn_strokes("chair", 3)[:3]):
+                await bob.draw(pts * 2.8 + 60, stroke_id=f"bob-{i}")   # up to 720 x 720 px: beyond this page's canvas
+            await bob.send("stroke.begin", id="open", points=np.c_[head, np.full(len(head), 0.5)].tolist())
+            await bob.request("ping", t=0)
+            last = (drawn_strokes("chair", 3)[3] * 2.8 + 60).round(2).tolist()
+            await cat.send("stroke.begin", id="cat-0", points=last[:1])
+            ended = await cat.request("stroke.end", id="cat-0", points=last[1:])
+            _, header, *_ = await cat.next_mesh(revision=ended["revision"] + 1)   # its shape, with "open" being drawn
+            news["revision"] = header["revision"]
+            shown.set()
+            await asyncio.get_running_loop().run_in_executor(None, looked.wait, 60)
+            await bob.request("stroke.end", id="open", points=[])
+
+    with ThreadPoolExecutor(1) as thread:
+        done = thread.submit(asyncio.run, others())
+        while not shown.wait(0.2):
+            assert not done.done(), done.result()   # its failure, said
+        page.wait_for_function(polling=POLL_MS, timeout=30_000,
+                               expression=f"window.sens.viewer.frame && window.sens.viewer.frame.header.revision >= {news['revision']}")
+        page.wait_for_timeout(300)
+        seen = page.evaluate("""() => { const pad = window.sens.pad, area = pad.area;
+            const open = pad.strokes.get("open");
+            const points = [...pad.strokes.values()].flatMap((s) => s.points.map(([x, y]) => pad.screenPoint(x, y)));
+            return {open: open ? open.points.length : 0, strokes: pad.strokes.size, points: points.length,
+                    inside: points.filter(([x, y]) => x >= 0 && y >= 0 && x <= area.width && y <= area.height).length}; }""")
+        looked.set()
+        done.result(60)
+    page.screenshot(path=str(OUT / "small_window.png"))
+    context.close()
+    assert seen["open"] == len(head) and seen["strokes"] == 5
+    assert seen["inside"] == seen["points"] > 0, seen
+    assert not errors, errors

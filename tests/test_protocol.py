@@ -53,6 +53,13 @@ def test_limits_and_framing():
     with pytest.raises(P.ProtocolError) as err:
         parse({"op": "select", "parts": [1], "faces": [2]})
     assert "exactly one" in str(err.value)
+    # faces and a lasso may name the mesh frame they were picked on; part ids name no mesh
+    assert parse({"op": "select", "faces": [2], "revision": 7})[2] == {"mode": "set", "revision": 7, "faces": [2]}
+    for bad, code in [({"parts": [1], "revision": 7}, "bad_field"), ({"faces": [2], "revision": -1}, "out_of_range"),
+                      ({"faces": [2], "revision": "7"}, "bad_field")]:
+        with pytest.raises(P.ProtocolError) as err:
+            parse({"op": "select", **bad})
+        assert err.value.code == code
 
 
 def test_numbers_no_float_holds_and_text_no_encoder_takes_get_named_errors():
@@ -122,9 +129,8 @@ def test_history_covers_strokes_and_model_edits():
     s.begin_stroke("a", 2.0, np.zeros((0, 3), np.float32))
     s.add_points("a", np.ones((5, 3), np.float32))
     s.end_stroke("a", np.zeros((0, 3), np.float32))
-    strokes = s.doc.strokes
     first = fake_shape([0, 1, 2])
-    assert s.generated(strokes, first) and s.doc.fresh
+    assert s.generated(s.doc, first) and s.doc.fresh
     s.select(me, [1], "set")
     edited = fake_shape([0, 1, 2, 3])
     s.edited(edited)
@@ -145,12 +151,66 @@ def test_a_late_generation_of_an_old_sketch_is_dropped():
     s = Session()
     s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
     s.end_stroke("a", np.zeros((0, 3), np.float32))
-    old = s.doc.strokes
+    old = s.doc
     s.begin_stroke("b", 2.0, np.ones((3, 3), np.float32))
     s.end_stroke("b", np.zeros((0, 3), np.float32))
     revision = s.revision
     assert not s.generated(old, fake_shape([0]))
     assert s.doc.shape is None and s.revision == revision
+
+
+def test_a_generation_does_not_overwrite_an_edit_made_while_it_ran_and_edits_wait_for_the_newest_strokes():
+    s = Session()
+    me = s.join(name="Ada")
+    s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    first = fake_shape([0, 1])
+    assert s.generated(s.doc, first)
+    assert s.current_shape() is first
+    s.begin_stroke("b", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("b", np.zeros((0, 3), np.float32))
+    asked = s.doc            # a generation of the sketch with "b" starts here
+    with pytest.raises(SessionError) as err:   # refine and take start from a shape that lacks "b"
+        s.current_shape()
+    assert err.value.code == "behind"
+    s.select(me, [1], "set")
+    redrawn = fake_shape([0, 1, 2])
+    s.edited(redrawn)        # Redraw parts, from the sketch with "b", lands first
+    assert s.doc.fresh and s.current_shape() is redrawn
+    revision = s.revision
+    assert not s.generated(asked, fake_shape([0]))   # the same strokes, but not the same document
+    assert s.doc.shape is redrawn and s.revision == revision
+    s.undo()
+    assert s.doc is asked and s.generated(asked, fake_shape([0]))   # undone back to it: it lands
+
+
+def test_strokes_added_to_a_sketch_with_no_shape_are_its_to_follow():
+    s = Session()
+    s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    s.generated(s.doc, fake_shape([0]))
+    s.clear()
+    assert s.doc.fresh and s.doc.shape is None          # nothing to follow
+    s.add_strokes([Stroke("o1", np.ones((4, 3), np.float32), 2.0)], replace_all=False)
+    assert not s.doc.fresh                                # Generate and Live make its shape
+
+
+def test_a_pick_on_a_mesh_frame_of_a_replaced_shape_is_refused():
+    s = Session()
+    s.begin_stroke("a", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    s.generated(s.doc, fake_shape([0, 1]))
+    shown = s.revision                   # a frame of this revision shows that shape
+    s.begin_stroke("b", 2.0, np.ones((3, 3), np.float32))
+    s.end_stroke("b", np.zeros((0, 3), np.float32))
+    s.require_shown(shown)               # a stroke leaves the shape as it was
+    s.require_shown(None)
+    s.edited(fake_shape([0, 1, 2]))
+    for revision in (shown, s.revision + 1):
+        with pytest.raises(SessionError) as err:
+            s.require_shown(revision)
+        assert err.value.code == "stale"
+    s.require_shown(s.revision)
 
 
 def test_refused_edits_change_nothing():

@@ -1,10 +1,12 @@
 // The sketch canvas: pointer events (mouse, pen with pressure, touch), smooth strokes, an
 // eraser that removes whole strokes or the parts of them it wipes over. Strokes are kept in
 // the sketch's own frame: the canvas's CSS pixels when the sketch began, as the protocol wants
-// them. When the canvas changes size, the whole frame is shown scaled to fit (a sketch never
-// leaves the page), at device resolution.
+// them. The whole frame is shown scaled to fit the canvas, at device resolution, grown to take
+// in every stroke: a sketch never leaves the page, when the window shrinks or when another
+// member, whose window is larger, draws beyond this page's frame.
 
 const ERASER_RADIUS = 10;
+const MARGIN = 8;   // around strokes beyond the frame, in the frame's pixels
 const INK = "#1d1d1f", REMOTE_INK = "#3566b8";
 
 export class SketchPad extends EventTarget {
@@ -44,10 +46,43 @@ export class SketchPad extends EventTarget {
     this.canvas.width = Math.round(area.width * ratio);
     this.canvas.height = Math.round(area.height * ratio);
     if (!this.frame || (this.isEmpty() && !this.current)) this.frame = area;   // a new sketch takes the page
-    const scale = Math.min(area.width / this.frame.width, area.height / this.frame.height);
-    this.view = { scale, x: (area.width - this.frame.width * scale) / 2, y: (area.height - this.frame.height * scale) / 2 };
+    this.show(this.bounds());
+  }
+
+  // The frame, grown to take in every stroke.
+  bounds() {
+    let x0 = 0, y0 = 0, x1 = this.frame.width, y1 = this.frame.height;
+    for (const s of this.strokes.values()) {
+      for (const [x, y] of s.points) {
+        if (x < x0) x0 = x; else if (x > x1) x1 = x;
+        if (y < y0) y0 = y; else if (y > y1) y1 = y;
+      }
+    }
+    const grown = (v, edge, out) => (v === edge ? v : v + out);
+    return { x0: grown(x0, 0, -MARGIN), y0: grown(y0, 0, -MARGIN),
+             x1: grown(x1, this.frame.width, MARGIN), y1: grown(y1, this.frame.height, MARGIN) };
+  }
+
+  show(b) {
+    const area = this.area, ratio = window.devicePixelRatio || 1;
+    const scale = Math.min(area.width / (b.x1 - b.x0), area.height / (b.y1 - b.y0));
+    this.view = { scale, x: (area.width - (b.x0 + b.x1) * scale) / 2, y: (area.height - (b.y0 + b.y1) * scale) / 2 };
     this.ctx.setTransform(ratio * scale, 0, 0, ratio * scale, ratio * this.view.x, ratio * this.view.y);
     this.redraw();
+  }
+
+  // After strokes came or went: the view changes only when some stroke is off the canvas
+  // (a resize fits the frame and the strokes again).
+  refit() {
+    if ([...this.strokes.values()].every((s) => this.shows(s.points))) this.redraw();
+    else this.show(this.bounds());
+  }
+
+  // Whether points of the sketch's frame are on the canvas as it is shown now.
+  shows(points) {
+    const { scale, x, y } = this.view, area = this.area;
+    const x0 = -x / scale, y0 = -y / scale, x1 = (area.width - x) / scale, y1 = (area.height - y) / scale;
+    return points.every(([px, py]) => px >= x0 && px <= x1 && py >= y0 && py <= y1);
   }
 
   // a pointer event's place in the sketch's frame
@@ -116,7 +151,7 @@ export class SketchPad extends EventTarget {
       const path = this.erasePath;
       this.erasePath = null;
       this.erase(path);
-      this.redraw();
+      this.changed();
       return;
     }
     if (!this.current) return;
@@ -126,6 +161,8 @@ export class SketchPad extends EventTarget {
       this.ctx.strokeStyle = INK;
       drawSmooth(this.ctx, points, stroke.width, n - 1, true);
     }
+    if (!this.shows(points) || this.refitLater) this.refit();   // it left the canvas, or others' strokes came meanwhile
+    this.refitLater = false;
     this.emit("end", stroke);
   }
 
@@ -154,23 +191,43 @@ export class SketchPad extends EventTarget {
     }
   }
 
-  // Replace every stroke with the server's (after undo, redo, erase, outline, resume).
-  setStrokes(strokes) {
-    const drawing = this.current;
+  // Replace every stroke with the server's (after undo, redo, erase, outline, resume), and
+  // the strokes others are drawing now (`drawing`, those not ended yet).
+  setStrokes(strokes, drawing = []) {
+    const mine = this.current;
     this.strokes = new Map(strokes.map((s) => [s.id, { id: s.id, points: s.points, width: s.width }]));
-    if (drawing) this.strokes.set(drawing.id, drawing);
+    for (const d of drawing) {
+      if (d.id !== mine?.id) this.strokes.set(d.id, { id: d.id, points: d.points, width: d.width, remote: true });
+    }
+    if (mine) this.strokes.set(mine.id, mine);
     if (this.isEmpty()) this.resize();   // an empty sketch takes the canvas as it is now
-    else this.redraw();
+    else this.changed();
   }
 
   remote(op, message) {
-    if (op === "stroke.begin") this.strokes.set(message.id, { id: message.id, points: message.points, width: message.width, remote: true });
-    else if (op === "stroke.points") this.strokes.get(message.id)?.points.push(...message.points);
-    else if (op === "stroke.end") this.strokes.set(message.stroke.id, message.stroke);
-    else if (op === "stroke.drop") {   // strokes whose pen went away before they ended
+    let points = [];
+    if (op === "stroke.begin") {
+      this.strokes.set(message.id, { id: message.id, points: message.points, width: message.width, remote: true });
+      points = message.points;
+    } else if (op === "stroke.points") {
+      this.strokes.get(message.id)?.points.push(...message.points);
+      points = message.points;
+    } else if (op === "stroke.end") {
+      this.strokes.set(message.stroke.id, message.stroke);
+      points = message.stroke.points;
+    } else if (op === "stroke.drop") {   // strokes whose pen went away before they ended
       for (const id of message.ids) if (this.strokes.get(id)?.remote) this.strokes.delete(id);
+      this.changed();
+      return;
     }
-    this.redraw();
+    if (this.shows(points)) this.redraw();
+    else this.changed();
+  }
+
+  // Strokes came or went: fit them all in now, or once this page's pen is up (the page would
+  // move under it).
+  changed() {
+    if (this.current) { this.refitLater = true; this.redraw(); } else this.refit();
   }
 
   isEmpty() { return this.strokes.size === 0; }

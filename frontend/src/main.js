@@ -74,7 +74,7 @@ function applyState(detail) {
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
   showPeople(detail.participants);
-  pad.setStrokes(detail.strokes);
+  pad.setStrokes(detail.strokes, detail.drawing || []);
   viewer.setSelection(detail.selection);
   $("live").checked = detail.live;
   if (!detail.shape) { viewer.clear(); $("announce").textContent = ""; }
@@ -201,7 +201,9 @@ pad.addEventListener("points", ({ detail }) => {
 });
 pad.addEventListener("end", ({ detail }) => {
   const rest = detail.points.slice(detail.sent);
-  penUp = state.live ? performance.now() : null;
+  const selected = (state.selection || []).length > 0;   // the server keeps the shape: the strokes are for Redraw parts
+  if (state.live && selected) say("Live waits while parts are selected: Redraw parts (D) makes them from the sketch; Esc lets the whole shape follow.");
+  penUp = state.live && !selected ? performance.now() : null;
   penUpRevision = Infinity;
   request("stroke.end", { id: detail.id, points: rest })
     .then((ack) => { acked = performance.now(); penUpRevision = ack.revision; })
@@ -237,7 +239,10 @@ function setTool(tool) {
 
 function modelOp(op, fields = {}) {
   $("spinner").hidden = false;
-  return request(op, fields).catch(() => {}).finally(() => { $("spinner").hidden = true; });
+  return request(op, fields).then((reply) => {
+    const empty = reply.empty || [];
+    if (empty.length) say(`Part${empty.length > 1 ? "s" : ""} ${empty.join(", ")} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
+  }, () => {}).finally(() => { $("spinner").hidden = true; });
 }
 
 // An image goes to the server as base64 in one text frame, which holds at most 256 KB: a
@@ -344,7 +349,9 @@ const actions = {
 
 viewer.addEventListener("select", ({ detail }) => {
   if (!state.shape) { say("There is no shape yet: draw and generate first.", true); return; }
-  request("select", detail).catch(() => {});
+  // faces and a lasso name the mesh on screen: the server refuses them if its shape has changed since
+  const picked = detail.faces || detail.lasso ? { ...detail, revision: viewer.frame.header.revision } : detail;
+  request("select", picked).catch(() => {});
 });
 
 for (const [id, action] of [["tool-pen", "pen"], ["tool-eraser", "eraser"], ["tool-select", "select"], ["undo", "undo"],
