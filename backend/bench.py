@@ -211,3 +211,36 @@ def report_infer(r: dict) -> str:
             f"before each: sketch -> part latents "
             f"p50 {r['latents_p50_ms']:.1f} ms, p95 {r['latents_p95_ms']:.1f} ms; sketch -> decimated mesh "
             f"({r['faces_mean']:.0f} faces on average) p50 {r['mesh_p50_ms']:.0f} ms, p95 {r['mesh_p95_ms']:.0f} ms")
+
+
+def bench_log(database: str) -> dict:
+    """What a recording takes: per kind of event, how many and their mean size; and how long
+    the session with the longest log takes to restore (read, then replayed, as after a restart)."""
+    from .recording import Store
+    from .replay import SHAPE_EVENTS, replay
+
+    store = Store(database)
+    try:
+        kinds, longest = store.sizes()
+        result = {"database": database, "kinds": {k: {"events": n, "mean_kb": b / 1024} for k, n, b in kinds},
+                  "total_mb": sum(n * b for _, n, b in kinds) / 2 ** 20}
+        if longest is not None:
+            started = time.perf_counter()
+            events = store.events(longest[0])
+            read = time.perf_counter() - started
+            replay(longest[0], events)
+            result["longest"] = {"events": longest[1], "shape_events": sum(e.kind in SHAPE_EVENTS for e in events),
+                                 "read_s": read, "replay_s": time.perf_counter() - started - read}
+    finally:
+        store.close()
+    return result
+
+
+def report_log(r: dict) -> str:
+    lines = [f"{kind:14s} {k['events']:7d} events  {k['mean_kb']:8.1f} KB each" for kind, k in r["kinds"].items()]
+    lines.append(f"in all {r['total_mb']:.1f} MB")
+    if "longest" in r:
+        x = r["longest"]
+        lines.append(f"longest session: {x['events']} events, {x['shape_events']} shapes; restored in "
+                     f"{x['read_s']:.2f} s reading + {x['replay_s']:.2f} s replaying")
+    return "\n".join(lines)

@@ -17,6 +17,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
     sens bench serve        simulated users over real WebSockets: latency, throughput, CPU
+    sens bench log          what a recording takes: bytes per kind of event, restore time
     sens topology up        nginx, several replicas and PostgreSQL on this machine
     sens sample             decode a random plausible shape to a mesh file
 """
@@ -609,6 +610,17 @@ def _bench_serve(args) -> int:
     return 0
 
 
+def _bench_log(args) -> int:
+    from backend.bench import bench_log, report_log
+
+    if "://" not in args.database and not Path(args.database).is_file():
+        raise SystemExit(f"sens bench log: no database file {args.database}")
+    result = bench_log(args.database)
+    print(report_log(result))
+    print(json.dumps(result))
+    return 0
+
+
 def _bench_infer(args) -> int:
     from backend.bench import bench_infer, report_infer
 
@@ -930,6 +942,10 @@ def parser() -> argparse.ArgumentParser:
     bi.add_argument("--pause", type=float, default=0.0,
                     help="seconds idle before each timed stroke, as between a user's strokes (default 0)")
     bi.set_defaults(run=_bench_infer)
+    bl = bench.add_parser("log", help="what a recording takes: bytes per kind of event, the longest session's restore")
+    bl.add_argument("--database", default=os.environ.get("SENS_DATABASE", "data/sens.db"),
+                    help="SQLite file or postgresql:// URL (SENS_DATABASE), default data/sens.db")
+    bl.set_defaults(run=_bench_log)
     bm = bench.add_parser("mesh", help="coarse-to-fine meshing settings against dense evaluation")
     bm.add_argument("--settings", nargs="+", default=["33:6", "17:6,6,1", "17:3,0"],
                     help="COARSEST:BAND[,BAND...] each: coarse grid and logit band per level from it")

@@ -37,6 +37,7 @@ class Client:
         self.meshes: asyncio.Queue = asyncio.Queue()     # (received at, header, vertices, faces, parts)
         self.mesh_bytes: list[int] = []
         self.state: dict | None = None
+        self.revision = 0    # the newest revision this client has heard of (states, acks, others' strokes)
         self.reader = asyncio.get_running_loop().create_task(self._read())
 
     @classmethod
@@ -65,6 +66,8 @@ class Client:
             message = json.loads(frame)
             if message.get("op") == "state":
                 self.state = message
+            if message.get("op") in ("state", "ack", "stroke.end") and "revision" in message:
+                self.revision = max(self.revision, message["revision"])
             future = self.waiting.pop(message.get("seq"), None) if message.get("seq") is not None else None
             if future is not None and not future.done():
                 future.set_result(message)
@@ -102,7 +105,8 @@ class Client:
         return stroke_id
 
     async def next_mesh(self, timeout: float = 30.0, revision: int | None = None):
-        """The next mesh frame (with a revision of at least `revision`)."""
+        """The next mesh frame (with a revision of at least `revision`; `self.revision` for the
+        shape of everything this client has heard of)."""
         deadline = time.monotonic() + timeout
         while True:
             item = await asyncio.wait_for(self.meshes.get(), max(deadline - time.monotonic(), 0.01))

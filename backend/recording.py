@@ -276,6 +276,15 @@ class Store:
         rows = self._execute(sql + " ORDER BY id", (session,) + ((until,) if until is not None else ())).fetchall()
         return [Event(r[0], r[1], r[2], r[3], r[4], r[5], json.loads(r[6]), unpack_arrays(r[7])) for r in rows]
 
+    def sizes(self) -> tuple[list[tuple[str, int, float]], tuple[str, int] | None]:
+        """What the log holds: (kind, events, mean bytes of data and arrays) per kind of event,
+        and the session with the most events and their count (None for an empty log)."""
+        kinds = self._execute("SELECT kind, COUNT(*), AVG(length(data) + COALESCE(length(arrays), 0)) FROM events "
+                              "GROUP BY kind ORDER BY kind").fetchall()
+        longest = self._execute("SELECT session, COUNT(*) FROM events GROUP BY session ORDER BY COUNT(*) DESC "
+                                "LIMIT 1").fetchone()
+        return [(k, int(n), float(b)) for k, n, b in kinds], (tuple(longest) if longest else None)
+
     def sessions(self) -> list[dict]:
         rows = self._execute("SELECT s.id, s.study, s.participant, s.created, COUNT(e.id) FROM sessions s "
                              "LEFT JOIN events e ON e.session = s.id GROUP BY s.id, s.study, s.participant, "

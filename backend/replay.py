@@ -9,6 +9,7 @@ restart; the study tools use it to scrub through a participant's session.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 
@@ -22,17 +23,28 @@ SHAPE_EVENTS = ("generated", "refine", "replace", "take")
 
 
 def shape_arrays(shape: Shape) -> dict[str, np.ndarray]:
-    """What a shape event records: part latents, presence, mesh (and the sketch the network saw)."""
-    arrays = {"z": shape.z.detach().float().numpy(), "presence": shape.presence,
-              "vertices": shape.mesh.vertices, "faces": shape.mesh.faces, "face_part": shape.mesh.face_part}
+    """What a shape event records: part latents, presence, mesh (and the sketch the network
+    saw). Compact, as a long session records hundreds: faces as uint16 where the vertices
+    allow (as mesh frames send them), the sketch as a PNG (4 KB where its pixels are 64 KB);
+    `shape_of` reads these and the older layout (int32 faces, the sketch's raw pixels)."""
+    mesh = shape.mesh
+    arrays = {"z": shape.z.detach().float().numpy(), "presence": shape.presence, "vertices": mesh.vertices,
+              "faces": mesh.faces.astype(np.uint16) if len(mesh.vertices) < 1 << 16 else mesh.faces,
+              "face_part": mesh.face_part}
     if shape.sketch is not None:
-        arrays["sketch"] = shape.sketch
+        ok, png = cv2.imencode(".png", shape.sketch)
+        if not ok:
+            raise ValueError("the sketch could not be encoded as PNG")
+        arrays["sketch_png"] = png.reshape(-1)
     return arrays
 
 
 def shape_of(arrays: dict[str, np.ndarray]) -> Shape:
-    mesh = Mesh(arrays["vertices"], arrays["faces"], arrays["face_part"])
-    return Shape(torch.from_numpy(arrays["z"].copy()), arrays["presence"], mesh, arrays.get("sketch"))
+    mesh = Mesh(arrays["vertices"], arrays["faces"].astype(np.int32), arrays["face_part"])
+    sketch = arrays.get("sketch")
+    if "sketch_png" in arrays:
+        sketch = cv2.imdecode(arrays["sketch_png"], cv2.IMREAD_UNCHANGED)
+    return Shape(torch.from_numpy(arrays["z"].copy()), arrays["presence"], mesh, sketch)
 
 
 def _points(points) -> np.ndarray:

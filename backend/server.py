@@ -58,6 +58,7 @@ class ServerConfig:
     replica: str = "main"             # this process's name among several (the router sends a room to one)
     session_ttl: float = 3600.0       # seconds an unattended session stays in memory (the log keeps it)
     outbox: int = 2000                # frames queued for one connection before it is dropped
+    outbox_bytes: int = 32 << 20      # and their bytes
     frontend: str = str(FRONTEND)
 
     @classmethod
@@ -82,31 +83,47 @@ class ServerConfig:
 
 class Outbox:
     """Frames waiting to go out on one connection. A frame with a `slot` drops a waiting
-    frame of the same slot (only the newest state or mesh matters)."""
+    frame of the same slot (only the newest state or mesh matters). Past `limit` frames or
+    `byte_limit` bytes the client has stopped reading: the outbox takes nothing more, and
+    `overflowed` tells the connection to go (whether or not the client sends anything)."""
 
-    def __init__(self, limit: int):
+    def __init__(self, limit: int, byte_limit: int = 32 << 20):
         self.items: deque = deque()
-        self.limit = limit
+        self.limit, self.byte_limit = limit, byte_limit
+        self.bytes = 0
         self.ready = asyncio.Event()
-        self.overflowed = False
+        self.overflowed = asyncio.Event()
 
-    def put(self, frame: str | bytes, slot: str | None = None) -> None:
+    def put(self, frame, slot: str | None = None) -> None:
+        if self.overflowed.is_set():
+            return
         if slot is not None:
             # the newer frame goes to the back: it must not overtake what was queued before it
-            for i, (s, _) in enumerate(self.items):
+            for i, (s, old) in enumerate(self.items):
                 if s == slot:
                     del self.items[i]
+                    self.bytes -= _size(old)
                     break
-        if len(self.items) >= self.limit:
-            self.overflowed = True  # the client stopped reading: it is disconnected
+        if len(self.items) >= self.limit or self.bytes + _size(frame) > self.byte_limit:
+            self.items.clear()
+            self.bytes = 0
+            self.overflowed.set()
+            return
         self.items.append((slot, frame))
+        self.bytes += _size(frame)
         self.ready.set()
 
     async def get(self) -> str | bytes:
         while not self.items:
             self.ready.clear()
             await self.ready.wait()
-        return self.items.popleft()[1]
+        frame = self.items.popleft()[1]
+        self.bytes -= _size(frame)
+        return frame
+
+
+def _size(frame) -> int:
+    return len(frame) if isinstance(frame, (str, bytes)) else 0
 
 
 @dataclass(frozen=True)
@@ -117,9 +134,9 @@ class Closing:
 
 
 class Connection:
-    def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int):
+    def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int, outbox_bytes: int = 32 << 20):
         self.ws = ws
-        self.outbox = Outbox(outbox)
+        self.outbox = Outbox(outbox, outbox_bytes)
         self.session: Session | None = None
         self.participant: Participant | None = None
         self.tokens, self.stamp = float(limits.burst), time.monotonic()
@@ -362,8 +379,10 @@ class Hub:
                 conn.outbox.put(frame, slot)
 
     def people(self, session: Session) -> list[dict]:
+        """Who is in the session now (each tab that ever joined stays a participant, in the
+        log: a room open for long would otherwise send hundreds with every state)."""
         online = {c.participant.id for c in self.members.get(session.token, ())}
-        return [p.as_json() | {"online": p.id in online} for p in session.participants.values()]
+        return [p.as_json() | {"online": True} for p in session.participants.values() if p.id in online]
 
     def roster(self, session: Session) -> None:
         """Who is in the session and online, to every member."""
@@ -447,11 +466,13 @@ class Hub:
         # it is written), and the history's depths then
         conn.send({"op": "ack", "about": op, "seq": seq, **applied(session), **(reply or {})})
 
-    @staticmethod
-    def _live(session: Session, conn: Connection) -> bool:
-        """Whether a change by `conn` is followed by a generation: not while its member has
-        parts selected, whose strokes are for Redraw parts (a generation would remake every part)."""
-        return session.live and not conn.participant.selection
+    def _follow(self, session: Session, conn: Connection) -> None:
+        """After `conn` changed the sketch: a generation with Live on, but not while its member
+        has parts selected, whose strokes are for Redraw parts (a generation would remake every
+        part). A generation already running or wanted (another member's) takes this change too:
+        it is stopped by it, and one that only waited for the change would be lost."""
+        if (session.live and not conn.participant.selection) or session.token in self.pending:
+            self.want_generation(session)
 
     async def op_stroke_begin(self, conn, session, args):
         session.begin_stroke(args["id"], args["width"], args["points"], by=conn)
@@ -468,16 +489,15 @@ class Hub:
         done = applied(session)
         await self.record(session, conn.participant, "stroke.end", jsonable(args))
         self.broadcast(session, {"op": "stroke.end", "stroke": stroke.as_json(), "revision": done["revision"]}, skip=conn)
-        if self._live(session, conn):
-            self.want_generation(session)
+        self._follow(session, conn)
         return done
 
     async def _changed(self, conn, session: Session, op: str, args: dict, regenerate: bool = True) -> dict:
         done = applied(session)
         await self.record(session, conn.participant, op, jsonable(args))
         self.publish(session)
-        if regenerate and self._live(session, conn) and not session.doc.fresh:
-            self.want_generation(session)
+        if regenerate and not session.doc.fresh:
+            self._follow(session, conn)
         return done
 
     async def op_erase(self, conn, session, args):
@@ -512,10 +532,9 @@ class Hub:
     async def op_select(self, conn, session, args):
         session.require_shown(args.get("revision"))
         if "lasso" in args:
-            shape = session.require_shape()
+            shape, asked = session.require_shape(), session.revision
             parts = await self.compute(self.engine.parts_in_lasso, shape, View(**args["view"]), args["lasso"])
-            if session.doc.shape is not shape:
-                raise SessionError("stale", "the shape changed before your pick arrived: pick again on the new one")
+            session.require_shown(asked)   # the shape it was drawn around is still the shape
         elif "faces" in args:
             parts = session.parts_of_faces(args["faces"])
         else:
@@ -525,8 +544,8 @@ class Hub:
         await self.record(session, who, "select", {**jsonable(args), "picked": parts, "parts": sorted(who.selection)})
         self.broadcast(session, {"op": "selection", "participant": who.id, "parts": sorted(who.selection),
                                  "revision": session.revision})
-        if not who.selection and self._live(session, conn) and session.doc.strokes and not session.doc.fresh:
-            self.want_generation(session)   # the strokes drawn for Redraw parts: Live takes them now
+        if not who.selection and session.doc.strokes and not session.doc.fresh:
+            self._follow(session, conn)   # the strokes drawn for Redraw parts: Live takes them now
         return {"parts": parts}
 
     async def _edit(self, conn, session: Session, op: str, parts: list[int], shape: Shape, revision: int, fn, *args,
@@ -594,8 +613,7 @@ class Hub:
                            "strokes": [s.as_json(precise=True) for s in strokes]},
                           {"image": np.frombuffer(args["image"], np.uint8)})
         self.publish(session)
-        if self._live(session, conn):
-            self.want_generation(session)
+        self._follow(session, conn)
         return done | {"strokes": len(strokes), "width": width}
 
     async def op_save(self, conn, session, args):
@@ -697,18 +715,34 @@ def _failed(job: asyncio.Future) -> bool:
 # ---------------------------------------------------------------- routes
 
 async def websocket_endpoint(ws: WebSocket) -> None:
+    """One connection: its messages handled in turn, its frames sent by its pump. A client
+    that stops reading (its outbox overflows) is dropped at once, also one that sends nothing."""
     hub: Hub = ws.app.state.hub
-    limits = hub.config.limits
     await ws.accept()
-    conn = Connection(ws, limits, hub.config.outbox)
-    pump = asyncio.create_task(conn.pump())
+    conn = Connection(ws, hub.config.limits, hub.config.outbox, hub.config.outbox_bytes)
+    tasks = [asyncio.create_task(conn.pump()), asyncio.create_task(_receive(hub, conn)),
+             asyncio.create_task(conn.outbox.overflowed.wait())]
+    try:
+        await asyncio.wait(tasks[1:], return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        hub.detach(conn)
+    if conn.outbox.overflowed.is_set():
+        hub.metrics.errors["overflow"] += 1
+        log.warning("dropped a connection whose client stopped reading")
+        try:   # the socket may be full: the close is tried, not waited for
+            await asyncio.wait_for(ws.close(1008, "the client does not read its messages"), 1)
+        except Exception:
+            pass
+
+
+async def _receive(hub: Hub, conn: Connection) -> None:
+    ws, limits = conn.ws, hub.config.limits
     try:
         while True:
             message = await ws.receive()
             if message["type"] == "websocket.disconnect":
-                break
-            if conn.outbox.overflowed:
-                await ws.close(1008, "the client does not read its messages")
                 break
             text, op, seq = message.get("text"), None, None
             try:
@@ -737,9 +771,6 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 conn.send(P.error_frame("internal", f"internal error: {exc}", op, seq))
     except WebSocketDisconnect:
         pass
-    finally:
-        pump.cancel()
-        hub.detach(conn)
 
 
 async def health(request: Request) -> JSONResponse:

@@ -203,8 +203,8 @@ class Session:
         the sketch: an edit of an older shape would leave the newer strokes out of it for good."""
         shape = self.require_shape()
         if not self.doc.fresh:
-            raise SessionError("behind", "the shape is behind the sketch: wait for the new shape (with Live off, "
-                               "press Generate) and try again")
+            raise SessionError("behind", "the shape is behind the sketch's newest strokes: press Generate (or wait "
+                               "for the live shape), then try again")
         return shape
 
     # ------------------------------------------------------------ participants

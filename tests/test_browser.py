@@ -448,7 +448,31 @@ def test_a_member_in_a_small_window_sees_the_whole_sketch_and_the_strokes_others
         looked.set()
         done.result(60)
     page.screenshot(path=str(OUT / "small_window.png"))
-    context.close()
     assert seen["open"] == len(head) and seen["strokes"] == 5
     assert seen["inside"] == seen["points"] > 0, seen
+
+    # a stroke far away (the protocol takes coordinates up to 100,000) shrinks the view only so
+    # far, the page can still draw, and the view comes back once that stroke is gone
+    def far(action):
+        async def go():
+            async with Client.connect(ws, session=token) as dan:
+                if action == "draw":
+                    await dan.draw(np.array([[90_000, 100], [90_010, 110]]), stroke_id="far")
+                else:
+                    await dan.request("erase", ids=["far"])
+        with ThreadPoolExecutor(1) as thread:
+            thread.submit(asyncio.run, go()).result(60)
+
+    scale = page.evaluate("window.sens.pad.view.scale")
+    far("draw")
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.has('far')", timeout=20_000)
+    assert page.evaluate("window.sens.pad.view.scale") > scale / 8
+    draw(page, [drawn_strokes("chair", 5)[1]], offset=60.0)
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 7", timeout=20_000)
+    page.wait_for_timeout(500)
+    assert strokes_on_server(server, token) == 7 and not page.evaluate("window.sens.stats.errors.length")
+    far("erase")
+    page.wait_for_function(polling=POLL_MS, expression="!window.sens.pad.strokes.has('far')", timeout=20_000)
+    assert abs(page.evaluate("window.sens.pad.view.scale") / scale - 1) < 0.02   # (the page's own stroke came meanwhile)
+    context.close()
     assert not errors, errors

@@ -73,7 +73,7 @@ def test_the_server_records_into_postgres(postgres_url):
             async with Client.connect(server.ws) as c:
                 for pts in drawn_strokes("chair", 3)[:3]:
                     await c.draw(pts * 2 + 30)
-                await c.next_mesh(revision=c.state["revision"])
+                await c.next_mesh(revision=c.revision)
                 return c.state["session"]
         token = asyncio.run(asyncio.wait_for(main(), 120))
         server.app.state.hub.recorder.submit(lambda: None).result()

@@ -8,12 +8,16 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from backend.bench import bench_log
 from backend.client import Client
-from backend.recording import Store
-from backend.replay import replay
+from backend.engine import Shape
+from backend.recording import Store, pack_arrays, unpack_arrays
+from backend.replay import replay, shape_arrays, shape_of
 from backend.topology import free_port, spawn_serve, wait_http
 from model.data.build import drawn_strokes
+from model.data.surface import Mesh
 
 
 def run(coro):
@@ -25,7 +29,7 @@ def test_replaying_the_log_gives_back_the_session_bit_for_bit(server):
         async with Client.connect(server.ws) as c:
             for pts in drawn_strokes("chair", 3):
                 await c.draw(pts * 2 + 40)
-            _, header, *_ = await c.next_mesh(revision=c.state["revision"])
+            _, header, *_ = await c.next_mesh(revision=c.revision)
             await c.request("select", parts=header["parts"][:1])
             c.drain_meshes()
             await c.request("refine")
@@ -50,6 +54,8 @@ def test_replaying_the_log_gives_back_the_session_bit_for_bit(server):
     assert again.doc.shape is not None
     assert bool((again.doc.shape.z == live.doc.shape.z).all())
     assert np.array_equal(again.doc.shape.mesh.vertices, live.doc.shape.mesh.vertices)
+    assert np.array_equal(again.doc.shape.mesh.faces, live.doc.shape.mesh.faces)
+    assert live.doc.shape.sketch is not None and np.array_equal(again.doc.shape.sketch, live.doc.shape.sketch)
     assert [s.id for s in again.doc.strokes] == [s.id for s in live.doc.strokes]
     assert all(np.array_equal(a.points, b.points) for a, b in zip(again.doc.strokes, live.doc.strokes))
     assert (len(again.undo_stack), len(again.redo_stack)) == (len(live.undo_stack), len(live.redo_stack))
@@ -57,6 +63,31 @@ def test_replaying_the_log_gives_back_the_session_bit_for_bit(server):
     refined = next(e for e in events if e.kind == "refine")
     at = replay(token, [e for e in events if e.id <= refined.id])
     assert np.array_equal(at.doc.shape.z.numpy(), refined.arrays["z"])
+    # what `sens bench log` reads of the same database: sizes by kind, and a restore timed
+    log = bench_log(hub.config.database)
+    assert log["kinds"]["refine"]["events"] >= 1 and 10 < log["kinds"]["refine"]["mean_kb"] < 400
+    assert log["longest"]["events"] >= len(events) and log["longest"]["read_s"] > 0
+
+
+def test_shape_events_are_recorded_compactly_and_older_ones_still_read():
+    """A long session records hundreds of shapes: faces go as uint16 and the sketch as a PNG
+    (the layout before held int32 faces and the sketch's raw pixels, and is still read)."""
+    rng = np.random.default_rng(0)
+    sketch = np.full((256, 256), 255, np.uint8)
+    for _ in range(12):   # a drawing's lines
+        y, x = rng.integers(0, 256, 2)
+        sketch[y, max(0, x - 40):x + 40] = 0
+    mesh = Mesh(rng.random((4000, 3), np.float32), rng.integers(0, 4000, (8000, 3)).astype(np.int32),
+                rng.integers(0, 16, 8000).astype(np.int16))
+    shape = Shape(torch.from_numpy(rng.random((16, 128), np.float32)), rng.random(16).astype(np.float32), mesh, sketch)
+    compact = pack_arrays(**shape_arrays(shape))
+    older = pack_arrays(z=shape.z.numpy(), presence=shape.presence, vertices=mesh.vertices, faces=mesh.faces,
+                        face_part=mesh.face_part, sketch=sketch)
+    assert len(compact) < 0.6 * len(older)
+    for blob in (compact, older):
+        again = shape_of(unpack_arrays(blob))
+        assert again.mesh.faces.dtype == np.int32 and np.array_equal(again.mesh.faces, mesh.faces)
+        assert np.array_equal(again.sketch, sketch) and np.array_equal(again.mesh.vertices, mesh.vertices)
 
 
 def start_server(port: int, database: Path) -> subprocess.Popen:

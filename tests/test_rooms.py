@@ -149,7 +149,7 @@ async def until(condition, timeout: float = 10.0) -> None:
 async def chair(c: Client, strokes=None) -> None:
     for pts in strokes or drawn_strokes("chair", 3):
         await c.draw(pts * 2 + 40)
-    await c.next_mesh(revision=c.state["revision"])
+    await c.next_mesh(revision=c.revision)
 
 
 def quiet(hub) -> None:
@@ -263,6 +263,9 @@ def test_a_member_sees_the_strokes_being_drawn_and_the_log_says_who_was_there_an
                 drawing = {d["id"]: d for d in late.state["drawing"]}
                 assert list(drawing) == ["open"] and np.allclose(np.asarray(drawing["open"]["points"])[:, :2], head)
                 late_id = late.state["you"]["id"]
+            async with Client.connect(server.ws, session=token) as again:   # those online, not every tab that came
+                assert late_id not in {p["id"] for p in again.state["participants"]}
+                assert {p["id"] for p in again.state["participants"]} == {a.state["you"]["id"], again.state["you"]["id"]}
             await a.request("stroke.end", id="open", points=[])
             # an ack names the revision its own change made, though another member's change
             # follows it while it is recorded
@@ -291,4 +294,30 @@ def test_a_member_sees_the_strokes_being_drawn_and_the_log_says_who_was_there_an
         comings = [(e.kind, e.data["participant"]) for e in events if e.kind in ("join", "leave")]
         assert ("join", late_id) in comings and ("leave", late_id) in comings
         assert comings.index(("join", late_id)) < comings.index(("leave", late_id))
+    run(main())
+
+
+def test_a_stroke_of_a_member_with_parts_selected_does_not_lose_another_members_shape(server):
+    """B draws with Live on; A, with parts selected, draws while B's shape is being made. A's
+    stroke stops that generation (its result would be stale), and no generation of A's own
+    follows: before, B's shape never came, and B's spinner turned for good."""
+    hub = server.app.state.hub
+
+    async def main():
+        async with Client.connect(server.ws) as a:
+            await chair(a)
+            token = a.state["session"]
+            session = hub.sessions[token]
+            async with Client.connect(server.ws, session=token) as b:
+                await a.request("select", parts=session.doc.shape.parts[:1])
+                gate = Gate(hub.worker)
+                try:
+                    await b.draw(drawn_strokes("chair", 5)[0] * 2 + 40, stroke_id="b-1")   # its generation waits
+                    await a.draw(drawn_strokes("chair", 5)[1] * 2 + 40, stroke_id="a-1")   # and is stopped by this
+                    drawn = session.revision
+                finally:
+                    gate.open()
+                await b.next_mesh(revision=drawn + 1)
+                quiet(hub)
+                assert session.doc.fresh and {"b-1", "a-1"} <= session.doc.stroke_ids()
     run(main())

@@ -32,7 +32,7 @@ def run(coro):
 async def draw_chair(c: Client, seed: int = 3):
     for pts in drawn_strokes("chair", seed):
         await c.draw(pts * 2 + 40)
-    return await c.next_mesh(revision=c.state["revision"])
+    return await c.next_mesh(revision=c.revision)
 
 
 async def next_reply(c: Client) -> dict:
@@ -226,7 +226,7 @@ def test_an_export_link_downloads_the_shape_it_was_asked_for_made_once(server):
             assert len(calls) == 1 and all(f[0] == 200 and f[1] == first[0][1] for f in first)
             assert f"-r{revision}.stl" in first[0][2]
             await c.draw(drawn_strokes("lamp", 1)[0] * 2 + 40)   # the shape changes
-            await c.next_mesh(revision=c.state["revision"])
+            await c.next_mesh(revision=c.revision)
             assert fetch(url)[1] == first[0][1]                   # the link still gives the shape it named
             current = fetch(url.partition("?")[0])                 # no revision: the shape now
             assert current[0] == 200 and current[1] != first[0][1]
@@ -454,3 +454,60 @@ def test_metrics_in_the_prometheus_format(server):
     assert count and int(count[0].split()[-1]) >= 1
     assert 'sens_errors_total{code="nothing_to_redo"}' in text and "sens_queue_depth " in text
     assert any(line.startswith('sens_messages_total{op="stroke.end"}') for line in text.splitlines())
+
+
+def test_a_member_that_stops_reading_is_dropped_though_it_sends_nothing(server):
+    """A tab frozen or a link half gone: the member reads nothing and sends nothing. Its frames
+    queued up on the server with no end (6 MB a second in a busy room), because the outbox was
+    only checked when the member sent something; now it is dropped once its outbox is full."""
+    import base64 as b64
+    import os
+    import socket
+    import struct
+
+    hub = server.app.state.hub
+    outbox = hub.config.outbox
+    hub.config.outbox = 50
+
+    def frame(text: str) -> bytes:   # a masked client text frame
+        data, mask = text.encode(), os.urandom(4)
+        head = b"\x81" + (bytes([0x80 | len(data)]) if len(data) < 126 else bytes([0x80 | 126]) + struct.pack(">H", len(data)))
+        return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data))
+
+    async def main():
+        async with Client.connect(server.ws) as b:
+            token = b.state["session"]
+            await b.request("live", on=False)
+            sock = socket.socket()
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            sock.connect(("127.0.0.1", server.port))
+            key = b64.b64encode(os.urandom(16)).decode()
+            sock.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                          f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+            reply = b""
+            while b"\r\n\r\n" not in reply:
+                reply += sock.recv(1)
+            sock.sendall(frame(json.dumps({"op": "hello", "version": 1, "session": token})))   # then reads nothing
+            await until(lambda: len(hub.members.get(token, ())) == 2)
+            points = [[float(i % 300), float(i // 300), 0.5] for i in range(400)]
+            for k in range(40):
+                await b.send("stroke.begin", id=f"b{k}", points=points)
+                for _ in range(8):
+                    await b.send("stroke.points", id=f"b{k}", points=points)
+                await b.request("stroke.end", id=f"b{k}")
+                if len(hub.members.get(token, ())) == 1:
+                    break
+            await until(lambda: len(hub.members.get(token, ())) == 1)
+            sock.close()
+            await b.request("ping", t=1)   # the room goes on
+    try:
+        run(main())
+    finally:
+        hub.config.outbox = outbox
+
+
+async def until(condition, timeout: float = 20.0) -> None:
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not condition():
+        assert asyncio.get_running_loop().time() < deadline, "the server never got there"
+        await asyncio.sleep(0.02)

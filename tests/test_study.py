@@ -136,7 +136,7 @@ def test_a_study_end_to_end(server, photographed):
             await c.request("task", task="t1", action="start")
             for pts in drawn_strokes("chair", 3)[:4]:
                 await c.draw(pts * 2 + 30)
-            _, header, *_ = await c.next_mesh(revision=c.state["revision"])
+            _, header, *_ = await c.next_mesh(revision=c.revision)
             await c.request("select", parts=header["parts"][:1])
             await c.request("refine")
             await c.request("trace", image=base64.b64encode(photographed("chair_side")).decode(),
@@ -259,7 +259,7 @@ def test_a_participants_tasks_run_in_order_their_answers_are_final_and_the_expor
         async with Client.connect(server.ws, session=info["session"]) as c:
             for pts in drawn_strokes("chair", 3)[:3]:
                 await c.draw(pts * 2 + 30)
-            await c.next_mesh(revision=c.state["revision"])
+            await c.next_mesh(revision=c.revision)
     asyncio.run(asyncio.wait_for(draw(), 120))
     names = zipfile.ZipFile(io.BytesIO(call(server, f"/api/studies/{study}/export/study.zip", admin=admin, raw=True))).namelist()
     assert any(n.endswith(".obj") for n in names)

@@ -7,6 +7,8 @@
 
 const ERASER_RADIUS = 10;
 const MARGIN = 8;   // around strokes beyond the frame, in the frame's pixels
+const REACH = 2;    // strokes beyond the frame are shown up to this many frame sizes away from it
+const MAX_WIDTH = 64;   // the protocol's widest stroke
 const INK = "#1d1d1f", REMOTE_INK = "#3566b8";
 
 export class SketchPad extends EventTarget {
@@ -24,6 +26,7 @@ export class SketchPad extends EventTarget {
     this.enabled = true;            // false while offline: a stroke would not reach the server
     this.frame = null;              // the sketch's frame {width, height}
     this.view = { scale: 1, x: 0, y: 0 };   // sketch frame -> canvas CSS pixels
+    this.shown = null;              // the region of the sketch's frame on the canvas {x0, y0, x1, y1}
     new ResizeObserver(() => this.resize()).observe(canvas);
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.move(e));
@@ -49,40 +52,47 @@ export class SketchPad extends EventTarget {
     this.show(this.bounds());
   }
 
-  // The frame, grown to take in every stroke.
+  // What the canvas shows: the frame fitted to it (with the canvas's spare room beside it),
+  // grown to take in every stroke beyond that, up to REACH frame sizes away (a stroke further
+  // off would shrink the sketch to nothing).
   bounds() {
-    let x0 = 0, y0 = 0, x1 = this.frame.width, y1 = this.frame.height;
+    const area = this.area, f = this.frame, reach = REACH * Math.max(f.width, f.height);
+    const fit = Math.min(area.width / f.width, area.height / f.height);
+    const w = area.width / fit, h = area.height / fit;
+    const base = { x0: (f.width - w) / 2, y0: (f.height - h) / 2, x1: (f.width + w) / 2, y1: (f.height + h) / 2 };
+    const b = { ...base };
     for (const s of this.strokes.values()) {
       for (const [x, y] of s.points) {
-        if (x < x0) x0 = x; else if (x > x1) x1 = x;
-        if (y < y0) y0 = y; else if (y > y1) y1 = y;
+        const cx = Math.min(Math.max(x, -reach), f.width + reach), cy = Math.min(Math.max(y, -reach), f.height + reach);
+        if (cx < b.x0) b.x0 = cx; else if (cx > b.x1) b.x1 = cx;
+        if (cy < b.y0) b.y0 = cy; else if (cy > b.y1) b.y1 = cy;
       }
     }
-    const grown = (v, edge, out) => (v === edge ? v : v + out);
-    return { x0: grown(x0, 0, -MARGIN), y0: grown(y0, 0, -MARGIN),
-             x1: grown(x1, this.frame.width, MARGIN), y1: grown(y1, this.frame.height, MARGIN) };
+    for (const [k, out] of [["x0", -MARGIN], ["y0", -MARGIN], ["x1", MARGIN], ["y1", MARGIN]]) if (b[k] !== base[k]) b[k] += out;
+    return b;
   }
 
   show(b) {
     const area = this.area, ratio = window.devicePixelRatio || 1;
     const scale = Math.min(area.width / (b.x1 - b.x0), area.height / (b.y1 - b.y0));
+    this.shown = b;
     this.view = { scale, x: (area.width - (b.x0 + b.x1) * scale) / 2, y: (area.height - (b.y0 + b.y1) * scale) / 2 };
     this.ctx.setTransform(ratio * scale, 0, 0, ratio * scale, ratio * this.view.x, ratio * this.view.y);
+    this.emit("view", this.view);
     this.redraw();
   }
 
-  // After strokes came or went: the view changes only when some stroke is off the canvas
-  // (a resize fits the frame and the strokes again).
+  // After strokes came or went: the view grows to show them all, and back when they go.
   refit() {
-    if ([...this.strokes.values()].every((s) => this.shows(s.points))) this.redraw();
-    else this.show(this.bounds());
+    const b = this.bounds(), s = this.shown;
+    if (b.x0 !== s.x0 || b.y0 !== s.y0 || b.x1 !== s.x1 || b.y1 !== s.y1) this.show(b);
+    else this.redraw();
   }
 
-  // Whether points of the sketch's frame are on the canvas as it is shown now.
+  // Whether points of the sketch's frame lie in the region shown.
   shows(points) {
-    const { scale, x, y } = this.view, area = this.area;
-    const x0 = -x / scale, y0 = -y / scale, x1 = (area.width - x) / scale, y1 = (area.height - y) / scale;
-    return points.every(([px, py]) => px >= x0 && px <= x1 && py >= y0 && py <= y1);
+    const s = this.shown;
+    return points.every(([x, y]) => x >= s.x0 && x <= s.x1 && y >= s.y0 && y <= s.y1);
   }
 
   // a pointer event's place in the sketch's frame
@@ -111,7 +121,8 @@ export class SketchPad extends EventTarget {
     }
     const id = `${this.prefix}-${++this.counter}`;
     // the pen's width on screen, in the sketch's frame
-    this.current = { id, points: [this.point(e)], width: +(this.width / this.view.scale).toFixed(2), sent: 0 };
+    const width = Math.min(MAX_WIDTH, this.width / this.view.scale);
+    this.current = { id, points: [this.point(e)], width: +width.toFixed(2), sent: 0 };
     this.strokes.set(id, this.current);
     this.emit("begin", this.current);
     this.redraw();

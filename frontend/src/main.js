@@ -71,6 +71,7 @@ function request(op, fields) {
 
 function applyState(detail) {
   state = detail;
+  if (detail.fresh || !detail.strokes.length) $("spinner").hidden = true;   // no shape is on its way
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
   showPeople(detail.participants);
@@ -98,7 +99,8 @@ function showPeople(list) {
     return span;
   }));
   viewer.setOthers(list.filter((p) => p.id !== me && p.online));
-  for (const p of list) if (!p.online) $("cursor-" + p.id)?.remove();
+  const here = new Set(list.filter((p) => p.online).map((p) => `cursor-${p.id}`));
+  for (const dot of [...$("cursors").children]) if (!here.has(dot.id)) dot.remove();   // those who left
 }
 conn.addEventListener("participants", ({ detail }) => showPeople(detail.participants));
 conn.addEventListener("cursor", ({ detail }) => {
@@ -113,9 +115,15 @@ conn.addEventListener("cursor", ({ detail }) => {
   }
   dot.textContent = who ? who.name : "";
   dot.style.setProperty("--colour", who ? who.colour : "#888");
-  const [x, y] = pad.screenPoint(detail.x, detail.y);   // cursors travel in the sketch's frame
-  dot.style.transform = `translate(${x}px, ${y}px)`;
+  dot.dataset.x = detail.x;   // cursors travel in the sketch's frame
+  dot.dataset.y = detail.y;
+  placeCursor(dot);
 });
+function placeCursor(dot) {
+  const [x, y] = pad.screenPoint(+dot.dataset.x, +dot.dataset.y);
+  dot.style.transform = `translate(${x}px, ${y}px)`;
+}
+pad.addEventListener("view", () => { for (const dot of $("cursors").children) placeCursor(dot); });
 let lastCursor = 0;
 $("sketch").addEventListener("pointermove", (e) => {
   const now = performance.now();
