@@ -7,6 +7,7 @@ import json
 import threading
 import time
 import urllib.request
+from contextlib import asynccontextmanager
 
 import numpy as np
 import pytest
@@ -152,6 +153,17 @@ async def chair(c: Client, strokes=None) -> None:
     await c.next_mesh(revision=c.revision)
 
 
+@asynccontextmanager
+async def two_in_a_room(server):
+    """A with a chair and its first part selected, and B in the same room: (a, b, session)."""
+    async with Client.connect(server.ws) as a:
+        await chair(a)
+        session = server.app.state.hub.sessions[a.state["session"]]
+        async with Client.connect(server.ws, session=session.token) as b:
+            await a.request("select", parts=session.doc.shape.parts[:1])
+            yield a, b, session
+
+
 def quiet(hub) -> None:
     """Every queued model job and write has run."""
     hub.worker.submit(lambda: None).result(60)
@@ -176,39 +188,34 @@ def test_an_operation_computed_from_a_document_that_changed_while_it_waited_is_r
     hub = server.app.state.hub
 
     async def main():
-        async with Client.connect(server.ws) as a:
-            await chair(a)
-            token = a.state["session"]
-            session = hub.sessions[token]
-            async with Client.connect(server.ws, session=token) as b:
-                saved = (await a.request("save", name="for take"))["shape"]
-                await a.request("select", parts=session.doc.shape.parts[:1])
-                # parts taken from the library while the other member undoes (the take waits for
-                # the database, the undo's record behind it): before, it landed on the undone document
-                undone = []
+        async with two_in_a_room(server) as (a, b, session):
+            saved = (await a.request("save", name="for take"))["shape"]
+            # parts taken from the library while the other member undoes (the take waits for
+            # the database, the undo's record behind it): before, it landed on the undone document
+            undone = []
 
-                async def undo():
-                    revision = session.revision
-                    undone.append(asyncio.ensure_future(b.request("undo")))
-                    await until(lambda: session.revision > revision)
+            async def undo():
+                revision = session.revision
+                undone.append(asyncio.ensure_future(b.request("undo")))
+                await until(lambda: session.revision > revision)
 
-                await refused(a.request("take", shape=saved), hub.recorder, undo)
-                await undone[0]
-                await a.request("redo")
-                quiet(hub)
-                # an outline while the other member clears: before, the old shape's outline landed on
-                # the new sketch, as if it showed that sketch's shape, and Generate did nothing
-                strokes = session.doc.strokes
-                await refused(a.request("outline", view=VIEW, canvas={"width": 800, "height": 600}, mode="add"),
-                              hub.worker, lambda: b.request("clear"))
-                assert session.doc.strokes == () and session.doc.shape is None
-                await b.request("undo")
-                assert session.doc.strokes == strokes
-                quiet(hub)
-                # a refine while the other member draws
-                await a.request("select", parts=session.doc.shape.parts[:1])
-                await refused(a.request("refine"), hub.worker, lambda: b.draw(drawn_strokes("chair", 5)[0] * 2))
-                quiet(hub)
+            await refused(a.request("take", shape=saved), hub.recorder, undo)
+            await undone[0]
+            await a.request("redo")
+            quiet(hub)
+            # an outline while the other member clears: before, the old shape's outline landed on
+            # the new sketch, as if it showed that sketch's shape, and Generate did nothing
+            strokes = session.doc.strokes
+            await refused(a.request("outline", view=VIEW, canvas={"width": 800, "height": 600}, mode="add"),
+                          hub.worker, lambda: b.request("clear"))
+            assert session.doc.strokes == () and session.doc.shape is None
+            await b.request("undo")
+            assert session.doc.strokes == strokes
+            quiet(hub)
+            # a refine while the other member draws
+            await a.request("select", parts=session.doc.shape.parts[:1])
+            await refused(a.request("refine"), hub.worker, lambda: b.draw(drawn_strokes("chair", 5)[0] * 2))
+            quiet(hub)
     run(main())
 
 
@@ -304,20 +311,15 @@ def test_a_stroke_of_a_member_with_parts_selected_does_not_lose_another_members_
     hub = server.app.state.hub
 
     async def main():
-        async with Client.connect(server.ws) as a:
-            await chair(a)
-            token = a.state["session"]
-            session = hub.sessions[token]
-            async with Client.connect(server.ws, session=token) as b:
-                await a.request("select", parts=session.doc.shape.parts[:1])
-                gate = Gate(hub.worker)
-                try:
-                    await b.draw(drawn_strokes("chair", 5)[0] * 2 + 40, stroke_id="b-1")   # its generation waits
-                    await a.draw(drawn_strokes("chair", 5)[1] * 2 + 40, stroke_id="a-1")   # and is stopped by this
-                    drawn = session.revision
-                finally:
-                    gate.open()
-                await b.next_mesh(revision=drawn + 1)
-                quiet(hub)
-                assert session.doc.fresh and {"b-1", "a-1"} <= session.doc.stroke_ids()
+        async with two_in_a_room(server) as (a, b, session):
+            gate = Gate(hub.worker)
+            try:
+                await b.draw(drawn_strokes("chair", 5)[0] * 2 + 40, stroke_id="b-1")   # its generation waits
+                await a.draw(drawn_strokes("chair", 5)[1] * 2 + 40, stroke_id="a-1")   # and is stopped by this
+                drawn = session.revision
+            finally:
+                gate.open()
+            await b.next_mesh(revision=drawn + 1)
+            quiet(hub)
+            assert session.doc.fresh and {"b-1", "a-1"} <= session.doc.stroke_ids()
     run(main())
