@@ -27,6 +27,7 @@ export class SketchPad extends EventTarget {
     this.frame = null;              // the sketch's frame {width, height}
     this.view = { scale: 1, x: 0, y: 0 };   // sketch frame -> canvas CSS pixels
     this.shown = null;              // the region of the sketch's frame on the canvas {x0, y0, x1, y1}
+    this.refitLater = false;        // strokes came or went while this page's pen was down
     new ResizeObserver(() => this.resize()).observe(canvas);
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.move(e));
