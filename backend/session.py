@@ -19,7 +19,8 @@ from .engine import Shape, Stroke
 from .protocol import Limits
 
 HISTORY = 100  # documents kept for undo
-COLOURS = ("#2f6fde", "#d9480f", "#2b8a3e", "#ae3ec9", "#e8590c", "#0c8599", "#c2255c", "#5c940d")
+# people's colours: none orange or teal, the viewer's colours of selected and completed parts
+COLOURS = ("#2f6fde", "#7048e8", "#2b8a3e", "#ae3ec9", "#c2255c", "#5c940d", "#1864ab", "#862e9c")
 
 
 class SessionError(ValueError):
@@ -203,8 +204,8 @@ class Session:
         the sketch: an edit of an older shape would leave the newer strokes out of it for good."""
         shape = self.require_shape()
         if not self.doc.fresh:
-            raise SessionError("behind", "the shape is behind the sketch's newest strokes: press Generate (or wait "
-                               "for the live shape), then try again")
+            raise SessionError("behind", "The shape does not show the newest strokes yet. Redraw parts remakes the "
+                               "selected parts from the sketch; Generate remakes the whole shape.")
         return shape
 
     # ------------------------------------------------------------ participants

@@ -476,3 +476,45 @@ def test_a_member_in_a_small_window_sees_the_whole_sketch_and_the_strokes_others
     assert abs(page.evaluate("window.sens.pad.view.scale") / scale - 1) < 0.02   # (the page's own stroke came meanwhile)
     context.close()
     assert not errors, errors
+
+
+def test_shortcuts_after_a_checkbox_and_a_new_sketch_that_others_share(page, server):
+    """A click on a checkbox no longer swallows the shortcuts; New asks first while others are
+    in the session, and a new sketch someone else started is said in words."""
+    token = page.evaluate("window.sens.conn.session")
+    ws = server.url.replace("http://", "ws://") + "/ws"
+    draw(page, drawn_strokes("chair", 3)[:2])
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 2", timeout=20_000)
+    page.click("#part-colours")
+    page.keyboard.press("e")
+    assert page.get_attribute("#tool-eraser", "aria-pressed") == "true"
+    page.keyboard.press("p")
+    joined, leave, asked = threading.Event(), threading.Event(), []
+
+    async def bob(action):
+        async with Client.connect(ws, session=token) as b:
+            joined.set()
+            await asyncio.get_running_loop().run_in_executor(None, leave.wait, 60)
+            if action == "clear":
+                await b.request("clear")
+
+    page.on("dialog", lambda d: (asked.append(d.message), d.accept()))
+    with ThreadPoolExecutor(1) as thread:
+        done = thread.submit(asyncio.run, bob("stay"))
+        assert joined.wait(30)
+        page.wait_for_function(polling=POLL_MS, expression="document.getElementById('people').textContent.includes('Guest 2')", timeout=20_000)
+        page.keyboard.press("n")
+        page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 0", timeout=20_000)
+        leave.set()
+        done.result(30)
+    assert asked and "everyone in this session" in asked[0]
+    page.keyboard.press("Control+z")                 # the sketch back, then Bob starts a new one
+    page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 2", timeout=20_000)
+    joined.clear(), leave.clear()
+    with ThreadPoolExecutor(1) as thread:
+        done = thread.submit(asyncio.run, bob("clear"))
+        assert joined.wait(30)
+        leave.set()
+        done.result(30)
+    page.wait_for_function(polling=POLL_MS, expression="document.getElementById('message').textContent.includes('started a new sketch')",
+                           timeout=20_000)

@@ -51,6 +51,7 @@ function say(text, error = false, seconds = error ? 8 : 4) {
 }
 
 let strokeLost = 0;
+let clearing = false;   // this page asked for the new sketch
 function failed(err) {
   if (err && err.code === "disconnected") return;
   if (err && err.code === "unknown_stroke") {   // said once: every later piece of that stroke is refused too
@@ -70,7 +71,16 @@ function request(op, fields) {
 }
 
 function applyState(detail) {
+  const before = state;
   state = detail;
+  // a new sketch from someone else (an undo leaves something to redo)
+  if (before.strokes?.length && !detail.strokes.length && !detail.shape && !detail.redo && !clearing) {
+    say("Someone in the session started a new sketch: Undo brings the old one back.");
+  }
+  clearing = false;
+  const lost = (before.selection || []).filter((p) => detail.shape && !detail.shape.parts.includes(p));
+  if (lost.length && before.session === detail.session) say(`Part${lost.length > 1 ? "s" : ""} ${lost.join(", ")} left your selection: the new shape has no such part.`);
+  if (!detail.shape) $("latency").textContent = "shape –";
   if (detail.fresh || !detail.strokes.length) $("spinner").hidden = true;   // no shape is on its way
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
@@ -118,6 +128,9 @@ conn.addEventListener("cursor", ({ detail }) => {
   dot.dataset.x = detail.x;   // cursors travel in the sketch's frame
   dot.dataset.y = detail.y;
   placeCursor(dot);
+  dot.classList.remove("idle");
+  clearTimeout(dot.idle);
+  dot.idle = setTimeout(() => dot.classList.add("idle"), 5000);   // its owner has stopped here
 });
 function placeCursor(dot) {
   const [x, y] = pad.screenPoint(+dot.dataset.x, +dot.dataset.y);
@@ -245,11 +258,16 @@ function setTool(tool) {
   refresh();   // the parts' buttons come with select mode
 }
 
+const DONE = { refine: "Refined", replace: "Redrew", take: "Took" };
 function modelOp(op, fields = {}) {
   $("spinner").hidden = false;
+  const selected = state.selection || [];
   return request(op, fields).then((reply) => {
+    const parts = reply.parts || selected;
     const empty = reply.empty || [];
     if (empty.length) say(`Part${empty.length > 1 ? "s" : ""} ${empty.join(", ")} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
+    else if (op === "outline") say("The shape's outline replaced the sketch: erase and redraw it; Undo brings the strokes back.");
+    else if (DONE[op]) say(`${DONE[op]} part${parts.length > 1 ? "s" : ""} ${parts.join(", ")}. Undo goes back.`);
   }, () => {}).finally(() => { $("spinner").hidden = true; });
 }
 
@@ -291,7 +309,12 @@ const actions = {
   select: () => setTool(viewer.selectMode ? "pen" : "select"),
   undo: () => request("undo").catch(() => {}),
   redo: () => request("redo").catch(() => {}),
-  clear: () => request("clear").catch(() => {}),
+  clear: () => {
+    const others = people.filter((p) => p.online && p.id !== conn.participant).length;
+    if (others && !confirm(`Start a new sketch for everyone in this session (${others + 1} people)? Undo brings this one back.`)) return;
+    clearing = true;
+    request("clear").catch(() => { clearing = false; });
+  },
   generate: () => {
     if (pad.isEmpty()) { say("Draw something first.", true); return; }
     penUp = performance.now();
@@ -403,7 +426,8 @@ function shortcut(action) {
 $("shortcuts").checked = localStorage.getItem("sens-shortcuts") !== "off";
 $("shortcuts").addEventListener("change", () => localStorage.setItem("sens-shortcuts", $("shortcuts").checked ? "on" : "off"));
 window.addEventListener("keydown", (e) => {
-  if (e.target.closest("input, select, textarea") || document.querySelector("dialog[open]")) return;
+  // typing goes to text boxes; a checkbox or the width slider just clicked keeps the shortcuts
+  if (e.target.closest("input:not([type=checkbox]):not([type=range]), select, textarea") || document.querySelector("dialog[open]")) return;
   const key = e.key.toLowerCase();
   if ((e.ctrlKey || e.metaKey) && key === "z") { e.preventDefault(); shortcut(e.shiftKey ? "redo" : "undo"); return; }
   if ((e.ctrlKey || e.metaKey) && key === "y") { e.preventDefault(); shortcut("redo"); return; }
@@ -438,10 +462,12 @@ function refresh() {
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
   showParts(shape && (viewer.selectMode || selected));
   // the next step, for someone who has never seen the studio
+  const key = (k) => (TOUCH ? "" : ` (${k})`);
   $("viewer-hint").textContent = !shape ? (TOUCH ? "The shape appears here. Drag to orbit, pinch to zoom, two fingers to pan."
     : "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom.")
-    : !selected ? "Next: press Select (S) and drag a lasso around a part, click one, or press its button above."
-      : "Refine (R) regenerates the orange parts; or draw them anew and press Redraw parts (D).";
+    : selected ? `Refine${key("R")} regenerates the orange parts; or draw them anew and press Redraw parts${key("D")}.`
+      : viewer.selectMode ? `${TOUCH ? "Drag" : "Drag a lasso"} around a part, ${TOUCH ? "tap" : "click"} one, or press its number above.`
+        : `Next: press Select${key("S")}, then pick parts in the view.`;
 }
 
 // The parts as buttons beside the 3D view, in select mode or while some are selected: the
