@@ -223,7 +223,10 @@ pad.addEventListener("points", ({ detail }) => {
 pad.addEventListener("end", ({ detail }) => {
   const rest = detail.points.slice(detail.sent);
   const selected = (state.selection || []).length > 0;   // the server keeps the shape: the strokes are for Redraw parts
-  if (state.live && selected) say("Live waits while parts are selected: Redraw parts (D) makes them from the sketch; Esc lets the whole shape follow.");
+  if (state.live && selected) {
+    say(`Live waits while parts are selected: Redraw parts${keyHint("D")} makes them from the sketch; `
+      + `${TOUCH ? "an empty selection" : "Esc"} lets the whole shape follow.`);
+  }
   penUp = state.live && !selected ? performance.now() : null;
   penUpRevision = Infinity;
   request("stroke.end", { id: detail.id, points: rest })
@@ -441,6 +444,7 @@ window.addEventListener("keydown", (e) => {
 });
 
 const TOUCH = matchMedia("(pointer: coarse)").matches;
+const keyHint = (k) => (TOUCH ? "" : ` (${k})`);   // shortcut keys, named where there is a keyboard
 
 // Buttons say what can be done now.
 function refresh() {
@@ -462,12 +466,11 @@ function refresh() {
   $("selection-info").textContent = selected ? `selected parts: ${state.selection.join(", ")}` : "no selection";
   showParts(shape && (viewer.selectMode || selected));
   // the next step, for someone who has never seen the studio
-  const key = (k) => (TOUCH ? "" : ` (${k})`);
   $("viewer-hint").textContent = !shape ? (TOUCH ? "The shape appears here. Drag to orbit, pinch to zoom, two fingers to pan."
     : "The shape appears here. Drag to orbit, right-drag to pan, scroll to zoom.")
-    : selected ? `Refine${key("R")} regenerates the orange parts; or draw them anew and press Redraw parts${key("D")}.`
+    : selected ? `Refine${keyHint("R")} regenerates the orange parts; or draw them anew and press Redraw parts${keyHint("D")}.`
       : viewer.selectMode ? `${TOUCH ? "Drag" : "Drag a lasso"} around a part, ${TOUCH ? "tap" : "click"} one, or press its number above.`
-        : `Next: press Select${key("S")}, then pick parts in the view.`;
+        : `Next: press Select${keyHint("S")}, then pick parts in the view.`;
 }
 
 // The parts as buttons beside the 3D view, in select mode or while some are selected: the
