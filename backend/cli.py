@@ -613,9 +613,12 @@ def _bench_serve(args) -> int:
 def _bench_log(args) -> int:
     from backend.bench import bench_log, report_log
 
-    if "://" not in args.database and not Path(args.database).is_file():
-        raise SystemExit(f"sens bench log: no database file {args.database}")
-    result = bench_log(args.database)
+    if "://" not in args.database and not (Path(args.database).is_file() and Path(args.database).stat().st_size):
+        raise SystemExit(f"sens bench log: no database in {args.database}")
+    try:
+        result = bench_log(args.database)
+    except Exception as exc:   # not a database, or one that does not answer: said in a line
+        raise SystemExit(f"sens bench log: {args.database}: {str(exc).strip().splitlines()[0]}") from None
     print(report_log(result))
     print(json.dumps(result))
     return 0

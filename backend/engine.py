@@ -36,8 +36,13 @@ class Stroke:
 
     def as_json(self, precise: bool = False) -> dict:
         """`precise`: the exact float32 coordinates (for the log), else rounded to 0.01 px."""
-        return {"id": self.id, "width": self.width,
-                "points": (self.points if precise else np.round(self.points, 2)).tolist()}
+        return {"id": self.id, "width": self.width, "points": (self.points if precise else rounded(self.points)).tolist()}
+
+
+def rounded(points: np.ndarray) -> np.ndarray:
+    """Points to 0.01 px for a message: in float64, which prints 123.46 where float32 prints
+    123.45999908447266 (a state of long strokes 2.5 times the size)."""
+    return np.round(np.asarray(points, np.float64), 2)
 
 
 @dataclass(frozen=True, eq=False)

@@ -104,7 +104,8 @@ class Outbox:
                     del self.items[i]
                     self.bytes -= _size(old)
                     break
-        if len(self.items) >= self.limit or self.bytes + _size(frame) > self.byte_limit:
+        # a backlog, not one big frame (a state of 400 long strokes is tens of MB)
+        if len(self.items) >= self.limit or (self.items and self.bytes + _size(frame) > self.byte_limit):
             self.items.clear()
             self.bytes = 0
             self.overflowed.set()
@@ -514,7 +515,10 @@ class Hub:
 
     async def op_clear(self, conn, session, args):
         session.clear()
-        return await self._changed(conn, session, "clear", args, regenerate=False)
+        done = await self._changed(conn, session, "clear", args, regenerate=False)
+        self.broadcast(session, {"op": "cleared", "participant": conn.participant.id, "name": conn.participant.name},
+                       skip=conn)   # the others are told who started the new sketch
+        return done
 
     async def op_live(self, conn, session, args):
         session.live = args["on"]

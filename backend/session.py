@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .engine import Shape, Stroke
+from .engine import Shape, Stroke, rounded
 from .protocol import Limits
 
 HISTORY = 100  # documents kept for undo
@@ -260,7 +260,7 @@ class Session:
         shape = self.doc.shape
         return {"session": self.token, "revision": self.revision, "live": self.live,
                 "strokes": [s.as_json() for s in self.doc.strokes],
-                "drawing": [{"id": i, "width": d.width, "points": np.round(np.concatenate(d.parts), 2).tolist()
+                "drawing": [{"id": i, "width": d.width, "points": rounded(np.concatenate(d.parts)).tolist()
                              if d.parts else []} for i, d in self.drawing.items()],
                 "you": None if who is None else who.as_json(),
                 "selection": [] if who is None else sorted(who.selection),

@@ -238,3 +238,17 @@ def test_rasterize_frames_the_ink_like_the_corpus():
     assert 2 <= ys.max() - ys.min() <= 12      # thin: the width is capped at the corpus's few pixels
     with pytest.raises(ValueError, match="blank"):
         rasterize([])
+
+
+def test_points_go_out_to_the_hundredth_and_a_single_big_frame_is_no_backlog():
+    """A state of 400 long strokes is tens of MB: float32 points printed as 123.45999908447266
+    made it 2.5 times that, and an outbox took one such frame for a reader that had stopped."""
+    from backend.server import Outbox
+
+    stroke = Stroke("a", np.array([[123.456, 7.0, 0.5]], np.float32), 2.0)
+    assert json.dumps(stroke.as_json()["points"]) == "[[123.46, 7.0, 0.5]]"
+    box = Outbox(limit=10, byte_limit=100)
+    box.put("x" * 1000)                       # one big frame into an empty outbox: it goes
+    assert not box.overflowed.is_set() and len(box.items) == 1
+    box.put("y" * 10)                         # behind it, the backlog is past the bytes
+    assert box.overflowed.is_set() and not box.items

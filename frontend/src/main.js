@@ -51,7 +51,6 @@ function say(text, error = false, seconds = error ? 8 : 4) {
 }
 
 let strokeLost = 0;
-let clearing = false;   // this page asked for the new sketch
 function failed(err) {
   if (err && err.code === "disconnected") return;
   if (err && err.code === "unknown_stroke") {   // said once: every later piece of that stroke is refused too
@@ -73,11 +72,6 @@ function request(op, fields) {
 function applyState(detail) {
   const before = state;
   state = detail;
-  // a new sketch from someone else (an undo leaves something to redo)
-  if (before.strokes?.length && !detail.strokes.length && !detail.shape && !detail.redo && !clearing) {
-    say("Someone in the session started a new sketch: Undo brings the old one back.");
-  }
-  clearing = false;
   const lost = (before.selection || []).filter((p) => detail.shape && !detail.shape.parts.includes(p));
   if (lost.length && before.session === detail.session) say(`Part${lost.length > 1 ? "s" : ""} ${lost.join(", ")} left your selection: the new shape has no such part.`);
   if (!detail.shape) $("latency").textContent = "shape –";
@@ -164,6 +158,7 @@ conn.addEventListener("error", ({ detail }) => {
   failed(detail);
 });
 conn.addEventListener("state", ({ detail }) => applyState(detail));
+conn.addEventListener("cleared", ({ detail }) => say(`${detail.name} started a new sketch: Undo brings the old one back.`));
 conn.addEventListener("busy", () => { $("spinner").hidden = false; });
 conn.addEventListener("selection", ({ detail }) => {
   if (detail.participant === conn.participant) {
@@ -315,8 +310,7 @@ const actions = {
   clear: () => {
     const others = people.filter((p) => p.online && p.id !== conn.participant).length;
     if (others && !confirm(`Start a new sketch for everyone in this session (${others + 1} people)? Undo brings this one back.`)) return;
-    clearing = true;
-    request("clear").catch(() => { clearing = false; });
+    request("clear").catch(() => {});
   },
   generate: () => {
     if (pad.isEmpty()) { say("Draw something first.", true); return; }
