@@ -5,7 +5,7 @@ Model work runs on one worker thread (torch already uses every core for one job)
 event loop only routes messages. Each session has at most one generation in flight and one
 waiting: a burst of strokes coalesces into one generation of the newest sketch. Each
 connection sends through its own outbox, where a newer mesh frame replaces one not yet sent,
-so a slow reader never holds up anyone else.
+so a slow reader never holds up anyone else, and one that has stopped reading is dropped.
 """
 from __future__ import annotations
 
@@ -48,6 +48,9 @@ EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
 MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
 
+OUTBOX_BYTES = 32 << 20   # frames waiting for one connection, in bytes, before it is dropped
+
+
 @dataclass
 class ServerConfig:
     host: str = "127.0.0.1"
@@ -58,7 +61,7 @@ class ServerConfig:
     replica: str = "main"             # this process's name among several (the router sends a room to one)
     session_ttl: float = 3600.0       # seconds an unattended session stays in memory (the log keeps it)
     outbox: int = 2000                # frames queued for one connection before it is dropped
-    outbox_bytes: int = 32 << 20      # and their bytes
+    outbox_bytes: int = OUTBOX_BYTES  # and their bytes
     frontend: str = str(FRONTEND)
 
     @classmethod
@@ -87,7 +90,7 @@ class Outbox:
     `byte_limit` bytes the client has stopped reading: the outbox takes nothing more, and
     `overflowed` tells the connection to go (whether or not the client sends anything)."""
 
-    def __init__(self, limit: int, byte_limit: int = 32 << 20):
+    def __init__(self, limit: int, byte_limit: int = OUTBOX_BYTES):
         self.items: deque = deque()
         self.limit, self.byte_limit = limit, byte_limit
         self.bytes = 0
@@ -135,7 +138,7 @@ class Closing:
 
 
 class Connection:
-    def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int, outbox_bytes: int = 32 << 20):
+    def __init__(self, ws: WebSocket, limits: P.Limits, outbox: int, outbox_bytes: int = OUTBOX_BYTES):
         self.ws = ws
         self.outbox = Outbox(outbox, outbox_bytes)
         self.session: Session | None = None
