@@ -32,7 +32,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from model.meshing import Cancelled
 
 from . import protocol as P
-from .engine import Engine, EngineConfig, Shape, Stroke, View, trace_image
+from .engine import Engine, EngineConfig, Shape, Stroke, View, rounded, trace_image
 from .metrics import Metrics
 from .recording import UNAVAILABLE, RecordingError, Store
 from .replay import replay, shape_arrays
@@ -181,6 +181,12 @@ def _server_strokes(stamp: str, lines: list[np.ndarray], width: float) -> list[S
     strokes at mid pressure, with ids that name their revision."""
     return [Stroke(f"{stamp}-{i}", np.c_[pts, np.full(len(pts), 0.5)].astype(np.float32), width)
             for i, pts in enumerate(lines)]
+
+
+def relayed(args: dict) -> dict:
+    """A stroke message for the other members: its points to the hundredth, as states give
+    them (the log keeps the exact values)."""
+    return jsonable({**args, "points": rounded(args["points"])})
 
 
 def jsonable(value):
@@ -481,12 +487,12 @@ class Hub:
     async def op_stroke_begin(self, conn, session, args):
         session.begin_stroke(args["id"], args["width"], args["points"], by=conn)
         await self.record(session, conn.participant, "stroke.begin", jsonable(args))
-        self.broadcast(session, {"op": "stroke.begin", **jsonable(args)}, skip=conn)
+        self.broadcast(session, {"op": "stroke.begin", **relayed(args)}, skip=conn)
 
     async def op_stroke_points(self, conn, session, args):
         session.add_points(args["id"], args["points"])
         await self.record(session, conn.participant, "stroke.points", jsonable(args))
-        self.broadcast(session, {"op": "stroke.points", **jsonable(args)}, skip=conn)
+        self.broadcast(session, {"op": "stroke.points", **relayed(args)}, skip=conn)
 
     async def op_stroke_end(self, conn, session, args):
         stroke = session.end_stroke(args["id"], args["points"])

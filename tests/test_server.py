@@ -341,14 +341,18 @@ def test_two_members_of_a_session_see_each_others_strokes(server):
             async with Client.connect(server.ws, session=a.state["session"]) as b:
                 pts = drawn_strokes("chair", 3)[0] * 2
                 await a.draw(pts, stroke_id="shared-1")
-                seen = []
+                seen, relayed = [], []
                 while True:
                     event = await next_reply(b)
                     seen.append(event["op"])
+                    relayed += event.get("points", [])
                     if event["op"] == "stroke.end":
                         break
                 assert event["stroke"]["id"] == "shared-1" and "stroke.begin" in seen
-                assert len(event["stroke"]["points"]) == len(pts)
+                assert len(event["stroke"]["points"]) == len(pts) == len(relayed)
+                # to the hundredth, as states give them (float32's digits doubled the messages)
+                hundredths = np.asarray(relayed + event["stroke"]["points"]) * 100
+                assert np.abs(hundredths - np.round(hundredths)).max() < 1e-6
     run(main())
 
 
