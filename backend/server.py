@@ -477,10 +477,13 @@ class Hub:
         conn.send({"op": "ack", "about": op, "seq": seq, **applied(session), **(reply or {})})
 
     def _follow(self, session: Session, conn: Connection) -> None:
-        """After `conn` changed the sketch: a generation with Live on, but not while its member
-        has parts selected, whose strokes are for Redraw parts (a generation would remake every
-        part). A generation already running or wanted (another member's) takes this change too:
-        it is stopped by it, and one that only waited for the change would be lost."""
+        """After `conn` changed the sketch, if the shape no longer follows it: a generation with
+        Live on, but not while its member has parts selected, whose strokes are for Redraw parts
+        (a generation would remake every part). A generation already running or wanted (another
+        member's) takes this change too: it is stopped by it, and one that only waited for the
+        change would be lost."""
+        if session.doc.fresh:
+            return
         if (session.live and not conn.participant.selection) or session.token in self.pending:
             self.want_generation(session)
 
@@ -506,7 +509,7 @@ class Hub:
         done = applied(session)
         await self.record(session, conn.participant, op, jsonable(args))
         self.publish(session)
-        if regenerate and not session.doc.fresh:
+        if regenerate:
             self._follow(session, conn)
         return done
 
@@ -557,7 +560,7 @@ class Hub:
         await self.record(session, who, "select", {**jsonable(args), "picked": parts, "parts": sorted(who.selection)})
         self.broadcast(session, {"op": "selection", "participant": who.id, "parts": sorted(who.selection),
                                  "revision": session.revision})
-        if not who.selection and session.doc.strokes and not session.doc.fresh:
+        if not who.selection:
             self._follow(session, conn)   # the strokes drawn for Redraw parts: Live takes them now
         return {"parts": parts}
 
@@ -569,7 +572,7 @@ class Hub:
         (`empty`), which undo brings back."""
         started = time.perf_counter()
         edited = await self.compute(fn, shape, *args)
-        _unchanged_since(session, revision)
+        session.require_unchanged(revision)
         session.edited(edited)
         done = applied(session)
         written = self.record(session, conn.participant, op, {"parts": parts, **({"from": source} if source else {})},
@@ -594,7 +597,7 @@ class Hub:
     async def op_outline(self, conn, session, args):
         shape, revision = session.require_shape(), session.revision
         lines, width = await self.compute(self.engine.outline, shape, View(**args["view"]), args["canvas"])
-        _unchanged_since(session, revision)   # an outline of the shape of then, on the sketch of then
+        session.require_unchanged(revision)   # an outline of the shape of then, on the sketch of then
         strokes = _server_strokes(f"o{session.revision}", lines, width)
         if not strokes:   # replacing the sketch by nothing would wipe it
             raise SessionError("empty_outline", "the shape shows no outline from this view: turn it into sight first")
@@ -617,7 +620,7 @@ class Hub:
         except ValueError as exc:
             raise SessionError("bad_image", str(exc)) from None
         if args["mode"] == "replace":   # the sketch it replaces is the one of when it was asked
-            _unchanged_since(session, revision)
+            session.require_unchanged(revision)
         strokes = _server_strokes(f"i{session.revision}", lines, width)
         session.add_strokes(strokes, args["mode"] == "replace", new_drawing=True)
         done = applied(session)
@@ -713,12 +716,6 @@ class Hub:
 def applied(session: Session) -> dict:
     """What an ack names of the change it answers: the revision it made, the history's depths."""
     return {"revision": session.revision, "undo": len(session.undo_stack), "redo": len(session.redo_stack)}
-
-
-def _unchanged_since(session: Session, revision: int) -> None:
-    """An operation computed from the document of `revision` applies only to that document."""
-    if session.revision != revision:
-        raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
 
 
 def _failed(job: asyncio.Future) -> bool:

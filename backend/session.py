@@ -242,6 +242,11 @@ class Session:
         else:
             who.selection -= set(parts)
 
+    def require_unchanged(self, revision: int) -> None:
+        """An operation computed from the document of `revision` applies only to that document."""
+        if self.revision != revision:
+            raise SessionError("stale", "the sketch changed while this ran; nothing was applied")
+
     def require_shown(self, revision: int | None) -> None:
         """Faces and lassos are picked on the mesh frame of `revision`: refused unless that
         frame shows the shape of now (a face id names a face of one mesh only)."""

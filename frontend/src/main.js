@@ -73,7 +73,7 @@ function applyState(detail) {
   const before = state;
   state = detail;
   const lost = (before.selection || []).filter((p) => detail.shape && !detail.shape.parts.includes(p));
-  if (lost.length && before.session === detail.session) say(`Part${lost.length > 1 ? "s" : ""} ${lost.join(", ")} left your selection: the new shape has no such part.`);
+  if (lost.length && before.session === detail.session) say(`${named(lost, true)} left your selection: the new shape has no such part.`);
   if (!detail.shape) $("latency").textContent = "shape –";
   if (detail.fresh || !detail.strokes.length) $("spinner").hidden = true;   // no shape is on its way
   sessionStorage.setItem("sens-session", detail.session);
@@ -257,15 +257,17 @@ function setTool(tool) {
 }
 
 const DONE = { refine: "Refined", replace: "Redrew", take: "Took" };
+// "part 3", "parts 3, 4" (capitalised to begin a sentence)
+const named = (parts, capital = false) => `${capital ? "P" : "p"}art${parts.length > 1 ? "s" : ""} ${parts.join(", ")}`;
 function modelOp(op, fields = {}) {
   $("spinner").hidden = false;
   const selected = state.selection || [];
   return request(op, fields).then((reply) => {
     const parts = reply.parts || selected;
     const empty = reply.empty || [];
-    if (empty.length) say(`Part${empty.length > 1 ? "s" : ""} ${empty.join(", ")} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
+    if (empty.length) say(`${named(empty, true)} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
     else if (op === "outline") say("The shape's outline replaced the sketch: erase and redraw it; Undo brings the strokes back.");
-    else if (DONE[op]) say(`${DONE[op]} part${parts.length > 1 ? "s" : ""} ${parts.join(", ")}. Undo goes back.`);
+    else if (DONE[op]) say(`${DONE[op]} ${named(parts)}. Undo goes back.`);
   }, () => {}).finally(() => { $("spinner").hidden = true; });
 }
 
