@@ -20,7 +20,7 @@ from model.data import sketch as S
 from model.data.render import Camera, Render, render
 from model.data.surface import Mesh
 from model.hardware import bfloat16_is_fast
-from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, export_mesh
+from model.meshing import LIVE_BAND, LIVE_COARSEST, LatentMesher, export_mesh, part_colours
 from model.pipeline import COMPLETION, Result, SketchPipeline
 from model.shape_space import WEIGHTS
 
@@ -114,6 +114,26 @@ def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size
     side = min(canvas)
     offset = np.array([(canvas[0] - side) / 2, (canvas[1] - side) / 2], F)
     return [(pts.astype(F) + 0.5) * (side / size) + offset for pts in lines], width
+
+
+THUMBNAIL_VIEW = Camera(35, 20, 3.4)   # sens infer --preview's three-quarter view from the front
+THUMBNAIL_SIZE = 192
+
+
+def thumbnail(mesh: Mesh, size: int = THUMBNAIL_SIZE) -> bytes:
+    """A PNG of a saved shape for the library: shaded, each part in its colour (the viewer's
+    and the exports'), transparent around it."""
+    if len(mesh.faces) == 0:
+        raise ValueError("the shape has no surface to show")
+    r = render(mesh, THUMBNAIL_VIEW, size)
+    light = np.array([-0.4, 0.6, 0.7], F)
+    shade = 0.35 + 0.65 * np.clip(r.normal @ (light / np.linalg.norm(light)), 0, 1)
+    rgb = part_colours(int(mesh.face_part.max()) + 1)[np.maximum(r.part, 0), :3] * shade[..., None]
+    rgba = (np.dstack([rgb, np.full(r.mask.shape, 255.0)]) * r.mask[..., None]).astype(np.uint8)
+    ok, png = cv2.imencode(".png", rgba[..., [2, 1, 0, 3]])
+    if not ok:
+        raise ValueError("the thumbnail could not be encoded as PNG")
+    return png.tobytes()
 
 
 def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:

@@ -32,10 +32,10 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from model.meshing import Cancelled
 
 from . import protocol as P
-from .engine import Engine, EngineConfig, Shape, Stroke, View, rounded, trace_image
+from .engine import Engine, EngineConfig, Shape, Stroke, View, rounded, thumbnail, trace_image
 from .metrics import Metrics
 from .recording import UNAVAILABLE, RecordingError, Store
-from .replay import replay, shape_arrays
+from .replay import replay, shape_arrays, shape_of
 from .session import Participant, Session, SessionError
 from .study import Studies, StudyError
 from .study_api import ROUTES as STUDY_ROUTES
@@ -813,6 +813,25 @@ async def shapes(request: Request) -> JSONResponse:
     return JSONResponse(await hub.database(hub.store.shapes))
 
 
+async def shape_thumbnail(request: Request) -> Response:
+    """A saved shape's picture for the library (a PNG, drawn on the export thread)."""
+    hub: Hub = request.app.state.hub
+    shape_id = request.path_params["id"]
+    try:
+        arrays = await hub.database(hub.store.shape, shape_id) if shape_id < 1 << 63 else None
+    except RecordingError as exc:
+        log.warning("thumbnail %s: %s", shape_id, exc)
+        return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
+    if arrays is None:
+        return JSONResponse({"error": f"no saved shape {shape_id}", "code": "unknown_shape"}, 404)
+    try:
+        png = await asyncio.get_running_loop().run_in_executor(hub.exporter, thumbnail, shape_of(arrays).mesh)
+    except ValueError as exc:   # a shape with no surface
+        return JSONResponse({"error": str(exc), "code": "empty_shape"}, 422)
+    # a saved shape never changes
+    return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=86400"})
+
+
 async def export(request: Request) -> Response:
     hub: Hub = request.app.state.hub
     name = request.path_params["name"]
@@ -861,6 +880,7 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
         Route("/health", health),
         Route("/metrics", metrics),
         Route("/api/shapes", shapes),
+        Route("/api/shapes/{id:int}.png", shape_thumbnail),
         Route("/export/{name}", export),
         *STUDY_ROUTES,
     ]

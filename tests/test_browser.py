@@ -212,9 +212,21 @@ def test_eraser_removes_strokes_and_reload_restores_the_session(page, server):
     assert strokes_on_server(server, session) == 0
     page.keyboard.press("Control+z")
     page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 3", timeout=20_000)
+    assert page.url.endswith(f"#s={session}")   # the address names the session
     page.reload()
     page.wait_for_function(polling=POLL_MS, expression="window.sens.conn.open && window.sens.pad.strokes.size === 3", timeout=30_000)
     assert page.evaluate("window.sens.conn.session") == session
+    # another session's address pasted into the address bar goes there
+    other = page.context.new_page()
+    other.goto(server.url + "/")
+    other.wait_for_function(polling=POLL_MS, expression="window.sens && window.sens.conn.open", timeout=30_000)
+    theirs = other.evaluate("window.sens.conn.session")
+    assert theirs != session and other.url.endswith(f"#s={theirs}")
+    page.evaluate(f"location.hash = '#s={theirs}'")
+    page.wait_for_function(polling=POLL_MS, expression=f"window.sens && window.sens.conn.open && window.sens.conn.session === '{theirs}'",
+                           timeout=30_000)
+    assert page.evaluate("window.sens.pad.strokes.size") == 0
+    other.close()
 
 
 def test_importing_a_photographed_drawing(page, tmp_path, photographed):

@@ -78,6 +78,8 @@ function applyState(detail) {
   if (detail.fresh || !detail.strokes.length) $("spinner").hidden = true;   // no shape is on its way
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
+  // the address names the session: a reload, a bookmark or a copied address comes back to it
+  if (!studyInfo && location.hash !== `#s=${detail.session}`) history.replaceState(null, "", `#s=${detail.session}`);
   showPeople(detail.participants);
   pad.setStrokes(detail.strokes, detail.drawing || []);
   viewer.setSelection(detail.selection);
@@ -85,6 +87,12 @@ function applyState(detail) {
   if (!detail.shape) { viewer.clear(); $("announce").textContent = ""; }
   refresh();
 }
+
+// another session's address typed or pasted into this tab's address bar: go there
+window.addEventListener("hashchange", () => {
+  const token = new URLSearchParams(location.hash.slice(1)).get("s");
+  if (!studyInfo && token && token !== conn.session) location.reload();
+});
 
 // after a refused local edit, take the server's state again
 function resync() { conn.hello().then(applyState, failed); }
@@ -368,7 +376,18 @@ const actions = {
       b.textContent = "Take";
       b.setAttribute("aria-label", `Take parts from #${s.id} ${s.name}`);
       b.onclick = (e) => { e.preventDefault(); $("library").close(); modelOp("take", { shape: s.id }); };
-      li.append(`#${s.id} ${s.name}`, b);
+      const img = new Image(96, 96);   // each part in its colour, as Parts shows them
+      img.loading = "lazy";
+      img.alt = "";
+      img.onerror = () => img.remove();
+      img.src = `/api/shapes/${s.id}.png`;
+      const label = document.createElement("span");
+      label.textContent = `#${s.id} ${s.name}`;
+      const when = document.createElement("small");
+      when.className = "muted";
+      when.textContent = new Date(s.created * 1000).toLocaleString();
+      label.append(document.createElement("br"), when);
+      li.append(img, label, b);
       return li;
     }));
     if (!shapes.length) $("library-list").textContent = "The library is empty: Save a shape first.";
