@@ -42,7 +42,7 @@ SUS_ITEMS = (
 EXPERIENCE = ("none", "a little", "some", "a lot", "professional")   # the demographics' two scales
 DEMOGRAPHICS = ("age", "modelling", "drawing")
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
-# the feature use the report counts, by event kind; "generated" counts the shapes the model
+# the feature use the report counts while a task runs, by event kind; "generated" counts the shapes the model
 # returned (live ones too), "generate" the times the button was pressed
 FEATURES = ("stroke.end", "erase", "undo", "redo", "clear", "generate", "generated", "select", "refine", "replace",
             "take", "outline", "trace", "export", "save")
@@ -172,6 +172,15 @@ def task_state(marks: list[tuple[str, str]]) -> tuple[set[str], str | None]:
     return done, running
 
 
+def task_names(tasks: list[dict]) -> dict[str, dict]:
+    """Each task by its title, as the report names them; where titles repeat (studies made
+    before they had to differ) by its title and id, so that no task's times fold into another's."""
+    counts = {}
+    for t in tasks:
+        counts[t["title"]] = counts.get(t["title"], 0) + 1
+    return {(t["title"] if counts[t["title"]] == 1 else f'{t["title"]} ({t["id"]})'): t for t in tasks}
+
+
 def csv_cell(value):
     """A value for a CSV cell that a spreadsheet shows and does not run: text that starts
     like a formula (= + - @, a tab or a return) gets a leading apostrophe."""
@@ -212,6 +221,7 @@ class Task:
     reference: str | None = None   # a data: URL of a reference image (target tasks)
 
 
+INSTRUCTIONS = 4000   # characters of a task's instructions
 REFERENCE_FORMATS = ("png", "jpeg", "webp")
 REFERENCE_PIXELS = 16 * 10 ** 6
 
@@ -249,7 +259,7 @@ def check_config(config: dict) -> dict:
     tasks = config.get("tasks")
     if not isinstance(tasks, list) or not 0 < len(tasks) <= 20:
         raise StudyError("a study has 1 to 20 tasks")
-    checked = []
+    checked, titles = [], {}
     for i, t in enumerate(tasks):
         if not isinstance(t, dict) or not isinstance(t.get("title"), str) or not t["title"].strip():
             raise StudyError(f"task {i + 1} needs a title")
@@ -259,8 +269,14 @@ def check_config(config: dict) -> dict:
         reference = t.get("reference")
         if reference is not None:
             check_reference(reference, f"task {i + 1}")
-        checked.append({"id": f"t{i + 1}", "title": t["title"].strip()[:200],
-                        "instructions": instructions[:4000], "reference": reference})
+        title = t["title"].strip()[:200]
+        if (same := titles.setdefault(title.casefold(), i)) != i:
+            raise StudyError(f"tasks {same + 1} and {i + 1} are both titled {title!r}: give each its own title "
+                             "(the report names tasks by title)")
+        if len(instructions) > INSTRUCTIONS:
+            raise StudyError(f"task {i + 1}: the instructions are {len(instructions)} characters long; "
+                             f"at most {INSTRUCTIONS} fit")
+        checked.append({"id": f"t{i + 1}", "title": title, "instructions": instructions, "reference": reference})
     questionnaires = config.get("questionnaires", list(QUESTIONNAIRES))
     if not isinstance(questionnaires, list) or not all(isinstance(q, str) for q in questionnaires) \
             or not set(questionnaires) <= set(QUESTIONNAIRES):
@@ -381,20 +397,22 @@ class Studies:
         row = self._one("SELECT study FROM sessions WHERE id = ?", (session,))
         if row is None or row[0] is None:
             raise StudyError("this session is not a study participant's: it has no tasks to time")
-        tasks = [t["id"] for t in self.config(row[0])["tasks"]]
+        config = self.config(row[0])
+        tasks = [t["id"] for t in config["tasks"]]
         if task not in tasks:
             raise StudyError(f"this study has no task {task!r}; its tasks are {tasks}")
+        name = {t["id"]: f'task {i + 1} ("{t["title"]}")' for i, t in enumerate(config["tasks"])}
         with self.store.locked(f"tasks of {session}"):
             done, running = task_state(self._task_marks(session))
             if action == "start" and task in done:
-                raise StudyError(f"task {task} is done already")
+                raise StudyError(f"{name[task]} is done already")
             if action == "start" and running is not None:
-                raise StudyError(f"task {running} is running: end it before starting {task}" if running != task
-                                 else f"task {task} is running already")
+                raise StudyError(f"{name[running]} is running: end it before starting {name[task]}" if running != task
+                                 else f"{name[task]} is running already")
             if action == "start" and task != (next_task := next(t for t in tasks if t not in done)):
-                raise StudyError(f"the tasks go in order: the next is {next_task}")
+                raise StudyError(f"the tasks go in order: the next is {name[next_task]}")
             if action == "end" and running != task:
-                raise StudyError(f"task {task} is not running")
+                raise StudyError(f"{name[task]} is not running")
             return self.store.append(session, participant, f"task.{action}", {"task": task})
 
     # ------------------------------------------------------------ analysis
@@ -407,9 +425,11 @@ class Studies:
         for p in self.participants(study):
             events = self.store.events(p["session"], with_arrays=False)
             times, notes = task_times(events, tasks)
-            features = {f: 0 for f in FEATURES}
-            for e in events:
-                if e.kind in features:
+            features, running = {f: 0 for f in FEATURES}, False
+            for e in events:   # what was used while a task ran: not before the first or after the last
+                if e.kind in TASK_MARKS:
+                    running = e.kind == "task.start"
+                elif running and e.kind in features:
                     features[e.kind] += 1
             answers = self.answers(p["token"])
             out.append({"label": p["label"], "token": p["token"], "session": p["session"], "events": len(events),
@@ -436,8 +456,8 @@ class Studies:
                 "sus": stats([r["sus"] for r in rows if r["sus"] is not None]),
                 "tlx_per_scale": {k: stats([a[k] for a in tlx]) for k in TLX_SCALES},
                 "tlx": stats([r["tlx"] for r in rows if r["tlx"] is not None]),
-                "task_seconds": {t["title"]: stats([r["task_seconds"][t["id"]] for r in rows if t["id"] in r["task_seconds"]])
-                                 for t in config["tasks"]},
+                "task_seconds": {name: stats([r["task_seconds"][t["id"]] for r in rows if t["id"] in r["task_seconds"]])
+                                 for name, t in task_names(config["tasks"]).items()},
                 "task_notes": {r["label"]: r["task_notes"] for r in rows if r["task_notes"]},
                 "feature_use": {f: int(sum(r["features"][f] for r in rows)) for f in FEATURES}}
 

@@ -46,12 +46,15 @@ def _check_text(value) -> None:
             _check_text(item)
 
 
-async def _json_body(request: Request, limit: int = 8_000_000) -> dict:
+STUDY_BYTES = 8_000_000   # a study's configuration, reference images included
+
+
+async def _json_body(request: Request, limit: int = STUDY_BYTES, what: str = "the request") -> dict:
     """The request's JSON object, checked: within `limit` bytes, UTF-8, no NaN or Infinity
     (no reply could carry them back), no lone surrogates or NULs."""
     body = await request.body()
     if len(body) > limit:
-        raise StudyError(f"the request is larger than {limit} bytes", 413)
+        raise StudyError(f"{what} is larger than {limit:,} bytes", 413)
     try:
         value = json.loads(body or b"{}", parse_constant=_refuse_constant)
     except (ValueError, RecursionError) as exc:   # also bytes that are not UTF-8, and 4,300-digit numbers
@@ -104,7 +107,8 @@ async def _admin(request: Request) -> tuple[str, dict]:
 
 @_guarded
 async def create_study(request: Request):
-    study, admin = await _db(request, request.app.state.hub.studies.create, await _json_body(request))
+    config = await _json_body(request, STUDY_BYTES, "the study with its reference images")
+    study, admin = await _db(request, request.app.state.hub.studies.create, config)
     return _Reply({"study": study, "admin": admin, "page": f"/study.html#study={study}&admin={admin}"}, 201)
 
 
@@ -112,7 +116,11 @@ async def create_study(request: Request):
 async def get_study(request: Request):
     study, config = await _admin(request)
     progress = await _db(request, request.app.state.hub.studies.progress, study)
-    return _Reply({"study": study, "config": config, "participants": progress})
+    # the researcher's page asks every 10 s: the reference images (megabytes) stay out, named
+    # by whether a task has one; participants' pages and the exports carry them
+    tasks = [{k: v for k, v in t.items() if k != "reference"} | {"has_reference": t.get("reference") is not None}
+             for t in config["tasks"]]
+    return _Reply({"study": study, "config": config | {"tasks": tasks}, "participants": progress})
 
 
 @_guarded

@@ -6,6 +6,8 @@ to runs/e2e/, and the pen-up -> shape-on-screen times to runs/e2e/latency.json.
 from __future__ import annotations
 
 import asyncio
+import csv
+import io
 import json
 import os
 import re
@@ -273,15 +275,33 @@ def test_a_study_in_the_browser(browser, server):
             again.wait_for_selector("#task-finish", timeout=30_000)
             assert "Task 1 of 2" in again.inner_text("#study")
             elsewhere.close()
+        else:   # "I am done" while the server cannot be reached: the clock still runs, and the page says so
+            context.set_offline(True)   # no request and no new connection gets through; the open one is cut
+            participant.evaluate("window.sens.conn.ws.close()")
+            participant.wait_for_function(polling=POLL_MS, expression="!window.sens.conn.open", timeout=20_000)
+            participant.click("#task-finish")
+            participant.wait_for_function(polling=POLL_MS, expression="window.sens.stats.errors.length > 0", timeout=20_000)
+            assert participant.is_visible("#task-finish") and not participant.is_visible("#task-start")
+            context.set_offline(False)
+            participant.wait_for_function(polling=POLL_MS, expression="window.sens.conn.open", timeout=30_000)
         participant.click("#task-finish")
     participant.wait_for_selector("#q-sus")
     for i, value in enumerate([4, 1, 5, 2, 4, 2, 5, 1, 4, 3]):
         participant.check(f"input[name=sus{i}][value='{value}']")
-    participant.click("#q-sus button[type=submit]")
+    participant.dblclick("#q-sus button[type=submit]")      # sent once, and the next form is not sent untouched
     participant.wait_for_selector("#q-tlx")
-    participant.click("#q-tlx button[type=submit]")          # every subscale left at 50
+    participant.wait_for_timeout(300)
+    assert participant.evaluate("window.sens.study.info.answered") == ["sus"]
+    # the same link in a second tab answers the TLX first: this tab then moves on from it
+    second = context.new_page()
+    second.goto(link)
+    second.wait_for_selector("#q-tlx", timeout=30_000)
+    second.click("#q-tlx button[type=submit]")               # every subscale left at 50
+    second.wait_for_selector("#q-demographics")
+    second.close()
+    participant.click("#q-tlx button[type=submit]")
     participant.wait_for_selector("#q-demographics")
-    participant.fill("input[name=age]", "31")
+    participant.fill("input[name=age]", "31")                # the two scales left unsaid
     participant.click("#q-demographics button[type=submit]")
     participant.wait_for_selector("#q-comments")
     participant.fill("textarea[name=comments]", "Lovely.")
@@ -298,7 +318,10 @@ def test_a_study_in_the_browser(browser, server):
     researcher.screenshot(path=str(OUT / "study_report.png"), full_page=True)
     with researcher.expect_download(timeout=30_000) as download:
         researcher.click("#x-scores")
-    assert "82.5" in Path(download.value.path()).read_text()
+    scores = list(csv.DictReader(io.StringIO(Path(download.value.path()).read_text())))
+    assert [(r["sus"], r["age"], r["modelling"], r["drawing"]) for r in scores] == [("82.5", "31", "", "")]
+    # said once, for the TLX the second tab sent first; the double-clicked SUS went once
+    assert sum("answered already" in e for e in participant.evaluate("window.sens.stats.errors")) == 1
     context.close()
     assert not errors, errors
 

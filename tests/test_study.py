@@ -16,7 +16,7 @@ import pytest
 
 from backend.client import Client, ServerError
 from backend.protocol import read_mesh_frame
-from backend.study import StudyError, folder_names, sus_score, tlx_score
+from backend.study import StudyError, folder_names, sus_score, task_names, tlx_score
 from model.data.build import drawn_strokes
 
 
@@ -89,6 +89,8 @@ def test_bad_study_requests_get_clear_errors_and_the_study_page_keeps_working(se
         ("/api/studies", b'{"name": 1' + b"0" * 5000 + b"}", None),
         ("/api/studies", b"[" * 100_000 + b"]" * 100_000, None),
         ("/api/studies", b"\xff\xfe", None),
+        ("/api/studies", b'{"name": "x", "tasks": [{"title": "Target"}, {"title": " target "}]}', None),  # the report keys by title
+        ("/api/studies", json.dumps({"name": "x", "tasks": [{"title": "t", "instructions": "w" * 4001}]}).encode(), None),
     ]
     for reference, why in [("data:image/png;base64," + base64.b64encode(b"not a png").decode(), "PNG, JPEG or WebP"),
                            ("data:image/png;base64," + base64.b64encode(cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1]
@@ -142,7 +144,14 @@ def test_a_study_end_to_end(server, photographed):
             await c.request("trace", image=base64.b64encode(photographed("chair_side")).decode(),
                             canvas={"width": 500, "height": 400}, mode="add")
             await c.request("task", task="t1", action="end")
+            await c.draw(drawn_strokes("chair", 3)[4] * 2 + 30)   # between the tasks: no feature use
+            with pytest.raises(ServerError, match=r'task 1 \("Free design"\) is done already'):
+                await c.request("task", task="t1", action="start")
     asyncio.run(asyncio.wait_for(work(), 120))
+    page = call(server, f"/api/studies/{study}", admin=admin)
+    assert [(t["title"], t["has_reference"], "reference" in t) for t in page["config"]["tasks"]] == \
+        [("Free design", False, False), ("Target", True, False)]
+    assert call(server, f"/api/participant/{p['token']}")["study"]["tasks"][1]["reference"].startswith("data:image/png")
 
     assert call(server, f"/api/participant/{p['token']}/answers", {"kind": "sus", "data": [4, 1, 5, 2, 4, 2, 5, 1, 4, 3]})["score"] == 82.5
     tlx = {"mental": 70, "physical": 10, "temporal": 40, "performance": 20, "effort": 60, "frustration": 30}
@@ -179,6 +188,11 @@ def test_a_study_end_to_end(server, photographed):
     header, vertices, faces, _ = read_mesh_frame(
         call(server, f"/api/studies/{study}/sessions/{info['session']}/at/{listed[0]['id']}", admin=admin, raw=True))
     assert len(faces) == 0 and header["strokes"] == []
+
+
+def test_tasks_of_one_title_in_an_older_study_keep_their_own_times_in_the_report():
+    tasks = [{"id": "t1", "title": "Target"}, {"id": "t2", "title": "Target"}, {"id": "t3", "title": "Free"}]
+    assert {name: t["id"] for name, t in task_names(tasks).items()} == {"Target (t1)": "t1", "Target (t2)": "t2", "Free": "t3"}
 
 
 def test_task_times_from_an_older_log_name_what_they_skip():

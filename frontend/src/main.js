@@ -29,6 +29,8 @@ if (studyInfo) {
   document.querySelector(".panes").classList.add("with-study");
   $("share").hidden = true;
   conn.addEventListener("state", () => { if (!window.sens.study) window.sens.study = new StudyPanel($("study"), studyToken, studyInfo, conn, say); });
+  // back online (the server restarted, say): the panel shows what the server recorded
+  conn.addEventListener("status", ({ detail }) => { if (detail.state === "online") window.sens.study?.sync(); });
 }
 window.sens.conn = conn;
 

@@ -42,27 +42,50 @@ function taskEditor(task = { title: "", instructions: "" }) {
   const box = document.createElement("div");
   box.className = "task-editor";
   box.innerHTML = `<label>Task title <input type="text" name="title" required maxlength="200"></label>
-    <label>Instructions <textarea name="instructions" rows="2"></textarea></label>
+    <label>Instructions <textarea name="instructions" rows="2" maxlength="4000"></textarea></label>
     <label>Reference image (optional, for target tasks) <input type="file" name="reference" accept="image/png,image/jpeg,image/webp"></label>
     <button type="button" class="remove">Remove task</button>`;
   box.querySelector("[name=title]").value = task.title;
   box.querySelector("[name=instructions]").value = task.instructions;
   box.querySelector(".remove").onclick = () => { box.remove(); $("add-task").focus(); };
-  box.querySelector("[name=reference]").onchange = (e) => {
+  box.querySelector("[name=reference]").onchange = async (e) => {
     const file = e.target.files[0];
     if (!file) return;
-    const reader = new FileReader();
-    reader.onload = () => {
-      box.dataset.reference = reader.result;
-      box.querySelector("img")?.remove();
-      const img = document.createElement("img");
-      img.src = reader.result;
-      img.alt = "reference";
-      box.append(img);
-    };
-    reader.readAsDataURL(file);
+    try { box.dataset.reference = await referenceImage(file); }
+    catch (err) { say(`${file.name}: ${err.message}`, true); e.target.value = ""; return; }
+    box.querySelector("img")?.remove();
+    const img = document.createElement("img");
+    img.src = box.dataset.reference;
+    img.alt = "reference";
+    box.append(img);
   };
   return box;
+}
+
+// A reference image as the study keeps it: as it is if it is small, else at most REFERENCE_SIDE
+// pixels on its longer side as a JPEG on white (a participant's panel shows it a few hundred
+// pixels wide), so that twenty tasks' images fit in one study
+const REFERENCE_SIDE = 1024, REFERENCE_BYTES = 400_000;
+async function referenceImage(file) {
+  const url = await new Promise((resolve, reject) => {
+    const reader = new FileReader();
+    reader.onload = () => resolve(reader.result);
+    reader.onerror = () => reject(new Error("the file could not be read"));
+    reader.readAsDataURL(file);
+  });
+  const image = new Image();
+  image.src = url;
+  try { await image.decode(); } catch (_) { throw new Error("not an image this browser can read (PNG, JPEG or WebP)"); }
+  const scale = Math.min(1, REFERENCE_SIDE / Math.max(image.naturalWidth, image.naturalHeight));
+  if (scale === 1 && file.size <= REFERENCE_BYTES) return url;
+  const canvas = document.createElement("canvas");
+  canvas.width = Math.max(1, Math.round(image.naturalWidth * scale));
+  canvas.height = Math.max(1, Math.round(image.naturalHeight * scale));
+  const g = canvas.getContext("2d");
+  g.fillStyle = "#fff";
+  g.fillRect(0, 0, canvas.width, canvas.height);
+  g.drawImage(image, 0, 0, canvas.width, canvas.height);
+  return canvas.toDataURL("image/jpeg", 0.9);
 }
 
 function showCreate() {

@@ -2,6 +2,7 @@
 // questionnaires (SUS, NASA-TLX, demographics, comments), sent to the server to be scored.
 
 const LIKERT = ["Strongly disagree", "", "", "", "Strongly agree"];
+const EXPERIENCE = ["none", "a little", "some", "a lot", "professional"];   // backend/study.py's EXPERIENCE
 const TLX_LABELS = {
   mental: ["Mental demand", "How mentally demanding was the task?"],
   physical: ["Physical demand", "How physically demanding was the task?"],
@@ -25,7 +26,7 @@ function el(tag, attrs = {}, ...children) {
 async function post(url, body) {
   const r = await fetch(url, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
   const data = await r.json();
-  if (!r.ok) throw new Error(data.error || r.statusText);
+  if (!r.ok) throw Object.assign(new Error(data.error || r.statusText), { status: r.status });
   return data;
 }
 
@@ -68,11 +69,22 @@ export class StudyPanel {
     step.focus();
   }
 
-  // the server's record of the tasks, after it refused a mark (another tab moved on, say)
+  // the server's record of the tasks and answers, after it refused a mark or an answer
+  // (another tab moved on, say); what the page knew stays if the server cannot be asked
   async reload(message) {
     try { this.info = await fetchParticipant(this.token); } catch (_) { /* keep what we have */ }
     this.follow();
     this.render(message, true);
+  }
+
+  // the same, quietly, once the connection is back: the page shows what the server recorded
+  // while it was away (a form being filled in stays as it is if nothing changed)
+  async sync() {
+    const seen = JSON.stringify([this.info.tasks, this.info.answered]);
+    try { this.info = await fetchParticipant(this.token); } catch (_) { return; }
+    if (JSON.stringify([this.info.tasks, this.info.answered]) === seen) return;
+    this.follow();
+    this.render();
   }
 
   renderTask(task) {
@@ -89,6 +101,7 @@ export class StudyPanel {
   async start(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "start" });
+      this.info.tasks = { ...this.info.tasks, running: task.id };
       this.running = true; this.render(`${task.title}: the clock is running.`);
     } catch (err) { this.reload(err.message); }
   }
@@ -96,6 +109,7 @@ export class StudyPanel {
   async finish(task) {
     try {
       await this.conn.request("task", { task: task.id, action: "end" });
+      this.info.tasks = { done: [...this.info.tasks.done, task.id], running: null };
       this.running = false; this.step += 1; this.render(`${task.title}: done.`);
     } catch (err) { this.reload(err.message); }
   }
@@ -129,14 +143,18 @@ export class StudyPanel {
     } else if (kind === "demographics") {
       form.append(el("h3", {}, "About you"),
         el("label", {}, "Age ", el("input", { type: "number", name: "age", min: 10, max: 110 })),
-        el("label", {}, "Experience with 3D modelling ",
-          el("select", { name: "modelling" }, ...["none", "a little", "some", "a lot", "professional"].map((o) => el("option", {}, o)))),
-        el("label", {}, "Experience with drawing ",
-          el("select", { name: "drawing" }, ...["none", "a little", "some", "a lot", "professional"].map((o) => el("option", {}, o)))));
+        ...[["modelling", "Experience with 3D modelling "], ["drawing", "Experience with drawing "]].map(([name, text]) =>
+          // left at "not said", a scale is recorded as no answer, not as "none"
+          el("label", {}, text, el("select", { name }, el("option", { value: "" }, "(not said)"),
+            ...EXPERIENCE.map((o) => el("option", {}, o))))));
     } else {
       form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, maxlength: 20000, "aria-label": "Comments", placeholder: "Anything you liked, disliked or missed" }));
     }
-    form.append(el("button", { class: "primary", type: "submit" }, "Submit"));
+    // enabled a moment after the form appears: the second click of a double click on the last
+    // form's Submit does not send this one untouched
+    const submit = el("button", { class: "primary", type: "submit", disabled: "" }, "Submit");
+    setTimeout(() => { submit.disabled = false; }, 700);
+    form.append(submit);
     this.root.append(form);
   }
 
@@ -145,12 +163,18 @@ export class StudyPanel {
     let answer;
     if (kind === "sus") answer = this.info.sus_items.map((_, i) => +data.get(`sus${i}`));
     else if (kind === "tlx") answer = Object.fromEntries(this.info.tlx_scales.map((s) => [s, +data.get(s)]));
-    else if (kind === "demographics") answer = { age: data.get("age") ? +data.get("age") : null, modelling: data.get("modelling"), drawing: data.get("drawing") };
+    else if (kind === "demographics") answer = { age: data.get("age") ? +data.get("age") : null, modelling: data.get("modelling") || null, drawing: data.get("drawing") || null };
     else answer = String(data.get("comments") || "");
+    const button = form.querySelector("button[type=submit]");
+    button.disabled = true;   // a double click sends it once
     try {
       await post(`/api/participant/${encodeURIComponent(this.token)}/answers`, { kind, data: answer });
       this.info.answered.push(kind);
       this.render("Your answers are saved.");
-    } catch (err) { this.say(err.message, true); }
+    } catch (err) {
+      button.disabled = false;
+      // answered already (in another tab, say): the server's record says where to go on
+      if (err.status === 409) this.reload(err.message); else this.say(err.message, true);
+    }
   }
 }
