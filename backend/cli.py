@@ -14,6 +14,7 @@ each subcommand imports what it needs when it runs, keeping `sens --help` instan
     sens eval foreign       chairs the generator does not make, sketched: IoU and CD beside generated ones
     sens average NET NET... the mean of networks of one config (one network, as cheap to run)
     sens invert MESH        fit part latents to a mesh, decoder frozen
+    sens decode LATENT      a latent (sens invert's) to a mesh file
     sens infer SKETCH       sketch image -> part-aware mesh
     sens serve              the web app (frontend, WebSocket protocol, exports)
     sens bench serve        simulated users over real WebSockets: latency, throughput, CPU
@@ -449,16 +450,17 @@ def _eval_slots(args) -> int:
 def _invert(args) -> int:
     import numpy as np
 
-    from model.data.import_meshes import MeshImportError, load_mesh
+    from model.data.import_meshes import MeshImportError, framed_mesh
     from model.shape_space import ShapeSpace
     from model.weights import save_weights
 
     latent = _writable(args.output, ("safetensors",), "invert")
     if args.mesh_out:
         _writable(args.mesh_out, EXPORT_FORMATS, "invert")
+    _readable(args.mesh, "invert")
     try:
-        tm = load_mesh(Path(args.mesh))
-    except (MeshImportError, FileNotFoundError) as exc:
+        tm, frame = framed_mesh(Path(args.mesh))
+    except MeshImportError as exc:
         raise SystemExit(f"sens invert: {args.mesh}: {exc}")
     rng = np.random.default_rng(0)
     surface = np.asarray(tm.sample(4096), np.float32)
@@ -467,14 +469,62 @@ def _invert(args) -> int:
     inside = tm.contains(points)
     space = ShapeSpace.load(Path(args.weights))
     z = space.invert(points, inside, surface, steps=args.steps)
-    save_weights({"latent": z}, {"source": str(args.mesh), "decoder": str(args.weights)}, latent.with_suffix(""))
-    print(f"wrote {latent}")
+    # the latent is of the shape in the canonical frame; its metadata says where the mesh was
+    save_weights({"latent": z}, {"source": str(args.mesh), "decoder": str(args.weights),
+                                 "centre": [float(c) for c in frame.centre], "scale": float(frame.scale)},
+                 latent.with_suffix(""))
+    print(f"wrote {latent} and {latent.with_suffix('.json')}")
     if args.mesh_out:
-        from model.meshing import export_mesh
-
-        export_mesh(space.mesh(z), Path(args.mesh_out))
-        print(f"wrote {args.mesh_out}")
+        _write_decoded(space, z, frame, Path(args.mesh_out))
     return 0
+
+
+def _write_decoded(space, z, frame, path: Path, res: int = 129, faces: int | None = 8000) -> None:
+    """The mesh of latent z written to `path`, where `frame` (None: the canonical frame) puts it."""
+    from model.data.surface import Mesh
+    from model.meshing import export_mesh
+
+    mesh = space.mesh(z, res=res, max_faces=faces)
+    if frame is not None:
+        mesh = Mesh(frame.back(mesh.vertices), mesh.faces, mesh.face_part)
+    export_mesh(mesh, path)
+    print(f"wrote {path}")
+
+
+def _decode(args) -> int:
+    import numpy as np
+
+    from model.data.import_meshes import Frame
+    from model.shape_space import ShapeSpace
+    from model.weights import load_weights
+
+    output = _writable(args.output, EXPORT_FORMATS, "decode")
+    if args.faces and args.faces < 100:
+        raise SystemExit("sens decode: --faces must be 0 (no decimation) or at least 100")
+    _readable(args.latent, "decode")
+    path = Path(args.latent)
+    tensors, meta = load_weights(path.with_suffix("") if path.suffix == ".safetensors" else path)
+    space = ShapeSpace.load(Path(args.weights))
+    z = tensors.get("latent")
+    want = (space.config.parts, space.config.latent)
+    if z is None or tuple(z.shape) != want:
+        raise SystemExit(f"sens decode: {args.latent}: not a latent of this decoder (a 'latent' of shape {want}, "
+                         f"as sens invert writes; found {None if z is None else tuple(z.shape)})")
+    if not z.isfinite().all():
+        raise SystemExit(f"sens decode: {args.latent}: the latent holds NaN or infinite values")
+    frame = None
+    if not args.canonical and "scale" in meta:
+        frame = Frame(np.asarray(meta["centre"], np.float32), float(meta["scale"]))
+    _write_decoded(space, z, frame, output, args.res, args.faces or None)
+    return 0
+
+
+def _readable(path: str, command: str) -> None:
+    """An input path that names a file, or a one-line reason it does not."""
+    if not Path(path).exists():
+        raise SystemExit(f"sens {command}: {path}: no such file")
+    if Path(path).is_dir():
+        raise SystemExit(f"sens {command}: {path} is a folder; name a file")
 
 
 def _infer(args) -> int:
@@ -493,12 +543,15 @@ def _infer(args) -> int:
         refine = [int(p) for p in args.refine.split(",")] if args.refine else []
     except ValueError:
         raise SystemExit(f"sens infer: --refine takes part numbers separated by commas, not {args.refine!r}")
+    _readable(args.sketch, "infer")
     try:
-        image = S.read_image(Path(args.sketch).read_bytes() if Path(args.sketch).is_file() else b"")
+        image = S.read_image(Path(args.sketch).read_bytes())
     except ValueError as exc:   # too many pixels
         raise SystemExit(f"sens infer: {args.sketch}: {exc}")
     if image is None:
         raise SystemExit(f"sens infer: {args.sketch} is not a readable image")
+    for doubt in S.doubts(image):
+        print(f"sens infer: {args.sketch}: warning: {doubt}", file=sys.stderr)
     pipe = SketchPipeline.load(args.model, Path(args.weights))
     try:
         result = pipe.infer(image)
@@ -880,11 +933,23 @@ def parser() -> argparse.ArgumentParser:
 
     inv = top.add_parser("invert", help="fit part latents to a mesh (decoder frozen)")
     inv.add_argument("mesh")
-    inv.add_argument("-o", "--output", required=True, help="latent.safetensors")
+    inv.add_argument("-o", "--output", required=True,
+                     help="latent.safetensors (and beside it latent.json: the source, the decoder, and the "
+                          "centre and scale that took the mesh to the canonical frame)")
     inv.add_argument("--weights", default=decoder_weights)
     inv.add_argument("--steps", type=COUNT, default=300)
-    inv.add_argument("--mesh-out", help="also write the decoded mesh (obj, ply, glb, stl)")
+    inv.add_argument("--mesh-out", help="also write the decoded mesh (obj, ply, glb, stl), where the input was")
     inv.set_defaults(run=_invert)
+
+    dec = top.add_parser("decode", help="a latent (sens invert's) to a mesh file")
+    dec.add_argument("latent", help="latent.safetensors")
+    dec.add_argument("-o", "--output", required=True, help="out.obj | .ply | .glb | .stl")
+    dec.add_argument("--res", type=GRID, default=129, help="meshing grid (2^k + 1): 65, 129, 257")
+    dec.add_argument("--faces", type=int, default=8000, help="decimate to this many faces; 0 keeps them all")
+    dec.add_argument("--canonical", action="store_true",
+                     help="the shape in the canonical frame (+y up, longest side 1.8), not where the inverted mesh was")
+    dec.add_argument("--weights", default=decoder_weights)
+    dec.set_defaults(run=_decode)
 
     inf = top.add_parser("infer", help="sketch image -> part-aware mesh (the offline pipeline)")
     inf.add_argument("sketch", help="an image of dark strokes on a light background, any size")
@@ -970,6 +1035,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        print(f"sens {args.command}: interrupted", file=sys.stderr)
+        return 130
     except _expected_failures() as exc:
         if os.environ.get("SENS_DEBUG"):
             raise

@@ -45,7 +45,7 @@ FRONTEND = Path(__file__).resolve().parent.parent / "frontend"
 PINNED = 256                         # export shapes held (a shape and its mesh: about 150 KB)...
 PINNED_PER_SESSION = 8               # ...of them a session's newest, so one session cannot push out the others' links
 EXPORT_CACHE_BYTES = 64 * 2 ** 20    # export files held
-MEDIA_TYPES = {"obj": "text/plain", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
+MEDIA_TYPES = {"obj": "model/obj", "ply": "application/octet-stream", "glb": "model/gltf-binary", "stl": "model/stl"}
 
 
 OUTBOX_BYTES = 32 << 20   # frames waiting for one connection, in bytes, before it is dropped

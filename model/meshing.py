@@ -349,12 +349,38 @@ def export_mesh(mesh: Mesh, path: Path | None = None, file_type: str | None = No
         raise ValueError(f"unknown mesh format {file_type!r}; expected one of {EXPORT_FORMATS}")
     if len(mesh.faces) == 0:
         raise ValueError("the mesh is empty")
+    mesh = without_specks(mesh)
     part = np.maximum(mesh.face_part, 0)
     colours = part_colours(int(part.max()) + 1)
     data = {"obj": _obj, "glb": _glb}.get(file_type, _one_surface)(mesh, part, colours, file_type)
     if path is not None:
         Path(path).write_bytes(data)
     return data
+
+
+SPECK = 1e-6   # a closed piece of less volume is a speck decimation left: under a fine cell's 3.8e-6
+
+
+def without_specks(mesh: Mesh) -> Mesh:
+    """The mesh less its closed pieces of volume under SPECK (a few faces decimation left
+    loose) and those inside out (a hollow inside a solid, which nobody sees and which a
+    printer would take for a void to leave). A mesh of no such piece comes back as it is;
+    a mesh that is nothing but such pieces too."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces, n = mesh.faces, len(mesh.vertices)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    count, label = connected_components(coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])),
+                                                   shape=(n, n)), directed=False)
+    piece = label[faces[:, 0]]
+    corners = mesh.vertices.astype(np.float64)[faces]
+    volume = np.bincount(piece, np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6, count)
+    keep = volume[piece] >= SPECK
+    if keep.all() or not keep.any():
+        return mesh
+    used, kept = np.unique(faces[keep], return_inverse=True)
+    return Mesh(mesh.vertices[used], kept.reshape(-1, 3).astype(faces.dtype), mesh.face_part[keep])
 
 
 def _pieces(mesh: Mesh, part: np.ndarray):
@@ -372,7 +398,7 @@ def _obj(mesh: Mesh, part: np.ndarray, colours: np.ndarray, _) -> bytes:
     for slot, used, faces in _pieces(mesh, part):
         out.write(f"o part_{slot:02d}\n")
         rgb = np.broadcast_to(colours[slot, :3] / 255.0, (len(used), 3))
-        np.savetxt(out, np.hstack([mesh.vertices[used], rgb]), fmt="v %.6f %.6f %.6f %.4f %.4f %.4f")
+        np.savetxt(out, np.hstack([mesh.vertices[used], rgb]), fmt="v %.9g %.9g %.9g %.4f %.4f %.4f")   # float32 exactly
         np.savetxt(out, faces + first, fmt="f %d %d %d")
         first += len(used)
     return out.getvalue().encode()

@@ -9,7 +9,7 @@ import trimesh
 
 from model.decoder import EMPTY, UNREACHED, ShapeDecoderConfig, build_decoder, grow_octaves, orthonormal
 from model.meshing import Cancelled, LatentMesher, export_mesh, off_the_level, part_colours, refine_occupancy
-from model.data.surface import BOX, field_mesh, grid_points
+from model.data.surface import BOX, Mesh, field_mesh, grid_points
 from model.slots import assign_slots, slot_moments
 from model.watertight import _pairs_across_solid, is_closed, split_pinches, split_shared_edges
 
@@ -206,6 +206,30 @@ class Ball(torch.nn.Module):
         return self
 
 
+def test_exports_leave_out_specks_and_hollows_inside_a_solid(tmp_path):
+    def closed(box, part, inward=False):
+        faces = box.faces[:, ::-1] if inward else box.faces
+        return box.vertices.astype(np.float32), faces, np.full(len(faces), part, np.int16)
+
+    solid = trimesh.creation.box(extents=(1.0, 0.8, 0.6))
+    hollow = trimesh.creation.box(extents=(0.3, 0.3, 0.3))            # inside the solid, facing in
+    speck = trimesh.creation.box(extents=(0.008,) * 3)                 # 5e-7, under a fine cell
+    speck.apply_translation((0.9, 0.0, 0.0))
+    leg = trimesh.creation.box(extents=(0.02, 0.3, 0.02))              # thin, but a part: 1.2e-4
+    leg.apply_translation((0.0, -0.6, 0.0))
+    pieces = [closed(solid, 0), closed(hollow, 0, inward=True), closed(speck, 1), closed(leg, 2)]
+    vertices, faces, parts, first = [], [], [], 0
+    for v, f, p in pieces:
+        vertices.append(v); faces.append(f + first); parts.append(p); first += len(v)
+    mesh = Mesh(np.concatenate(vertices), np.concatenate(faces).astype(np.int32), np.concatenate(parts))
+    export_mesh(mesh, tmp_path / "out.stl")
+    loaded = trimesh.load(tmp_path / "out.stl")
+    assert len(loaded.faces) == 24 and loaded.is_watertight
+    assert loaded.volume == pytest.approx(0.48 + 0.02 * 0.3 * 0.02, rel=1e-5)   # the solid and the leg, whole
+    export_mesh(mesh, tmp_path / "out.obj")
+    assert (tmp_path / "out.obj").read_text().count("\no ") == 2           # part 1 was only the speck
+
+
 def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
     torch.manual_seed(2)
     net = build_decoder(TINY)
@@ -222,6 +246,11 @@ def test_mesh_part_ids_survive_decimation_and_export(tmp_path):
         assert len(data) > 100
     with pytest.raises(ValueError, match="unknown mesh format"):
         export_mesh(small, tmp_path / "out.fbx")
+    # OBJ coordinates are the float32 vertices exactly (six decimals made faces of no area)
+    obj = np.array([line.split()[1:4] for line in (tmp_path / "out.obj").read_text().splitlines() if line.startswith("v ")],
+                   np.float64)
+    firsts = np.unique(np.concatenate([np.unique(small.faces[small.face_part == p]) for p in np.unique(small.face_part)]))
+    assert set(map(tuple, obj.astype(np.float32))) == set(map(tuple, small.vertices[firsts]))
 
     # one object per part, in its colour exactly: no colour blended across a part's border
     palette = part_colours(4)

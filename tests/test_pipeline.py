@@ -184,6 +184,9 @@ def test_the_cli_says_in_a_line_what_is_wrong_with_its_inputs_and_writes_nothing
     refused(["infer", sketch, "-o", str(tmp_path / "x.obj"), "--res", "100"], "2^k + 1", code=2)
     (tmp_path / "empty.png").write_bytes(b"")
     refused(["infer", str(tmp_path / "empty.png"), "-o", str(tmp_path / "x.obj")], "not a readable image")
+    refused(["infer", str(tmp_path / "nope.png"), "-o", str(tmp_path / "x.obj")], "nope.png: no such file")
+    refused(["infer", str(tmp_path), "-o", str(tmp_path / "x.obj")], "is a folder")
+    refused(["invert", str(tmp_path / "nope.obj"), "-o", str(tmp_path / "l.safetensors")], "nope.obj: no such file")
     broken = tmp_path / "broken"
     broken.with_suffix(".safetensors").write_bytes((WEIGHTS / "router.safetensors").read_bytes()[:100])
     broken.with_suffix(".json").write_text("{}")
@@ -208,6 +211,27 @@ def test_the_cli_says_in_a_line_what_is_wrong_with_its_inputs_and_writes_nothing
     os.umask(umask)
     for suffix in (".safetensors", ".json"):
         assert stat.S_IMODE((tmp_path / f"avg.v2{suffix}").stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_page_unlikely_to_be_a_drawing_is_said_to_be_one_and_ctrl_c_ends_in_a_line(tmp_path, weights, monkeypatch, capsys):
+    tiny = np.full((3, 3), 255, np.uint8)
+    tiny[1, :2] = 0
+    noise = np.random.default_rng(0).integers(0, 256, (256, 256)).astype(np.uint8)
+    for name, image, doubt in [("tiny", tiny, "only 3 x 3 pixels"), ("noise", noise, "a photo, or noise")]:
+        cv2.imwrite(str(tmp_path / f"{name}.png"), image)
+        assert main(["infer", str(tmp_path / f"{name}.png"), "-o", str(tmp_path / f"{name}.obj"), "--res", "33",
+                     "--weights", str(weights)]) == 0   # a shape all the same, and a warning
+        err = capsys.readouterr().err
+        assert "warning" in err and doubt in err, err
+    assert main(["infer", str(Path(__file__).parent / "sketches" / "chair_front.png"), "-o", str(tmp_path / "c.obj"),
+                 "--res", "33", "--weights", str(weights)]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "_sample", interrupted)
+    assert main(["sample", "-o", str(tmp_path / "s.obj")]) == 130
+    assert capsys.readouterr().err == "sens sample: interrupted\n"
 
 
 def test_sens_serve_checks_its_environment_as_it_checks_its_options(monkeypatch, capsys):

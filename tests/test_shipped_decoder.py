@@ -127,14 +127,29 @@ def test_latent_operations(space):
         space.sample("table", np.random.default_rng(0))
 
 
-def test_cli_invert_and_sample(tmp_path, capsys):
-    box = trimesh.creation.box(extents=(1.0, 0.6, 0.8))
+def test_cli_invert_decode_and_sample(tmp_path, capsys):
+    box = trimesh.creation.box(extents=(10.0, 6.0, 8.0))   # centimetres, say, away from the origin
+    box.apply_translation((30.0, 5.0, -20.0))
     box.export(tmp_path / "box.obj")
     assert main(["invert", str(tmp_path / "box.obj"), "-o", str(tmp_path / "z.safetensors"), "--steps", "40",
                  "--mesh-out", str(tmp_path / "box_fit.ply")]) == 0
     tensors, meta = load_weights(tmp_path / "z")
     assert tensors["latent"].shape == (16, 128) and meta["source"].endswith("box.obj")
-    assert len(trimesh.load(tmp_path / "box_fit.ply").faces) > 100
+    assert meta["centre"] == pytest.approx([30.0, 5.0, -20.0]) and meta["scale"] == pytest.approx(0.18)
+
+    def near_the_box(path):   # the fit lies where the box was, at its size
+        lo, hi = trimesh.load(path, force="mesh").bounds
+        return np.allclose(lo, box.bounds[0], atol=1.5) and np.allclose(hi, box.bounds[1], atol=1.5)
+
+    assert near_the_box(tmp_path / "box_fit.ply")
+    assert main(["decode", str(tmp_path / "z.safetensors"), "-o", str(tmp_path / "decoded.stl"), "--res", "65"]) == 0
+    assert near_the_box(tmp_path / "decoded.stl")
+    assert main(["decode", str(tmp_path / "z.safetensors"), "-o", str(tmp_path / "canonical.obj"), "--res", "65",
+                 "--canonical"]) == 0
+    lo, hi = trimesh.load(tmp_path / "canonical.obj", force="mesh").bounds
+    assert np.abs(np.concatenate([lo, hi])).max() < 1.0 and (hi - lo).max() == pytest.approx(1.8, abs=0.15)
+    with pytest.raises(SystemExit, match="not a latent of this decoder"):
+        main(["decode", str(WEIGHTS / "router.safetensors"), "-o", str(tmp_path / "x.obj")])
     assert main(["sample", "--category", "chair", "-o", str(tmp_path / "chair.obj"), "--res", "65"]) == 0
     assert len(trimesh.load(tmp_path / "chair.obj", force="mesh").faces) > 100
     (tmp_path / "bad.obj").write_text("garbage")

@@ -33,8 +33,28 @@ class ImportReport:
     skipped: dict[str, str]  # file name -> reason
 
 
+CANONICAL_SIDE = 1.8   # the longest side of a shape's box in the canonical frame
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Where a mesh was before it was brought to the canonical frame: canonical points are
+    (point - centre) * scale."""
+    centre: np.ndarray
+    scale: float
+
+    def back(self, points: np.ndarray) -> np.ndarray:
+        """Canonical points where the mesh was."""
+        return (points / self.scale + self.centre).astype(points.dtype)
+
+
 def load_mesh(path: Path):
     """Read one file as a single watertight, outward-facing trimesh.Trimesh in the canonical frame."""
+    return framed_mesh(path)[0]
+
+
+def framed_mesh(path: Path):
+    """`load_mesh`'s mesh and the Frame it was taken from."""
     import trimesh
 
     try:   # unprocessed first: processing drops NaN vertices, and the faces on them, unsaid
@@ -61,11 +81,12 @@ def load_mesh(path: Path):
     lo, hi = mesh.bounds
     if float(np.max(hi - lo)) <= 0:
         raise MeshImportError("the mesh is flat or a single point")
-    mesh.apply_translation(-(lo + hi) / 2)
-    mesh.apply_scale(1.8 / float(np.max(hi - lo)))
+    frame = Frame((lo + hi) / 2, CANONICAL_SIDE / float(np.max(hi - lo)))
+    mesh.apply_translation(-frame.centre)
+    mesh.apply_scale(frame.scale)
     if mesh.volume <= 0:
         mesh.invert()
-    return mesh
+    return mesh, frame
 
 
 def import_meshes(src: Path, out: Path, config: CorpusConfig | None = None, category: str = "imported",

@@ -137,6 +137,27 @@ def prepare(image: np.ndarray, size: int = SIZE) -> np.ndarray:
     return normalize(even_strokes(darken_faint_ink(drop_frame(level_paper(to_gray(image))), size), size), size=size)
 
 
+SMALLEST_PAGE = 32   # pixels on a page's longer side below which no drawing fits
+MOST_INK = 0.6       # share of the framed window a line drawing's ink stays under (the test sketches: 1-6 %)
+
+
+def doubts(image: np.ndarray) -> list[str]:
+    """What makes a page unlikely to be a drawing (a tiny image, a page of noise), in words;
+    the network gives such a page a shape all the same, a guess."""
+    said = []
+    if max(image.shape[:2]) < SMALLEST_PAGE:
+        said.append(f"the image is only {image.shape[1]} x {image.shape[0]} pixels, too small to hold a drawing; "
+                    "the shape is a guess")
+    try:
+        ink = float((prepare(image) < 128).mean())
+    except ValueError:   # a blank or dark page: inference says so
+        return said
+    if ink > MOST_INK:
+        said.append(f"ink covers {ink:.0%} of the drawing's window, where a line drawing covers a few per cent "
+                    "(a photo, or noise?); the shape is a guess")
+    return said
+
+
 def level_paper(image: np.ndarray, inverted: bool = False) -> np.ndarray:
     """A grayscale sketch with its paper brought to white: a photo or scan on gray or tinted
     paper, or lit unevenly (a phone's shadow, darker corners), reads like the corpus's white
