@@ -18,6 +18,7 @@ import json
 import secrets
 import time
 import zipfile
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,9 +176,7 @@ def task_state(marks: list[tuple[str, str]]) -> tuple[set[str], str | None]:
 def task_names(tasks: list[dict]) -> dict[str, dict]:
     """Each task by its title, as the report names them; where titles repeat (studies made
     before they had to differ) by its title and id, so that no task's times fold into another's."""
-    counts = {}
-    for t in tasks:
-        counts[t["title"]] = counts.get(t["title"], 0) + 1
+    counts = Counter(t["title"] for t in tasks)
     return {(t["title"] if counts[t["title"]] == 1 else f'{t["title"]} ({t["id"]})'): t for t in tasks}
 
 
