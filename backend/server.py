@@ -32,7 +32,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from model.meshing import Cancelled
 
 from . import protocol as P
-from .engine import Engine, EngineConfig, Shape, Stroke, View, rounded, thumbnail, trace_image
+from .engine import THUMBNAIL_SIZE, Engine, EngineConfig, Shape, Stroke, View, rounded, thumbnail, trace_image
 from .metrics import Metrics
 from .recording import UNAVAILABLE, RecordingError, Store
 from .replay import replay, shape_arrays, shape_of
@@ -817,6 +817,13 @@ async def shape_thumbnail(request: Request) -> Response:
     """A saved shape's picture for the library (a PNG, drawn on the export thread)."""
     hub: Hub = request.app.state.hub
     shape_id = request.path_params["id"]
+    asked = request.query_params.get("parts")
+    parts = None
+    if asked is not None:   # ?parts=1,4: those in colour, the rest grey
+        parts = [int(p) for p in asked.split(",") if p.isascii() and p.isdigit() and len(p) < 3]
+        if len(parts) != len(asked.split(",")) or len(parts) > 64 or not all(p < 64 for p in parts):
+            return JSONResponse({"error": f"parts must be slot numbers separated by commas, got {asked[:40]!r}",
+                                 "code": "bad_field"}, 400)
     try:
         arrays = await hub.database(hub.store.shape, shape_id) if shape_id < 1 << 63 else None
     except RecordingError as exc:
@@ -825,7 +832,8 @@ async def shape_thumbnail(request: Request) -> Response:
     if arrays is None:
         return JSONResponse({"error": f"no saved shape {shape_id}", "code": "unknown_shape"}, 404)
     try:
-        png = await asyncio.get_running_loop().run_in_executor(hub.exporter, thumbnail, shape_of(arrays).mesh)
+        png = await asyncio.get_running_loop().run_in_executor(hub.exporter, thumbnail, shape_of(arrays).mesh,
+                                                               THUMBNAIL_SIZE, parts)
     except ValueError as exc:   # a shape with no surface
         return JSONResponse({"error": str(exc), "code": "empty_shape"}, 422)
     # a saved shape never changes

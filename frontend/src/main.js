@@ -378,11 +378,11 @@ const actions = {
       b.textContent = "Take";
       b.setAttribute("aria-label", `Take parts from #${s.id} ${s.name}`);
       b.onclick = (e) => { e.preventDefault(); $("library").close(); modelOp("take", { shape: s.id }); };
-      const img = new Image(96, 96);   // each part in its colour, as Parts shows them
+      const img = new Image(96, 96);   // the parts Take would bring in their colours, the rest grey
       img.loading = "lazy";
       img.alt = "";
       img.onerror = () => img.remove();
-      img.src = `/api/shapes/${s.id}.png`;
+      img.src = `/api/shapes/${s.id}.png?parts=${state.selection.join(",")}`;
       const label = document.createElement("span");
       label.textContent = `#${s.id} ${s.name}`;
       const when = document.createElement("small");
