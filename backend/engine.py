@@ -116,14 +116,15 @@ def trace_image(data: bytes, canvas: tuple[float, float], max_strokes: int, size
     return [(pts.astype(F) + 0.5) * (side / size) + offset for pts in lines], width
 
 
+SELECTED = (255, 138, 31)   # selected parts' orange (frontend/src/viewer.js)
 THUMBNAIL_VIEW = Camera(35, 20, 3.4)   # sens infer --preview's three-quarter view from the front
 THUMBNAIL_SIZE = 192
 
 
 def thumbnail(mesh: Mesh, size: int = THUMBNAIL_SIZE, parts: list[int] | None = None) -> bytes:
     """A PNG of a saved shape for the library: shaded, each part in its colour (the viewer's
-    and the exports'), transparent around it; with `parts`, only those in colour and the rest
-    grey (what Take would bring of it)."""
+    and the exports'), transparent around it; with `parts`, those orange and the rest grey, as
+    the viewer shows a selection (what Take would bring of it)."""
     if len(mesh.faces) == 0:
         raise ValueError("the shape has no surface to show")
     r = render(mesh, THUMBNAIL_VIEW, size)
@@ -131,7 +132,8 @@ def thumbnail(mesh: Mesh, size: int = THUMBNAIL_SIZE, parts: list[int] | None = 
     shade = 0.35 + 0.65 * np.clip(r.normal @ (light / np.linalg.norm(light)), 0, 1)
     colours = part_colours(max(int(mesh.face_part.max()), *(parts or [0])) + 1)[:, :3].astype(F)
     if parts is not None:
-        colours[np.setdiff1d(np.arange(len(colours)), parts)] = 215
+        colours[:] = 215
+        colours[parts] = SELECTED
     rgb = colours[np.maximum(r.part, 0)] * shade[..., None]
     rgba = (np.dstack([rgb, np.full(r.mask.shape, 255.0)]) * r.mask[..., None]).astype(np.uint8)
     ok, png = cv2.imencode(".png", rgba[..., [2, 1, 0, 3]])

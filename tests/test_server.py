@@ -15,7 +15,7 @@ import pytest
 import trimesh
 
 from backend.client import Client, ServerError
-from backend.engine import THUMBNAIL_SIZE, trace_image
+from backend.engine import SELECTED, THUMBNAIL_SIZE, trace_image
 from backend.recording import Store
 from backend.replay import replay
 from model.data.build import drawn_strokes
@@ -443,21 +443,23 @@ def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
             library = json.loads(urllib.request.urlopen(server.url + "/api/shapes", timeout=10).read())
             assert library[0]["id"] == saved and library[0]["name"] == "their chair"
             # its picture: the shape in its parts' colours, transparent around it; with ?parts=,
-            # only those in colour (what Take would bring), the rest grey
-            def lit(query=""):
+            # those orange (what Take would bring, as a selection shows), the rest grey
+            def lit(query=""):   # the parts whose colours show, and "selected" where orange does
                 with urllib.request.urlopen(f"{server.url}/api/shapes/{saved}.png{query}", timeout=10) as r:
                     assert r.headers["Content-Type"] == "image/png"
                     picture = cv2.imdecode(np.frombuffer(r.read(), np.uint8), cv2.IMREAD_UNCHANGED)
                 assert picture.shape == (THUMBNAIL_SIZE, THUMBNAIL_SIZE, 4)
                 assert picture[0, 0, 3] == 0 and 0.05 < (picture[..., 3] > 0).mean() < 0.9
                 shown = {tuple(c) for c in picture[picture[..., 3] > 0][:, 2::-1].astype(int)}   # BGR to RGB
-                colours = part_colours(16)[:, :3].astype(int)
-                return {p for p in range(16) if any(np.allclose(np.array(c) / max(c), colours[p] / max(colours[p]), atol=0.02)
-                                                    for c in shown if max(c) > 40)}
+                colours = {**dict(enumerate(part_colours(16)[:, :3].astype(int))), "selected": np.array(SELECTED)}
+                return {p for p, colour in colours.items()
+                        if any(np.allclose(np.array(c) / max(c), colour / max(colour), atol=0.02) for c in shown if max(c) > 40)}
 
             everything = lit()
             assert len(everything) >= 2 and everything <= set(them.doc.shape.parts)
-            assert lit(f"?parts={min(everything)}") == {min(everything)}
+            assert lit(f"?parts={min(everything)}") == {"selected"}
+            lacks = sorted(set(range(16)) - set(them.doc.shape.parts))
+            assert lacks and lit(f"?parts={lacks[0]}") == set()   # a slot it lacks: all grey
             for bad in ("?parts=x", "?parts=1,,2", "?parts=99", "?parts=-1"):
                 with pytest.raises(urllib.error.HTTPError) as refused:
                     urllib.request.urlopen(f"{server.url}/api/shapes/{saved}.png{bad}", timeout=10)

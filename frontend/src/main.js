@@ -378,7 +378,7 @@ const actions = {
       b.textContent = "Take";
       b.setAttribute("aria-label", `Take parts from #${s.id} ${s.name}`);
       b.onclick = (e) => { e.preventDefault(); $("library").close(); modelOp("take", { shape: s.id }); };
-      const img = new Image(96, 96);   // the parts Take would bring in their colours, the rest grey
+      const img = new Image(96, 96);   // the parts Take would bring orange, the rest grey
       img.loading = "lazy";
       img.alt = "";
       img.onerror = () => img.remove();
