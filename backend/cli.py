@@ -494,16 +494,19 @@ def _write_decoded(space, z, frame, path: Path, res: int = 129, faces: int | Non
 def _decode(args) -> int:
     import numpy as np
 
+    import math
+
     from model.data.import_meshes import Frame
     from model.shape_space import ShapeSpace
-    from model.weights import load_weights
+    from model.weights import beside, read_tensors
 
     output = _writable(args.output, EXPORT_FORMATS, "decode")
     if args.faces and args.faces < 100:
         raise SystemExit("sens decode: --faces must be 0 (no decimation) or at least 100")
     _readable(args.latent, "decode")
-    path = Path(args.latent)
-    tensors, meta = load_weights(path.with_suffix("") if path.suffix == ".safetensors" else path)
+    tensors = read_tensors(beside(Path(args.latent), ".safetensors"))
+    metadata = beside(Path(args.latent), ".json")
+    meta = _config_file(str(metadata), "decode") if metadata.is_file() and not args.canonical else {}
     space = ShapeSpace.load(Path(args.weights))
     z = tensors.get("latent")
     want = (space.config.parts, space.config.latent)
@@ -513,8 +516,14 @@ def _decode(args) -> int:
     if not z.isfinite().all():
         raise SystemExit(f"sens decode: {args.latent}: the latent holds NaN or infinite values")
     frame = None
-    if not args.canonical and "scale" in meta:
-        frame = Frame(np.asarray(meta["centre"], np.float32), float(meta["scale"]))
+    if "scale" in meta or "centre" in meta:
+        try:
+            frame = Frame(np.asarray(meta["centre"], np.float32).reshape(3), float(meta["scale"]))
+        except (KeyError, TypeError, ValueError):
+            frame = None
+        if frame is None or not (np.isfinite(frame.centre).all() and math.isfinite(frame.scale) and frame.scale > 0):
+            raise SystemExit(f"sens decode: {metadata}: its centre and scale do not place a shape (three numbers "
+                             "and a positive number); --canonical decodes without them")
     _write_decoded(space, z, frame, output, args.res, args.faces or None)
     return 0
 
@@ -531,7 +540,7 @@ def _infer(args) -> int:
     import cv2
 
     from model.data import sketch as S
-    from model.meshing import export_mesh
+    from model.meshing import export_mesh, without_specks
     from model.pipeline import SketchPipeline, preview
 
     output = _writable(args.output, EXPORT_FORMATS, "infer")
@@ -559,7 +568,7 @@ def _infer(args) -> int:
             result = pipe.refine(result, refine)
     except ValueError as exc:
         raise SystemExit(f"sens infer: {args.sketch}: {exc}")
-    mesh = pipe.mesh(result, res=args.res, max_faces=args.faces or None)
+    mesh = without_specks(pipe.mesh(result, res=args.res, max_faces=args.faces or None))   # as the file holds it
     export_mesh(mesh, output)
     read = f"; read as {result.category}" if result.category else ""
     print(f"wrote {args.output}: {len(mesh.faces)} faces{read}; completed parts: {list(map(int, result.completed.nonzero()[0]))}")

@@ -358,14 +358,16 @@ def export_mesh(mesh: Mesh, path: Path | None = None, file_type: str | None = No
     return data
 
 
-SPECK = 1e-6   # a closed piece of less volume is a speck decimation left: under a fine cell's 3.8e-6
+# a closed piece of less volume, as a share of the cube on the mesh's longest side, is a speck
+# decimation left: 1e-6 in the canonical frame (longest side 1.8), under a fine cell's 3.8e-6
+SPECK = 1e-6 / 1.8 ** 3
 
 
 def without_specks(mesh: Mesh) -> Mesh:
-    """The mesh less its closed pieces of volume under SPECK (a few faces decimation left
-    loose) and those inside out (a hollow inside a solid, which nobody sees and which a
-    printer would take for a void to leave). A mesh of no such piece comes back as it is;
-    a mesh that is nothing but such pieces too."""
+    """The mesh less its closed pieces of volume under SPECK of its size (a few faces that
+    decimation left loose) and those inside out (a hollow inside a solid, which nobody sees and
+    which a printer would take for a void to leave), at whatever scale the mesh is. A mesh of
+    no such piece comes back as it is; a mesh that is nothing but such pieces too."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -376,7 +378,7 @@ def without_specks(mesh: Mesh) -> Mesh:
     piece = label[faces[:, 0]]
     corners = mesh.vertices.astype(np.float64)[faces]
     volume = np.bincount(piece, np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6, count)
-    keep = volume[piece] >= SPECK
+    keep = volume[piece] >= SPECK * float(np.ptp(mesh.vertices, axis=0).max()) ** 3
     if keep.all() or not keep.any():
         return mesh
     used, kept = np.unique(faces[keep], return_inverse=True)

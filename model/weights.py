@@ -42,12 +42,14 @@ def save_weights(tensors: dict[str, torch.Tensor], config: dict, path: Path, hal
 
 def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
     """(tensors as float32, config) from `path`.safetensors and `path`.json."""
-    path = Path(path)
-    weights = beside(path, ".safetensors")
+    return read_tensors(beside(path, ".safetensors")), _config(beside(path, ".json"))
+
+
+def read_tensors(weights: Path) -> dict[str, torch.Tensor]:
+    """The tensors of a .safetensors file, floating ones as float32."""
     if not weights.exists():
         raise FileNotFoundError(f"no weights at {weights}")
-    tensors = {k: v.float() if v.is_floating_point() else v for k, v in _read(weights).items()}
-    return tensors, _config(beside(path, ".json"))
+    return {k: v.float() if v.is_floating_point() else v for k, v in _read(weights).items()}
 
 
 def _read(weights: Path) -> dict[str, torch.Tensor]:

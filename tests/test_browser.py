@@ -305,6 +305,12 @@ def test_a_study_in_the_browser(browser, server):
     participant.click("#q-demographics button[type=submit]")
     participant.wait_for_selector("#q-comments")
     participant.fill("textarea[name=comments]", "Lovely.")
+    # the connection drops and comes back: the page asks the server again and keeps what is typed
+    participant.evaluate("window.sens.conn.ws.close()")
+    participant.wait_for_function(polling=POLL_MS, expression="!window.sens.conn.open", timeout=20_000)
+    participant.wait_for_function(polling=POLL_MS, expression="window.sens.conn.open", timeout=30_000)
+    participant.wait_for_timeout(1000)
+    assert participant.input_value("textarea[name=comments]") == "Lovely."
     participant.click("#q-comments button[type=submit]")
     participant.wait_for_selector("text=Thank you!")
     participant.screenshot(path=str(OUT / "study_participant.png"))

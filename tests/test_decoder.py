@@ -213,7 +213,7 @@ def test_exports_leave_out_specks_and_hollows_inside_a_solid(tmp_path):
 
     solid = trimesh.creation.box(extents=(1.0, 0.8, 0.6))
     hollow = trimesh.creation.box(extents=(0.3, 0.3, 0.3))            # inside the solid, facing in
-    speck = trimesh.creation.box(extents=(0.008,) * 3)                 # 5e-7, under a fine cell
+    speck = trimesh.creation.box(extents=(0.006,) * 3)                 # 2e-7, under a fine cell
     speck.apply_translation((0.9, 0.0, 0.0))
     leg = trimesh.creation.box(extents=(0.02, 0.3, 0.02))              # thin, but a part: 1.2e-4
     leg.apply_translation((0.0, -0.6, 0.0))
@@ -222,10 +222,11 @@ def test_exports_leave_out_specks_and_hollows_inside_a_solid(tmp_path):
     for v, f, p in pieces:
         vertices.append(v); faces.append(f + first); parts.append(p); first += len(v)
     mesh = Mesh(np.concatenate(vertices), np.concatenate(faces).astype(np.int32), np.concatenate(parts))
-    export_mesh(mesh, tmp_path / "out.stl")
-    loaded = trimesh.load(tmp_path / "out.stl")
-    assert len(loaded.faces) == 24 and loaded.is_watertight
-    assert loaded.volume == pytest.approx(0.48 + 0.02 * 0.3 * 0.02, rel=1e-5)   # the solid and the leg, whole
+    for scale in (1.0, 0.05, 30.0):   # a speck is one by its share of the shape, in any units
+        export_mesh(Mesh(mesh.vertices * scale, mesh.faces, mesh.face_part), tmp_path / "out.stl")
+        loaded = trimesh.load(tmp_path / "out.stl")
+        assert len(loaded.faces) == 24 and loaded.is_watertight
+        assert loaded.volume == pytest.approx((0.48 + 0.02 * 0.3 * 0.02) * scale ** 3, rel=1e-5)   # the solid and the leg
     export_mesh(mesh, tmp_path / "out.obj")
     assert (tmp_path / "out.obj").read_text().count("\no ") == 2           # part 1 was only the speck
 

@@ -1,5 +1,6 @@
 """The shipped shape decoder (weights/shape_decoder.*) decodes real shapes, and the
 operations the app relies on behave."""
+import json
 import time
 
 import numpy as np
@@ -150,6 +151,14 @@ def test_cli_invert_decode_and_sample(tmp_path, capsys):
     assert np.abs(np.concatenate([lo, hi])).max() < 1.0 and (hi - lo).max() == pytest.approx(1.8, abs=0.15)
     with pytest.raises(SystemExit, match="not a latent of this decoder"):
         main(["decode", str(WEIGHTS / "router.safetensors"), "-o", str(tmp_path / "x.obj")])
+    meta["scale"] = 0
+    (tmp_path / "z.json").write_text(json.dumps(meta))
+    with pytest.raises(SystemExit, match="z.json: its centre and scale do not place a shape"):
+        main(["decode", str(tmp_path / "z.safetensors"), "-o", str(tmp_path / "x.obj")])
+    (tmp_path / "z.json").unlink()   # a latent alone decodes in the canonical frame
+    assert main(["decode", str(tmp_path / "z.safetensors"), "-o", str(tmp_path / "alone.obj"), "--res", "65"]) == 0
+    lo, hi = trimesh.load(tmp_path / "alone.obj", force="mesh").bounds
+    assert np.abs(np.concatenate([lo, hi])).max() < 1.0
     assert main(["sample", "--category", "chair", "-o", str(tmp_path / "chair.obj"), "--res", "65"]) == 0
     assert len(trimesh.load(tmp_path / "chair.obj", force="mesh").faces) > 100
     (tmp_path / "bad.obj").write_text("garbage")

@@ -62,10 +62,11 @@ function taskEditor(task = { title: "", instructions: "" }) {
   return box;
 }
 
-// A reference image as the study keeps it: as it is if it is small, else at most REFERENCE_SIDE
-// pixels on its longer side as a JPEG on white (a participant's panel shows it a few hundred
-// pixels wide), so that twenty tasks' images fit in one study
-const REFERENCE_SIDE = 1024, REFERENCE_BYTES = 400_000;
+// A reference image as the study keeps it: as it is if it is a small PNG, JPEG or WebP file, else
+// at most REFERENCE_SIDE pixels on its longer side as a JPEG on white (a participant's panel
+// shows it a few hundred pixels wide). Twenty tasks' images of REFERENCE_BYTES, as base64, fit
+// in the server's 8 MB a study
+const REFERENCE_SIDE = 1024, REFERENCE_BYTES = 280_000, KEPT_AS_THEY_ARE = ["image/png", "image/jpeg", "image/webp"];
 async function referenceImage(file) {
   const url = await new Promise((resolve, reject) => {
     const reader = new FileReader();
@@ -77,7 +78,7 @@ async function referenceImage(file) {
   image.src = url;
   try { await image.decode(); } catch (_) { throw new Error("not an image this browser can read (PNG, JPEG or WebP)"); }
   const scale = Math.min(1, REFERENCE_SIDE / Math.max(image.naturalWidth, image.naturalHeight));
-  if (scale === 1 && file.size <= REFERENCE_BYTES) return url;
+  if (scale === 1 && file.size <= REFERENCE_BYTES && KEPT_AS_THEY_ARE.includes(file.type)) return url;
   const canvas = document.createElement("canvas");
   canvas.width = Math.max(1, Math.round(image.naturalWidth * scale));
   canvas.height = Math.max(1, Math.round(image.naturalHeight * scale));
@@ -85,7 +86,12 @@ async function referenceImage(file) {
   g.fillStyle = "#fff";
   g.fillRect(0, 0, canvas.width, canvas.height);
   g.drawImage(image, 0, 0, canvas.width, canvas.height);
-  return canvas.toDataURL("image/jpeg", 0.9);
+  let shrunk;
+  for (const quality of [0.9, 0.8, 0.7, 0.6, 0.5]) {   // a busy photo needs a lower quality to fit
+    shrunk = canvas.toDataURL("image/jpeg", quality);
+    if (shrunk.length * 0.75 <= REFERENCE_BYTES) break;
+  }
+  return shrunk;
 }
 
 function showCreate() {

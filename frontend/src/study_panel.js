@@ -80,9 +80,10 @@ export class StudyPanel {
   // the same, quietly, once the connection is back: the page shows what the server recorded
   // while it was away (a form being filled in stays as it is if nothing changed)
   async sync() {
-    const seen = JSON.stringify([this.info.tasks, this.info.answered]);
+    const record = (info) => JSON.stringify([[...info.tasks.done].sort(), info.tasks.running, [...info.answered].sort()]);
+    const seen = record(this.info);
     try { this.info = await fetchParticipant(this.token); } catch (_) { return; }
-    if (JSON.stringify([this.info.tasks, this.info.answered]) === seen) return;
+    if (record(this.info) === seen) return;
     this.follow();
     this.render();
   }
