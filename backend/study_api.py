@@ -18,7 +18,7 @@ from model.meshing import export_mesh
 from . import protocol as P
 from .recording import UNAVAILABLE, RecordingError
 from .replay import replay
-from .study import SUS_ITEMS, TLX_SCALES, StudyError
+from .study import EXPERIENCE, SUS_ITEMS, TLX_SCALES, StudyError
 
 
 log = logging.getLogger("sens.study")
@@ -188,7 +188,8 @@ async def participant(request: Request):
     answered = await _db(request, studies.answers, p["token"])
     tasks = await _db(request, studies.tasks_of, p["token"])
     return _Reply({"label": p["label"], "session": p["session"], "study": config, "tasks": tasks,
-                   "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES})
+                   "answered": sorted(answered), "sus_items": SUS_ITEMS, "tlx_scales": TLX_SCALES,
+                   "experience": EXPERIENCE})
 
 
 @_guarded

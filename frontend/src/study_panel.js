@@ -2,7 +2,6 @@
 // questionnaires (SUS, NASA-TLX, demographics, comments), sent to the server to be scored.
 
 const LIKERT = ["Strongly disagree", "", "", "", "Strongly agree"];
-const EXPERIENCE = ["none", "a little", "some", "a lot", "professional"];   // backend/study.py's EXPERIENCE
 const TLX_LABELS = {
   mental: ["Mental demand", "How mentally demanding was the task?"],
   physical: ["Physical demand", "How physically demanding was the task?"],
@@ -147,7 +146,7 @@ export class StudyPanel {
         ...[["modelling", "Experience with 3D modelling "], ["drawing", "Experience with drawing "]].map(([name, text]) =>
           // left at "not said", a scale is recorded as no answer, not as "none"
           el("label", {}, text, el("select", { name }, el("option", { value: "" }, "(not said)"),
-            ...EXPERIENCE.map((o) => el("option", {}, o))))));
+            ...this.info.experience.map((o) => el("option", {}, o))))));
     } else {
       form.append(el("h3", {}, "Comments"), el("textarea", { name: "comments", rows: 6, maxlength: 20000, "aria-label": "Comments", placeholder: "Anything you liked, disliked or missed" }));
     }
