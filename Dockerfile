@@ -13,9 +13,10 @@ COPY model model
 COPY backend backend
 COPY weights weights
 COPY configs configs
-# meshoptimizer (decimation) is built from source: a compiler for that step only
+# meshoptimizer (decimation) is built from source: a compiler for that step only. Installed in
+# place (-e), as ./dev setup installs it: the server finds weights/ and frontend/ beside its code
 RUN apt-get update && apt-get install -y --no-install-recommends g++ \
- && pip install --no-cache-dir ".[postgres]" \
+ && pip install --no-cache-dir -e ".[postgres]" \
  && apt-get purge -y g++ && apt-get autoremove -y && rm -rf /var/lib/apt/lists/*
 COPY frontend frontend
 COPY --from=frontend /app/frontend/node_modules frontend/node_modules

@@ -652,9 +652,13 @@ def _topology(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):   # a background job ignores SIGINT unless told otherwise
         signal.signal(sig, lambda *_: stop.set())
-    topology = Topology(args.replicas, args.port, args.database, args.threads).start()
-    print(f"{args.replicas} replicas behind nginx at {topology.url}/ (database {topology.database}); "
-          "Ctrl+C or SIGTERM stops", flush=True)
+    try:
+        topology = Topology(args.replicas, args.port, args.database, args.threads).start()
+    except RuntimeError as exc:
+        raise SystemExit(f"sens topology up: {exc}")
+    replicas = ", ".join(f"{name} on {port}" for name, port, _ in topology.servers)
+    print(f"{args.replicas} replicas ({replicas}) behind nginx at {topology.url}/ (database {topology.database}; "
+          f"logs in {topology.root}, removed on stop); Ctrl+C or SIGTERM stops", flush=True)
     try:
         stop.wait()
     finally:
@@ -998,7 +1002,7 @@ def parser() -> argparse.ArgumentParser:
     topo = top.add_parser("topology", help="the deployment on this machine: nginx, N replicas, PostgreSQL")
     topo.add_argument("action", choices=["up"])
     topo.add_argument("--replicas", type=COUNT, default=2)
-    topo.add_argument("--port", type=PORT, default=8080, help="the router's port")
+    topo.add_argument("--port", type=PORT, default=8080, help="the router's port (default 8080)")
     topo.add_argument("--database", help="a postgresql:// URL (default: a throw-away local cluster)")
     topo.add_argument("--threads", type=COUNT, default=1, help="torch threads per replica")
     topo.set_defaults(run=_topology)

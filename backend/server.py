@@ -807,10 +807,19 @@ async def metrics(request: Request) -> Response:
     return Response(text, media_type="text/plain; version=0.0.4")
 
 
+def _unavailable() -> JSONResponse:
+    """What an HTTP read answers while the database does not."""
+    return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
+
+
 async def shapes(request: Request) -> JSONResponse:
     """The library of saved shapes (newest first), to take parts from."""
     hub: Hub = request.app.state.hub
-    return JSONResponse(await hub.database(hub.store.shapes))
+    try:
+        return JSONResponse(await hub.database(hub.store.shapes))
+    except RecordingError as exc:
+        log.warning("library: %s", exc)
+        return _unavailable()
 
 
 async def shape_thumbnail(request: Request) -> Response:
@@ -828,7 +837,7 @@ async def shape_thumbnail(request: Request) -> Response:
         arrays = await hub.database(hub.store.shape, shape_id) if shape_id < 1 << 63 else None
     except RecordingError as exc:
         log.warning("thumbnail %s: %s", shape_id, exc)
-        return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
+        return _unavailable()
     if arrays is None:
         return JSONResponse({"error": f"no saved shape {shape_id}", "code": "unknown_shape"}, 404)
     try:
@@ -855,7 +864,7 @@ async def export(request: Request) -> Response:
         return JSONResponse({"error": str(exc), "code": exc.code}, 410 if exc.code == "stale_export" else 404)
     except RecordingError as exc:
         log.warning("export %s: %s", name, exc)
-        return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
+        return _unavailable()
     filename = f"sens-{''.join(c for c in token[:8] if c.isalnum())}-r{revision}.{file_type}"
     return Response(data, media_type=MEDIA_TYPES[file_type],
                     headers={"Content-Disposition": f'attachment; filename="{filename}"'})

@@ -130,6 +130,9 @@ class Topology:
         self.replicas, self.port, self.threads = replicas, port or free_port(), threads
         self.database, self.postgres = database, None
         self.root = Path(tempfile.mkdtemp(prefix="sens-topology-"))
+        # nginx started as root runs its worker as nobody, which writes request bodies to
+        # the temp folders here: it must be let through the folder
+        self.root.chmod(0o711)
         self.servers: list[tuple[str, int, subprocess.Popen]] = []
         self.nginx: subprocess.Popen | None = None
 
@@ -138,7 +141,17 @@ class Topology:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self) -> "Topology":
+        """PostgreSQL (unless a database was named), the replicas, then nginx on the router's
+        port; what cannot work (the port taken, no nginx) is said before anything starts."""
         try:
+            nginx = shutil.which("nginx") or "/usr/sbin/nginx"
+            if not os.access(nginx, os.X_OK):
+                raise RuntimeError("no nginx: install Debian's nginx-light package (./dev test does)")
+            with socket.socket() as probe:
+                try:
+                    probe.bind(("127.0.0.1", self.port))
+                except OSError:
+                    raise RuntimeError(f"port {self.port} is in use (another topology?): choose another with --port") from None
             if self.database is None:
                 self.postgres = LocalPostgres().start()
                 self.database = self.postgres.url
@@ -154,11 +167,13 @@ class Topology:
             servers = "\n".join(f"        server 127.0.0.1:{port};" for _, port, _ in self.servers)
             body = ROUTER.format(servers=servers, listen=f"127.0.0.1:{self.port}")
             (self.root / "nginx.conf").write_text(NGINX.format(root=self.root, body=body))
-            nginx = shutil.which("nginx") or "/usr/sbin/nginx"
             self.nginx = subprocess.Popen([nginx, "-c", str(self.root / "nginx.conf"), "-p", str(self.root),
                                            "-g", "daemon off;"], stderr=subprocess.STDOUT,
                                           stdout=open(self.root / "nginx.log", "w"))
             wait_http(self.url + "/health", 30, self.nginx)
+            time.sleep(0.2)
+            if self.nginx.poll() is not None:   # what answered was not this nginx
+                raise RuntimeError(f"nginx stopped at once (see {self.root / 'nginx.log'})")
             return self
         except BaseException:
             for log in sorted(self.root.glob("*.log")):   # what the failed parts said, before it is cleaned up

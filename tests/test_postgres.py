@@ -119,6 +119,11 @@ def test_a_database_away_refuses_writes_and_the_session_resumes_from_its_log(pos
                     reply = await asyncio.wait_for(c.events.get(), 30)
                 assert reply["op"] == "error" and reply["code"] == "unavailable", reply
                 assert health(server) == 503
+                try:   # the library says so too, in words
+                    urllib.request.urlopen(server.url + "/api/shapes", timeout=30)
+                    raise AssertionError("the library answered while the database was away")
+                except urllib.error.HTTPError as err:
+                    assert err.code == 503 and json.loads(err.read())["code"] == "unavailable"
                 postgres.up()
             async with Client.connect(server.ws, session=session) as c:   # back, from the log
                 assert [s["id"] for s in c.state["strokes"]] == kept

@@ -3,9 +3,12 @@ replicas, both recording into one PostgreSQL."""
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import urllib.request
 
+import cv2
+import numpy as np
 import pytest
 
 from backend.client import Client
@@ -51,3 +54,17 @@ def test_a_room_stays_on_one_replica_and_both_replicas_record(topology):
         assert all(recorded.get(s, 0) >= 2 for s in sessions), name   # join + the stroke, from each replica
     health = json.loads(urllib.request.urlopen(topology.url + "/health", timeout=10).read())
     assert health["status"] == "ok"
+
+
+def test_nginx_passes_large_requests_and_a_second_topology_on_its_port_is_refused(topology):
+    # a study with a reference image: nginx buffers a body this large to a temp file
+    image = cv2.imencode(".png", np.random.default_rng(0).integers(0, 256, (160, 160), np.uint8))[1].tobytes()
+    study = {"name": "via nginx", "tasks": [{"title": "Target", "reference": "data:image/png;base64,"
+                                             + base64.b64encode(image).decode()}]}
+    body = json.dumps(study).encode()
+    assert len(body) > 30_000
+    request = urllib.request.Request(topology.url + "/api/studies", body, {"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=60) as reply:
+        assert reply.status == 201 and json.loads(reply.read())["study"]
+    with pytest.raises(RuntimeError, match=f"port {topology.port} is in use"):
+        Topology(replicas=1, port=topology.port).start()   # before it starts anything
