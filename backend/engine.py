@@ -142,13 +142,41 @@ def thumbnail(mesh: Mesh, size: int = THUMBNAIL_SIZE, parts: list[int] | None = 
     return png.tobytes()
 
 
+STRAY_SIZE = 0.2   # a stroke under this share of the largest stroke's extent...
+STRAY_GAP = 0.25   # ...farther than this share of the larger strokes' extent from all of them is a stray mark
+
+
+def framing(strokes: list[Stroke]) -> list[Stroke]:
+    """The strokes whose box frames the sketch: all of them but small marks far from the rest
+    and from any chain of small strokes that reaches it (a tick or a dot in a corner of the canvas), which would shrink the drawing into a corner of
+    the network's window and change what it reads (an airplane's outline and a tick became a
+    chair). A stray mark falls outside the window: the network does not see it."""
+    from scipy.spatial import cKDTree
+
+    extents = np.array([float(np.ptp(s.points[:, :2], axis=0).max()) for s in strokes])
+    large = extents >= STRAY_SIZE * extents.max()
+    if large.all():
+        return strokes
+    points = np.concatenate([s.points[:, :2] for s, big in zip(strokes, large) if big])
+    gap = STRAY_GAP * float(np.ptp(points, axis=0).max())
+    kept, left = large.copy(), set(np.nonzero(~large)[0])
+    while left:   # the drawing grows by the small strokes near it, and by those near them
+        tree = cKDTree(np.concatenate([s.points[:, :2] for s, k in zip(strokes, kept) if k]))
+        joined = {i for i in left if tree.query(strokes[i].points[:, :2])[0].min() <= gap}
+        if not joined:
+            break
+        kept[list(joined)] = True
+        left -= joined
+    return [s for s, k in zip(strokes, kept) if k]
+
+
 def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:
     """Strokes -> the network's input sketch: uint8 (size, size), dark ink on white, framed as
     the corpus frames its sketches (ink box centred, 6 % margin). Widths scale with the frame
     and stay within the corpus's 1-3 pixels, so a small drawing is not a thick blot."""
     if not strokes:
         raise ValueError("the sketch is blank: draw something first")
-    points = np.concatenate([s.points[:, :2] for s in strokes])
+    points = np.concatenate([s.points[:, :2] for s in framing(strokes)])
     lo, hi = points.min(0), points.max(0)
     extent = max(float((hi - lo).max()), 1.0)
     side = extent / (1 - 2 * S.MARGIN)

@@ -240,6 +240,25 @@ def test_rasterize_frames_the_ink_like_the_corpus():
         rasterize([])
 
 
+def test_a_stray_mark_away_from_the_drawing_does_not_shrink_it_into_a_corner():
+    from model.data.build import drawn_strokes
+
+    def strokes(lines):
+        return [Stroke(f"s{i}", np.c_[p, np.full(len(p), 0.5)].astype(np.float32), 3.0) for i, p in enumerate(lines)]
+
+    drawing = [np.asarray(p, np.float32) * 2 + 200 for p in drawn_strokes("airplane", 3)]
+    alone = rasterize(strokes(drawing))
+    tick = np.array([[20, 20], [35, 30]], np.float32)          # a corner of the canvas
+    assert np.array_equal(rasterize(strokes(drawing + [tick])), alone)
+    dot = np.array([[20, 20], [20, 20]], np.float32)
+    assert np.array_equal(rasterize(strokes([dot] + drawing)), alone)
+    # a small stroke by the drawing frames it, as does a long one anywhere
+    lo = np.concatenate(drawing).min(0)
+    assert not np.array_equal(rasterize(strokes(drawing + [lo - [30, 30] + [[0, 0], [8, 6]]])), alone)
+    far_line = np.c_[np.linspace(20, 400, 40), np.full(40, 20.0)].astype(np.float32)
+    assert not np.array_equal(rasterize(strokes(drawing + [far_line])), alone)
+
+
 def test_points_go_out_to_the_hundredth_and_a_single_big_frame_is_no_backlog():
     """A state of 400 long strokes is tens of MB: float32 points printed as 123.45999908447266
     made it 2.5 times that, and an outbox took one such frame for a reader that had stopped."""
