@@ -79,7 +79,7 @@ def apply(session: Session, event: Event) -> None:
         who.selection = set(d["parts"])
     elif kind == "generated":
         session.generated(session.doc, shape_of(event.arrays))
-    elif kind in ("refine", "replace", "take"):
+    elif kind in ("refine", "replace", "take") and not d.get("unchanged"):
         session.edited(shape_of(event.arrays))
     # other kinds (export, questionnaire answers, task marks) change no modelling state
 

@@ -569,10 +569,15 @@ class Hub:
         """`fn(shape, *args)`, a model edit of `shape` in the document of `revision` (both
         taken when it was asked, before any wait): refused with `stale` if the document has
         changed since. The ack names the selected parts that came out with no surface
-        (`empty`), which undo brings back."""
+        (`empty`), which undo brings back, or says the edit gave the shape it had (`unchanged`:
+        recorded, but no undo step)."""
         started = time.perf_counter()
         edited = await self.compute(fn, shape, *args)
         session.require_unchanged(revision)
+        if torch.equal(edited.z, shape.z):   # refine again from the same other parts, say: no undo step for nothing
+            await self.record(session, conn.participant, op, {"parts": parts, "unchanged": True,
+                                                              **({"from": source} if source else {})})
+            return applied(session) | {"unchanged": True}
         session.edited(edited)
         done = applied(session)
         written = self.record(session, conn.participant, op, {"parts": parts, **({"from": source} if source else {})},

@@ -518,7 +518,7 @@ class Studies:
                         image = bytes(e.arrays["image"])
                         kind = "png" if image.startswith(b"\x89PNG") else "jpg" if image.startswith(b"\xff\xd8") else "webp"
                         z.writestr(f"{folder}/{e.id:06d}_imported.{kind}", image)
-                    if e.kind not in SHAPE_EVENTS:
+                    if e.kind not in SHAPE_EVENTS or not e.arrays:   # an edit that changed nothing has no shape
                         continue
                     shape = shape_of(e.arrays)
                     z.writestr(f"{folder}/{e.id:06d}_{e.kind}.obj", export_mesh(shape.mesh, file_type="obj"))

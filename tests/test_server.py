@@ -86,6 +86,15 @@ def test_refine_changes_only_the_selected_parts_and_undo_restores_the_mesh(serve
             await c.request("redo")
             _, _, v3, _, _ = await c.next_mesh()
             assert np.array_equal(v3, v1)
+            # again from the same other parts, refine gives what it gave: said, and no undo step
+            before = (session.revision, len(session.undo_stack), session.doc)
+            reply = await c.request("refine")
+            assert reply["unchanged"] is True and reply["undo"] == before[1]
+            assert (session.revision, len(session.undo_stack), session.doc) == before
+            server.app.state.hub.recorder.submit(lambda: None).result()
+            replayed = replay(session.token, Store(server.app.state.hub.config.database).events(session.token))
+            assert len(replayed.undo_stack) == len(session.undo_stack)
+            assert torch_equal(replayed.doc.shape.z, session.doc.shape.z)
     run(main())
 
 

@@ -141,6 +141,7 @@ def test_a_study_end_to_end(server, photographed):
             _, header, *_ = await c.next_mesh(revision=c.revision)
             await c.request("select", parts=header["parts"][:1])
             await c.request("refine")
+            assert (await c.request("refine"))["unchanged"]   # recorded with no shape: the zip still builds
             await c.request("trace", image=base64.b64encode(photographed("chair_side")).decode(),
                             canvas={"width": 500, "height": 400}, mode="add")
             await c.request("task", task="t1", action="end")
@@ -161,7 +162,7 @@ def test_a_study_end_to_end(server, photographed):
 
     report = call(server, f"/api/studies/{study}/report", admin=admin)
     assert report["sus_per_participant"] == {"Ann": 82.5}
-    assert report["feature_use"]["refine"] == 1 and report["feature_use"]["stroke.end"] == 4
+    assert report["feature_use"]["refine"] == 2 and report["feature_use"]["stroke.end"] == 4
     assert report["feature_use"]["trace"] == 1
     assert report["task_seconds"]["Free design"]["n"] == 1 and report["task_seconds"]["Free design"]["mean"] > 0
     assert report["sus_per_question"][0]["mean"] == 4

@@ -275,7 +275,10 @@ function modelOp(op, fields = {}) {
   return request(op, fields).then((reply) => {
     const parts = reply.parts || selected;
     const empty = reply.empty || [];
-    if (empty.length) say(`${named(empty, true)} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
+    if (reply.unchanged) say(op === "refine"
+      ? `Refine gives ${named(parts)} as ${parts.length > 1 ? "they are" : "it is"}: it makes the selection from the other parts, which have not changed. Redraw ${parts.length > 1 ? "them" : "it"} to change ${parts.length > 1 ? "them" : "it"}.`
+      : `${named(parts, true)} came out as ${parts.length > 1 ? "they were" : "it was"}: nothing changed.`);
+    else if (empty.length) say(`${named(empty, true)} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
     else if (op === "outline") say("The shape's outline replaced the sketch: erase and redraw it; Undo brings the strokes back.");
     else if (DONE[op]) say(`${DONE[op]} ${named(parts)}. Undo goes back.`);
   }, () => {}).finally(() => { $("spinner").hidden = true; });
