@@ -238,6 +238,13 @@ def test_importing_a_photographed_drawing(page, tmp_path, photographed):
     page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size >= 2 && window.sens.stats.meshes > 0",
                            timeout=60_000)
     assert page.evaluate("window.sens.viewer.frame.header.category") == "chair"
+    # no pen-up asked for this shape: the status bar still says what it was read as
+    page.wait_for_function(polling=POLL_MS, expression="document.getElementById('latency').textContent.endsWith('read as chair')",
+                           timeout=10_000)
+    # a message floats clear of the panes' hints
+    page.evaluate("document.getElementById('message').textContent = 'A message long enough to reach the hints of both panes of the studio, left and right'")
+    message, hint = (page.locator(s).bounding_box() for s in ("#message", "#viewer-hint"))
+    assert message["y"] + message["height"] <= hint["y"], (message, hint)
     page.screenshot(path=str(OUT / "imported.png"))
     page.click("#undo")
     page.wait_for_function(polling=POLL_MS, expression="window.sens.pad.strokes.size === 0", timeout=20_000)

@@ -38,6 +38,7 @@ let state = { revision: 0, selection: [], shape: null, undo: 0, redo: 0, live: t
 let penUp = null;        // when the last stroke ended, for the pen-up -> shape latency
 let penUpRevision = Infinity;   // the revision its ack names: a mesh of an older one does not show it
 let acked = null;        // when the server acknowledged it
+let timing = null;       // "shape in N ms" of the last shape a pen-up asked for, until the shape is gone
 // true from a pen-up until the shape that includes that stroke is on screen
 Object.defineProperty(stats, "awaiting", { get: () => penUp !== null });
 
@@ -76,7 +77,7 @@ function applyState(detail) {
   state = detail;
   const lost = (before.selection || []).filter((p) => detail.shape && !detail.shape.parts.includes(p));
   if (lost.length && before.session === detail.session) say(`${named(lost, true)} left your selection: the new shape has no such part.`);
-  if (!detail.shape) $("latency").textContent = "shape –";
+  if (!detail.shape) { $("latency").textContent = "shape –"; timing = null; }
   if (detail.fresh || !detail.strokes.length) $("spinner").hidden = true;   // no shape is on its way
   sessionStorage.setItem("sens-session", detail.session);
   sessionStorage.setItem("sens-participant", detail.you.id);
@@ -200,9 +201,11 @@ conn.addEventListener("mesh", ({ detail }) => {
       stats.latencies.push(ms);
       stats.breakdown.push({ total: ms, compute: detail.header.compute_ms, received: detail.received - penUp,
                              built: built - penUp, acked: acked - penUp });
-      $("latency").textContent = `shape in ${ms.toFixed(0)} ms` + (detail.header.category ? `, read as ${detail.header.category}` : "");
+      timing = `shape in ${ms.toFixed(0)} ms`;
       penUp = null;
     }
+    // a shape that no pen-up asked for (undo, an import, another member's stroke) still says what it was read as
+    $("latency").textContent = timing ? timing + read : detail.header.category ? `shape read as ${detail.header.category}` : "shape shown";
   });
   refresh();
 });
