@@ -661,8 +661,11 @@ class Hub:
                 raise SessionError("unknown_shape", f"no saved shape {args['shape']}")
             z, presence = arrays["z"], arrays["presence"]
             source = {"shape": args["shape"]}
-        return await self._edit(conn, session, "take", parts, shape, revision, self.engine.take, z, presence, parts,
+        done = await self._edit(conn, session, "take", parts, shape, revision, self.engine.take, z, presence, parts,
                                 source=source) | {"parts": parts}
+        # parts of another kind of shape: its slots hold other parts (a chair's seat where a lamp's shade was)
+        theirs = self.engine.pipeline.category_of(torch.as_tensor(z)) if shape.category else None
+        return done | ({"from_category": theirs, "category": shape.category} if theirs and theirs != shape.category else {})
 
     async def op_task(self, conn, session, args):
         try:   # checked and recorded in one call on the recording thread: nothing comes between

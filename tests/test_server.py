@@ -438,7 +438,7 @@ def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
             saved = (await theirs.request("save", name="their chair"))["shape"]
             mine.drain_meshes()
             reply = await mine.request("take", session=them.token, parts=parts)
-            assert reply["parts"] == parts
+            assert reply["parts"] == parts and "from_category" not in reply   # a chair's parts into a chair
             await mine.next_mesh()
             z = me.doc.shape.z
             others = [i for i in range(16) if i not in parts]
@@ -479,6 +479,12 @@ def test_taking_parts_from_another_session_and_from_a_saved_shape(server):
                 assert refused.value.code == 404 and json.loads(refused.value.read())["code"] == "unknown_shape"
             with pytest.raises(ServerError, match="unknown_shape"):
                 await mine.request("take", shape=10 ** 9)
+            async with Client.connect(server.ws) as plane:   # parts of another kind of shape: said
+                for pts in drawn_strokes("airplane", 0):
+                    await plane.draw(pts * 2 + 30)
+                await plane.next_mesh(revision=plane.revision)
+                reply = await mine.request("take", session=hub_session(server, plane).token, parts=picked)
+                assert (reply["from_category"], reply["category"]) == ("airplane", "chair")
     run(main())
 
 

@@ -281,6 +281,8 @@ function modelOp(op, fields = {}) {
     if (reply.unchanged) say(op === "refine"
       ? `Refine gives ${named(parts)} as ${parts.length > 1 ? "they are" : "it is"}: it makes the selection from the other parts, which have not changed. Redraw ${parts.length > 1 ? "them" : "it"} to change ${parts.length > 1 ? "them" : "it"}.`
       : `${named(parts, true)} came out as ${parts.length > 1 ? "they were" : "it was"}: nothing changed.`);
+    else if (reply.from_category) say(`Took ${named(parts)} of a ${reply.from_category} into this ${reply.category}: `
+      + `a slot of another kind of shape holds another kind of part. Undo goes back.`, true);
     else if (empty.length) say(`${named(empty, true)} came out empty: Undo brings ${empty.length > 1 ? "them" : "it"} back.`, true);
     else if (op === "outline") say("The shape's outline replaced the sketch: erase and redraw it; Undo brings the strokes back.");
     else if (DONE[op]) say(`${DONE[op]} ${named(parts)}. Undo goes back.`);
