@@ -148,9 +148,10 @@ STRAY_GAP = 0.25   # ...farther than this share of the larger strokes' extent fr
 
 def framing(strokes: list[Stroke]) -> list[Stroke]:
     """The strokes whose box frames the sketch: all of them but small marks far from the rest
-    and from any chain of small strokes that reaches it (a tick or a dot in a corner of the canvas), which would shrink the drawing into a corner of
-    the network's window and change what it reads (an airplane's outline and a tick became a
-    chair). A stray mark falls outside the window: the network does not see it."""
+    and from any chain of small strokes that reaches it (a tick or a dot in a corner of the
+    canvas), which would shrink the drawing into a corner of the network's window and change
+    what it reads (an airplane's outline and a tick became a chair). A stray mark falls outside
+    the window: the network does not see it."""
     from scipy.spatial import cKDTree
 
     extents = np.array([float(np.ptp(s.points[:, :2], axis=0).max()) for s in strokes])

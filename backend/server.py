@@ -574,14 +574,13 @@ class Hub:
         started = time.perf_counter()
         edited = await self.compute(fn, shape, *args)
         session.require_unchanged(revision)
+        data = {"parts": parts, **({"from": source} if source else {})}
         if torch.equal(edited.z, shape.z):   # refine again from the same other parts, say: no undo step for nothing
-            await self.record(session, conn.participant, op, {"parts": parts, "unchanged": True,
-                                                              **({"from": source} if source else {})})
+            await self.record(session, conn.participant, op, data | {"unchanged": True})
             return applied(session) | {"unchanged": True}
         session.edited(edited)
         done = applied(session)
-        written = self.record(session, conn.participant, op, {"parts": parts, **({"from": source} if source else {})},
-                              shape_arrays(edited))
+        written = self.record(session, conn.participant, op, data, shape_arrays(edited))
         self.publish(session, started)
         await written   # the ack waits for the commit
         empty = sorted(set(shape.parts).intersection(parts) - set(edited.parts))
