@@ -142,33 +142,46 @@ def thumbnail(mesh: Mesh, size: int = THUMBNAIL_SIZE, parts: list[int] | None = 
     return png.tobytes()
 
 
-STRAY_SIZE = 0.2   # a stroke under this share of the largest stroke's extent...
-STRAY_GAP = 0.25   # ...farther than this share of the larger strokes' extent from all of them is a stray mark
+STRAY_GAP = 0.15     # strokes whose ink comes within this share of the sketch's extent of each other group
+STRAY_SHARE = 0.1    # a group of less of the sketch's ink...
+STRAY_FAR = 0.25     # ...farther than this share of the main group's extent from it is a stray mark
 
 
 def framing(strokes: list[Stroke]) -> list[Stroke]:
-    """The strokes whose box frames the sketch: all of them but small marks far from the rest
-    and from any chain of small strokes that reaches it (a tick or a dot in a corner of the
-    canvas), which would shrink the drawing into a corner of the network's window and change
-    what it reads (an airplane's outline and a tick became a chair). A stray mark falls outside
-    the window: the network does not see it."""
+    """The strokes whose box frames the sketch: all of them but stray marks, small groups of
+    strokes far from the drawing (a tick or a dot in a corner of the canvas), which would shrink
+    it into a corner of the network's window and change what it reads (an airplane's outline
+    and a tick became a chair). Strokes group where their ink comes near each other (on a grid
+    of a quarter of STRAY_GAP), so a drawing of dots or dashes is one group; the group of most
+    ink is the drawing. A stray mark falls outside the window: the network does not see it."""
+    from scipy import ndimage
     from scipy.spatial import cKDTree
 
-    extents = np.array([float(np.ptp(s.points[:, :2], axis=0).max()) for s in strokes])
-    large = extents >= STRAY_SIZE * extents.max()
-    if large.all():
+    points = [s.points[:, :2] for s in strokes]
+    every = np.concatenate(points)
+    lo, extent = every.min(0), float(np.ptp(every, axis=0).max())
+    if len(strokes) < 2 or extent <= 0:
         return strokes
-    points = np.concatenate([s.points[:, :2] for s, big in zip(strokes, large) if big])
-    gap = STRAY_GAP * float(np.ptp(points, axis=0).max())
-    kept, left = large.copy(), set(np.nonzero(~large)[0])
-    while left:   # the drawing grows by the small strokes near it, and by those near them
-        tree = cKDTree(np.concatenate([s.points[:, :2] for s, k in zip(strokes, kept) if k]))
-        joined = {i for i in left if tree.query(strokes[i].points[:, :2])[0].min() <= gap}
-        if not joined:
-            break
-        kept[list(joined)] = True
-        left -= joined
-    return [s for s, k in zip(strokes, kept) if k]
+    cell = STRAY_GAP * extent / 4
+    cells = [np.floor((p - lo) / cell).astype(int) for p in points]
+    grid = np.zeros(np.concatenate(cells).max(0) + 1, bool)
+    for c in cells:
+        grid[c[:, 0], c[:, 1]] = True
+    groups, count = ndimage.label(ndimage.binary_dilation(grid, np.ones((3, 3), bool), iterations=2), np.ones((3, 3)))
+    if count < 2:
+        return strokes
+    group = np.array([groups[c[0, 0], c[0, 1]] for c in cells])
+    ink = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + s.width for p, s in zip(points, strokes)])
+    share = np.bincount(group, ink, count + 1) / ink.sum()
+    main = int(share.argmax())
+    drawing = np.concatenate([p for p, g in zip(points, group) if g == main])
+    tree, far = cKDTree(drawing), STRAY_FAR * float(np.ptp(drawing, axis=0).max())
+
+    def stray(g: int) -> bool:
+        return share[g] < STRAY_SHARE and tree.query(np.concatenate([p for p, h in zip(points, group) if h == g]))[0].min() > far
+
+    strays = {g for g in set(group.tolist()) - {main} if stray(g)}
+    return [s for s, g in zip(strokes, group) if g not in strays]
 
 
 def rasterize(strokes: list[Stroke], size: int = S.SIZE) -> np.ndarray:

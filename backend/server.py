@@ -816,7 +816,8 @@ async def metrics(request: Request) -> Response:
 
 def _unavailable() -> JSONResponse:
     """What an HTTP read answers while the database does not."""
-    return JSONResponse({"error": f"{UNAVAILABLE} Try again shortly.", "code": "unavailable"}, 503)
+    return JSONResponse({"error": "The server cannot read its database right now. Try again shortly.",
+                         "code": "unavailable"}, 503)
 
 
 async def shapes(request: Request) -> JSONResponse:

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from backend import protocol as P
-from backend.engine import Shape, Stroke, rasterize
+from backend.engine import Shape, Stroke, framing, rasterize
 from backend.session import Session, SessionError
 from model.data.surface import Mesh
 
@@ -257,6 +257,10 @@ def test_a_stray_mark_away_from_the_drawing_does_not_shrink_it_into_a_corner():
     assert not np.array_equal(rasterize(strokes(drawing + [lo - [30, 30] + [[0, 0], [8, 6]]])), alone)
     far_line = np.c_[np.linspace(20, 400, 40), np.full(40, 20.0)].astype(np.float32)
     assert not np.array_equal(rasterize(strokes(drawing + [far_line])), alone)
+    # a drawing of dots, and one dash: every dot frames it (the dash alone did)
+    dots = [np.repeat(p[i:i + 1], 2, 0) for p in drawing for i in range(0, len(p), 6)]
+    dotted = strokes(dots + [np.array([[300, 300], [322, 300]], np.float32)])
+    assert framing(dotted) == dotted
 
 
 def test_points_go_out_to_the_hundredth_and_a_single_big_frame_is_no_backlog():

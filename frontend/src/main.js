@@ -203,7 +203,7 @@ conn.addEventListener("mesh", ({ detail }) => {
                              built: built - penUp, acked: acked - penUp });
       timing = `shape in ${ms.toFixed(0)} ms`;
       penUp = null;
-    }
+    } else timing = null;   // the time of an earlier shape is not this one's
     // a shape that no pen-up asked for (undo, an import, another member's stroke) still says what it was read as
     $("latency").textContent = timing ? timing + read : detail.header.category ? `shape read as ${detail.header.category}` : "shape shown";
   });
