@@ -57,22 +57,28 @@ class Client:
                 client.reader.cancel()
 
     async def _read(self) -> None:
-        async for frame in self.ws:
-            if isinstance(frame, bytes):
-                header, vertices, faces, parts = P.read_mesh_frame(frame)
-                self.mesh_bytes.append(len(frame))
-                await self.meshes.put((time.perf_counter(), header, vertices, faces, parts))
-                continue
-            message = json.loads(frame)
-            if message.get("op") == "state":
-                self.state = message
-            if message.get("op") in ("state", "ack", "stroke.end") and "revision" in message:
-                self.revision = max(self.revision, message["revision"])
-            future = self.waiting.pop(message.get("seq"), None) if message.get("seq") is not None else None
-            if future is not None and not future.done():
-                future.set_result(message)
-            else:
-                await self.events.put(message)
+        try:
+            async for frame in self.ws:
+                if isinstance(frame, bytes):
+                    header, vertices, faces, parts = P.read_mesh_frame(frame)
+                    self.mesh_bytes.append(len(frame))
+                    await self.meshes.put((time.perf_counter(), header, vertices, faces, parts))
+                    continue
+                message = json.loads(frame)
+                if message.get("op") == "state":
+                    self.state = message
+                if message.get("op") in ("state", "ack", "stroke.end") and "revision" in message:
+                    self.revision = max(self.revision, message["revision"])
+                future = self.waiting.pop(message.get("seq"), None) if message.get("seq") is not None else None
+                if future is not None and not future.done():
+                    future.set_result(message)
+                else:
+                    await self.events.put(message)
+        finally:   # closed: a request waiting for its answer hears so at once, not at its timeout
+            for future in self.waiting.values():
+                if not future.done():
+                    future.set_exception(ConnectionError("the connection closed before the answer came"))
+            self.waiting.clear()
 
     async def send_raw(self, text: str) -> None:
         await self.ws.send(text)
@@ -85,6 +91,8 @@ class Client:
     async def request(self, op: str, timeout: float = 30.0, **fields) -> dict:
         """Send one message and wait for its answer; a server error frame raises ServerError."""
         seq = next(self.seq)
+        if self.reader.done():
+            raise ConnectionError("the connection is closed")
         future = asyncio.get_running_loop().create_future()
         self.waiting[seq] = future
         await self.ws.send(json.dumps({"op": op, "seq": seq, **fields}))

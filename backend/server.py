@@ -228,6 +228,7 @@ class Hub:
         self.sessions: dict[str, Session] = {}
         self.members: dict[str, set[Connection]] = {}
         self.pending: dict[str, bool] = {}   # session -> a generation is running (value: another is wanted)
+        self.stopping = False   # the server is shutting down: its model thread takes no more work
         # an export names the shape it was asked for: (session, revision) -> that shape, the
         # newest PINNED; and the files made of them, (session, revision, format) -> the job
         # making or holding them, the newest within EXPORT_CACHE_BYTES
@@ -423,7 +424,7 @@ class Hub:
     async def _generate(self, session: Session) -> None:
         token = session.token
         try:
-            while True:
+            while not self.stopping:
                 doc = session.doc
                 if doc.strokes and not doc.fresh:
                     started = time.perf_counter()
@@ -895,6 +896,7 @@ def create_app(config: ServerConfig | None = None, engine: Engine | None = None)
         task = asyncio.create_task(_expire_sessions(hub))
         yield
         task.cancel()
+        hub.stopping = True
         hub.worker.shutdown(wait=True, cancel_futures=True)    # the running job ends, queued ones do not start
         hub.exporter.shutdown(wait=True, cancel_futures=True)
         hub.recorder.shutdown(wait=True)   # every queued event reaches the log

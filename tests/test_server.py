@@ -5,6 +5,7 @@ import asyncio
 import base64
 import io
 import json
+import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -557,3 +558,23 @@ async def until(condition, timeout: float = 20.0) -> None:
     while not condition():
         assert asyncio.get_running_loop().time() < deadline, "the server never got there"
         await asyncio.sleep(0.02)
+
+
+def test_a_request_hears_at_once_that_its_connection_closed(server):
+    """The test client (and `sens bench serve`): a request waiting for an answer when the
+    connection closes fails then, not at its timeout, and one sent after fails at once."""
+    async def main():
+        async with Client.connect(server.ws) as c:
+            await draw_chair(c)
+            # an outline is answered once it is traced: a while
+            waiting = asyncio.create_task(c.request("outline", timeout=60, view=VIEW, canvas={"width": 500, "height": 400},
+                                                    mode="add"))
+            await asyncio.sleep(0.01)
+            started = time.monotonic()
+            await c.ws.close()
+            with pytest.raises(ConnectionError):
+                await waiting
+            assert time.monotonic() - started < 10
+            with pytest.raises(ConnectionError):
+                await c.request("undo")
+    run(main())
