@@ -658,11 +658,22 @@ def _topology(args) -> int:
         raise SystemExit(f"sens topology up: {exc}")
     replicas = ", ".join(f"{name} on {port}" for name, port, _ in topology.servers)
     print(f"{args.replicas} replicas ({replicas}) behind nginx at {topology.url}/ (database {topology.database}; "
-          f"logs in {topology.root}, removed on stop); Ctrl+C or SIGTERM stops", flush=True)
+          f"logs in {topology.root}, removed on stop unless a replica died); Ctrl+C or SIGTERM stops", flush=True)
+    said = set()
     try:
-        stop.wait()
+        while not stop.wait(2):   # a replica that dies is said once; nginx sends its rooms to the others
+            exited = topology.exited()
+            for name, port, code, log in exited:
+                if name not in said:
+                    said.add(name)
+                    left = len(topology.servers) - len(exited)
+                    print(f"replica {name} (port {port}) exited with status {code}; "
+                          + (f"its rooms move to the {left} left" if left else "no replica is left")
+                          + f". Its log: {log}", file=sys.stderr, flush=True)
     finally:
-        topology.stop()
+        topology.stop(keep_logs=bool(said))
+        if said:
+            print(f"the logs are kept in {topology.root}", file=sys.stderr)
     return 0
 
 

@@ -181,7 +181,13 @@ class Topology:
             self.stop()
             raise
 
-    def stop(self) -> None:
+    def exited(self) -> list[tuple[str, int, int, Path]]:
+        """The replicas that have stopped by themselves: (name, port, exit code, log)."""
+        return [(name, port, process.returncode, self.root / f"{name}.log")
+                for name, port, process in self.servers if process.poll() is not None]
+
+    def stop(self, keep_logs: bool = False) -> None:
+        """Everything down; the logs go with the temp folder unless `keep_logs`."""
         if self.nginx is not None:
             self.nginx.terminate()
             self.nginx.wait(10)
@@ -194,4 +200,5 @@ class Topology:
                 process.kill()
         if self.postgres is not None:
             self.postgres.stop()
-        shutil.rmtree(self.root, ignore_errors=True)
+        if not keep_logs:
+            shutil.rmtree(self.root, ignore_errors=True)

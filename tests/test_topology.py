@@ -68,3 +68,20 @@ def test_nginx_passes_large_requests_and_a_second_topology_on_its_port_is_refuse
         assert reply.status == 201 and json.loads(reply.read())["study"]
     with pytest.raises(RuntimeError, match=f"port {topology.port} is in use"):
         Topology(replicas=1, port=topology.port).start()   # before it starts anything
+
+
+def test_a_replica_that_dies_is_named_and_its_log_can_be_kept(topology):
+    """Last in this module: it kills a replica. The others take its rooms (nginx routes round it)."""
+    name, port, process = topology.servers[-1]
+    process.kill()
+    process.wait(20)
+    assert [(n, p) for n, p, _, _ in topology.exited()] == [(name, port)]
+    log = topology.exited()[0][3]
+    assert log.is_file()
+    ws = topology.url.replace("http://", "ws://") + "/ws"
+
+    async def main():
+        for _ in range(4):   # every room reaches a live replica
+            async with Client.connect(ws) as c:
+                assert c.state["replica"] != name
+    asyncio.run(asyncio.wait_for(main(), 120))
