@@ -17,7 +17,7 @@ from model.data.surface import Mesh
 
 from .engine import Shape, Stroke
 from .recording import Event
-from .session import Participant, Session
+from .session import Participant, Session, edit_change
 
 SHAPE_EVENTS = ("generated", "refine", "replace", "take")
 
@@ -80,7 +80,7 @@ def apply(session: Session, event: Event) -> None:
     elif kind == "generated":
         session.generated(session.doc, shape_of(event.arrays))
     elif kind in ("refine", "replace", "take") and not d.get("unchanged"):
-        session.edited(shape_of(event.arrays))
+        session.edited(shape_of(event.arrays), edit_change(kind, d.get("parts", [])))
     # other kinds (export, questionnaire answers, task marks) change no modelling state
 
 

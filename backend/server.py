@@ -36,7 +36,7 @@ from .engine import THUMBNAIL_SIZE, Engine, EngineConfig, Shape, Stroke, View, r
 from .metrics import Metrics
 from .recording import UNAVAILABLE, RecordingError, Store
 from .replay import replay, shape_arrays, shape_of
-from .session import Participant, Session, SessionError
+from .session import Participant, Session, SessionError, edit_change
 from .study import Studies, StudyError
 from .study_api import ROUTES as STUDY_ROUTES
 
@@ -519,12 +519,13 @@ class Hub:
         return await self._changed(conn, session, "erase", args)
 
     async def op_undo(self, conn, session, args):
+        undone = session.doc.change
         session.undo()
-        return await self._changed(conn, session, "undo", args)
+        return await self._changed(conn, session, "undo", args) | {"change": undone}
 
     async def op_redo(self, conn, session, args):
         session.redo()
-        return await self._changed(conn, session, "redo", args)
+        return await self._changed(conn, session, "redo", args) | {"change": session.doc.change}
 
     async def op_clear(self, conn, session, args):
         session.clear()
@@ -579,7 +580,7 @@ class Hub:
         if torch.equal(edited.z, shape.z):   # refine again from the same other parts, say: no undo step for nothing
             await self.record(session, conn.participant, op, data | {"unchanged": True})
             return applied(session) | {"unchanged": True}
-        session.edited(edited)
+        session.edited(edited, edit_change(op, parts))
         done = applied(session)
         written = self.record(session, conn.participant, op, data, shape_arrays(edited))
         self.publish(session, started)

@@ -19,6 +19,14 @@ from .engine import Shape, Stroke, rounded
 from .protocol import Limits
 
 HISTORY = 100  # documents kept for undo
+EDITS = {"refine": "refine", "replace": "redraw", "take": "take"}   # the model edits, as undo names them
+
+
+def edit_change(op: str, parts: list[int]) -> str:
+    """What a model edit did, in words: "the refine of parts 3, 4"."""
+    if not parts:
+        return f"the {EDITS[op]}"
+    return f"the {EDITS[op]} of part{'s' if len(parts) > 1 else ''} {', '.join(map(str, parts))}"
 # people's colours: none orange or teal, the viewer's colours of selected and completed parts
 COLOURS = ("#2f6fde", "#7048e8", "#2b8a3e", "#ae3ec9", "#c2255c", "#5c940d", "#1864ab", "#862e9c")
 
@@ -34,6 +42,7 @@ class Document:
     strokes: tuple[Stroke, ...] = ()
     shape: Shape | None = None
     fresh: bool = True   # the shape follows from the strokes (false after a stroke, until generated)
+    change: str = ""     # what made it, in words ("a stroke", "the refine of part 3"): what undo takes back
 
     def stroke_ids(self) -> set[str]:
         return {s.id for s in self.strokes}
@@ -75,10 +84,10 @@ class Session:
 
     # ------------------------------------------------------------ history
 
-    def _commit(self, doc: Document) -> Document:
+    def _commit(self, doc: Document, change: str) -> Document:
         self.undo_stack = (self.undo_stack + [self.doc])[-HISTORY:]
         self.redo_stack.clear()
-        return self._set(doc)
+        return self._set(replace(doc, change=change))
 
     def _set(self, doc: Document) -> Document:
         if doc.shape is not self.doc.shape:
@@ -132,7 +141,7 @@ class Session:
         if not drawing.parts:
             raise SessionError("empty_stroke", f"stroke {stroke_id!r} has no points; it was dropped")
         stroke = Stroke(stroke_id, np.concatenate(drawing.parts), drawing.width)
-        self._commit(replace(self.doc, strokes=self.doc.strokes + (stroke,), fresh=False))
+        self._commit(replace(self.doc, strokes=self.doc.strokes + (stroke,), fresh=False), "a stroke")
         return stroke
 
     def drawn_by(self, by: object) -> list[str]:
@@ -159,7 +168,7 @@ class Session:
             raise SessionError("duplicate_stroke", f"piece ids must be new and distinct: {clash[:5]}")
         if len(kept) + len(new) > self.limits.strokes:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
-        self._commit(replace(self.doc, strokes=kept + tuple(new), fresh=False))
+        self._commit(replace(self.doc, strokes=kept + tuple(new), fresh=False), "an erasure")
 
     def add_strokes(self, strokes: list[Stroke], replace_all: bool, new_drawing: bool = False) -> None:
         """Strokes from the server, one undo step: the shape's outline (the shape stays, as the
@@ -168,14 +177,15 @@ class Session:
         if len(kept) + len(strokes) > self.limits.strokes:
             raise SessionError("too_many_strokes", f"a sketch holds at most {self.limits.strokes} strokes")
         fresh = self.doc.fresh and self.doc.shape is not None and not new_drawing   # strokes without a shape are its to follow
-        self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=fresh))
+        self._commit(replace(self.doc, strokes=kept + tuple(strokes), fresh=fresh),
+                     "the imported drawing" if new_drawing else "the outline")
 
     def clear(self) -> None:
         """A new sketch. Strokes someone is drawing meanwhile are not the sketch's yet: they
         end on the new one, as the pen that draws them expects."""
         if not self.doc.strokes and self.doc.shape is None:
             raise SessionError("nothing_to_clear", "the sketch is already empty")
-        self._commit(Document())
+        self._commit(Document(), "New")
 
     # ------------------------------------------------------------ shape and selection
 
@@ -189,10 +199,10 @@ class Session:
         self._set(replace(self.doc, shape=shape, fresh=True))
         return True
 
-    def edited(self, shape: Shape) -> None:
+    def edited(self, shape: Shape, change: str = "a model edit") -> None:
         """A model edit (refinement, part replacement, parts taken): a new undo step, whose
         shape follows the sketch (refine and take start from a shape that did: `current_shape`)."""
-        self._commit(replace(self.doc, shape=shape, fresh=True))
+        self._commit(replace(self.doc, shape=shape, fresh=True), change)
 
     def require_shape(self) -> Shape:
         if self.doc.shape is None:

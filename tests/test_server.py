@@ -80,11 +80,11 @@ def test_refine_changes_only_the_selected_parts_and_undo_restores_the_mesh(serve
             others = [i for i in range(16) if i != part]
             assert torch_equal(z1[others], z0[others]) and not torch_equal(z1[part], z0[part])
             assert not (len(v1) == len(v0) and np.array_equal(v1, v0))
-            await c.request("undo")
+            assert (await c.request("undo"))["change"] == f"the refine of part {part}"   # undo says what it took back
             _, h2, v2, f2, p2 = await c.next_mesh()
             assert np.array_equal(v2, v0) and np.array_equal(f2, f0) and np.array_equal(p2, p0)
             assert torch_equal(session.doc.shape.z, z0)
-            await c.request("redo")
+            assert (await c.request("redo"))["change"] == f"the refine of part {part}"
             _, _, v3, _, _ = await c.next_mesh()
             assert np.array_equal(v3, v1)
             # again from the same other parts, refine gives what it gave: said, and no undo step
@@ -94,7 +94,8 @@ def test_refine_changes_only_the_selected_parts_and_undo_restores_the_mesh(serve
             assert (session.revision, len(session.undo_stack), session.doc) == before
             server.app.state.hub.recorder.submit(lambda: None).result()
             replayed = replay(session.token, Store(server.app.state.hub.config.database).events(session.token))
-            assert len(replayed.undo_stack) == len(session.undo_stack)
+            assert len(replayed.undo_stack) == len(session.undo_stack) and replayed.doc.change == session.doc.change
+            assert [d.change for d in session.undo_stack[-2:]] == ["a stroke", "a stroke"]
             assert torch_equal(replayed.doc.shape.z, session.doc.shape.z)
     run(main())
 

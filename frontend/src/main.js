@@ -325,8 +325,8 @@ const actions = {
   pen: () => setTool("pen"),
   eraser: () => setTool("eraser"),
   select: () => setTool(viewer.selectMode ? "pen" : "select"),
-  undo: () => request("undo").catch(() => {}),
-  redo: () => request("redo").catch(() => {}),
+  undo: () => request("undo").then((r) => { if (r.change) say(`Undid ${r.change}.`); }, () => {}),
+  redo: () => request("redo").then((r) => { if (r.change) say(`Redid ${r.change}.`); }, () => {}),
   clear: () => {
     const others = people.filter((p) => p.online && p.id !== conn.participant).length;
     if (others && !confirm(`Start a new sketch for everyone in this session (${others + 1} people)? Undo brings this one back.`)) return;
