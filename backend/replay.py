@@ -77,6 +77,7 @@ def apply(session: Session, event: Event) -> None:
         session.live = d["on"]
     elif kind == "select":
         who.selection = set(d["parts"])
+        who.dropped.clear()   # as Session.select: the member chose anew
     elif kind == "generated":
         session.generated(session.doc, shape_of(event.arrays))
     elif kind in ("refine", "replace", "take") and not d.get("unchanged"):

@@ -63,6 +63,7 @@ class Participant:
     name: str
     colour: str
     selection: set[int] = field(default_factory=set)
+    dropped: set[int] = field(default_factory=set)   # selected parts a new shape lacked: undo and redo give them back
 
     def as_json(self) -> dict:
         return {"id": self.id, "name": self.name, "colour": self.colour, "selection": sorted(self.selection)}
@@ -89,7 +90,9 @@ class Session:
         self.redo_stack.clear()
         return self._set(replace(doc, change=change))
 
-    def _set(self, doc: Document) -> Document:
+    def _set(self, doc: Document, restore: bool = False) -> Document:
+        """`doc` becomes the document. A part the new shape lacks leaves each selection; with
+        `restore` (undo, redo), a part that left that way and is back comes back into it."""
         if doc.shape is not self.doc.shape:
             self.shape_since = self.revision + 1
         self.doc = doc
@@ -97,20 +100,24 @@ class Session:
         self.touched = time.time()
         parts = set() if doc.shape is None else set(doc.shape.parts)
         for p in self.participants.values():
+            p.dropped |= p.selection - parts
             p.selection &= parts
+            if restore:
+                p.selection |= p.dropped & parts
+                p.dropped -= parts
         return doc
 
     def undo(self) -> Document:
         if not self.undo_stack:
             raise SessionError("nothing_to_undo", "there is nothing to undo")
         self.redo_stack.append(self.doc)
-        return self._set(self.undo_stack.pop())
+        return self._set(self.undo_stack.pop(), restore=True)
 
     def redo(self) -> Document:
         if not self.redo_stack:
             raise SessionError("nothing_to_redo", "there is nothing to redo")
         self.undo_stack.append(self.doc)
-        return self._set(self.redo_stack.pop())
+        return self._set(self.redo_stack.pop(), restore=True)
 
     # ------------------------------------------------------------ strokes
 
@@ -245,6 +252,7 @@ class Session:
         unknown = sorted(set(parts) - set(shape.parts))
         if unknown:
             raise SessionError("unknown_part", f"the shape has no parts {unknown[:10]}; it has {shape.parts}")
+        who.dropped.clear()   # the member chose anew
         if mode == "set":
             who.selection = set(parts)
         elif mode == "add":

@@ -275,3 +275,24 @@ def test_points_go_out_to_the_hundredth_and_a_single_big_frame_is_no_backlog():
     assert not box.overflowed.is_set() and len(box.items) == 1
     box.put("y" * 10)                         # behind it, the backlog is past the bytes
     assert box.overflowed.is_set() and not box.items
+
+
+def test_undo_gives_back_the_selected_parts_an_edit_left_empty():
+    """A redraw that left a selected part empty took it out of the selection; undo brings the
+    part back, and now the selection with it (and redo takes both away again)."""
+    s = Session()
+    ann, bob = s.join(name="Ann"), s.join(name="Bob")
+    s.begin_stroke("a", 2.0, np.ones((2, 3), np.float32))
+    s.end_stroke("a", np.zeros((0, 3), np.float32))
+    s.generated(s.doc, fake_shape([0, 1, 2]))
+    s.select(ann, [1, 2], "set")
+    s.select(bob, [2], "set")
+    s.edited(fake_shape([0, 1]))                     # part 2 came out empty
+    assert ann.selection == {1} and bob.selection == set()
+    s.undo()
+    assert ann.selection == {1, 2} and bob.selection == {2}
+    s.redo()
+    assert ann.selection == {1} and bob.selection == set()
+    s.select(bob, [0], "set")                        # Bob chose anew: his old part stays out
+    s.undo()
+    assert ann.selection == {1, 2} and bob.selection == {0}
