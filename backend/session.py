@@ -19,6 +19,8 @@ from .engine import Shape, Stroke, rounded
 from .protocol import Limits
 
 HISTORY = 100  # documents kept for undo
+# people's colours: none orange or teal, the viewer's colours of selected and completed parts
+COLOURS = ("#2f6fde", "#7048e8", "#2b8a3e", "#ae3ec9", "#c2255c", "#5c940d", "#1864ab", "#862e9c")
 EDITS = {"refine": "refine", "replace": "redraw", "take": "take"}   # the model edits, as undo names them
 
 
@@ -27,8 +29,6 @@ def edit_change(op: str, parts: list[int]) -> str:
     if not parts:
         return f"the {EDITS[op]}"
     return f"the {EDITS[op]} of part{'s' if len(parts) > 1 else ''} {', '.join(map(str, parts))}"
-# people's colours: none orange or teal, the viewer's colours of selected and completed parts
-COLOURS = ("#2f6fde", "#7048e8", "#2b8a3e", "#ae3ec9", "#c2255c", "#5c940d", "#1864ab", "#862e9c")
 
 
 class SessionError(ValueError):
@@ -192,7 +192,7 @@ class Session:
         end on the new one, as the pen that draws them expects."""
         if not self.doc.strokes and self.doc.shape is None:
             raise SessionError("nothing_to_clear", "the sketch is already empty")
-        self._commit(Document(), "New")
+        self._commit(Document(), "the new sketch")
 
     # ------------------------------------------------------------ shape and selection
 
