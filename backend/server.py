@@ -839,8 +839,9 @@ async def shape_thumbnail(request: Request) -> Response:
     asked = request.query_params.get("parts")
     parts = None
     if asked is not None:   # ?parts=1,4: those in colour, the rest grey
-        parts = [int(p) for p in asked.split(",") if p.isascii() and p.isdigit() and len(p) < 3]
-        if len(parts) != len(asked.split(",")) or len(parts) > 64 or not all(p < 64 for p in parts):
+        pieces = asked.split(",")
+        parts = [int(p) for p in pieces if p.isascii() and p.isdigit() and len(p) < 3]
+        if len(parts) != len(pieces) or len(parts) > 64 or not all(p < 64 for p in parts):
             return JSONResponse({"error": f"parts must be slot numbers separated by commas, got {asked[:40]!r}",
                                  "code": "bad_field"}, 400)
     try:

@@ -6,6 +6,7 @@ import { Connection } from "./connection.js";
 import { SketchPad } from "./canvas.js";
 import { Viewer, partColour } from "./viewer.js";
 import { StudyPanel, fetchParticipant } from "./study_panel.js";
+import { onWhite } from "./images.js";
 
 const $ = (id) => document.getElementById(id);
 const pad = new SketchPad($("sketch"));
@@ -297,14 +298,7 @@ const IMAGE_CHARS = 240 * 1024;
 async function imageForTracing(file) {
   const bitmap = await createImageBitmap(file);
   for (const side of [1600, 1200, 900, 640]) {
-    const scale = Math.min(1, side / Math.max(bitmap.width, bitmap.height));
-    const page = document.createElement("canvas");
-    page.width = Math.max(1, Math.round(bitmap.width * scale));
-    page.height = Math.max(1, Math.round(bitmap.height * scale));
-    const ctx = page.getContext("2d");
-    ctx.fillStyle = "#fff";
-    ctx.fillRect(0, 0, page.width, page.height);
-    ctx.drawImage(bitmap, 0, 0, page.width, page.height);
+    const page = onWhite(bitmap, bitmap.width, bitmap.height, Math.min(1, side / Math.max(bitmap.width, bitmap.height)));
     for (const [type, quality] of [["image/png"], ["image/jpeg", 0.92], ["image/jpeg", 0.8]]) {
       const url = page.toDataURL(type, quality);
       const data = url.slice(url.indexOf(",") + 1);

@@ -5,6 +5,7 @@
 import { readMeshFrame } from "./connection.js";
 import { Viewer } from "./viewer.js";
 import { barChart } from "./charts.js";
+import { onWhite } from "./images.js";
 
 const $ = (id) => document.getElementById(id);
 const PAPER_TASKS = [
@@ -79,13 +80,7 @@ async function referenceImage(file) {
   try { await image.decode(); } catch (_) { throw new Error("not an image this browser can read (PNG, JPEG or WebP)"); }
   const scale = Math.min(1, REFERENCE_SIDE / Math.max(image.naturalWidth, image.naturalHeight));
   if (scale === 1 && file.size <= REFERENCE_BYTES && KEPT_AS_THEY_ARE.includes(file.type)) return url;
-  const canvas = document.createElement("canvas");
-  canvas.width = Math.max(1, Math.round(image.naturalWidth * scale));
-  canvas.height = Math.max(1, Math.round(image.naturalHeight * scale));
-  const g = canvas.getContext("2d");
-  g.fillStyle = "#fff";
-  g.fillRect(0, 0, canvas.width, canvas.height);
-  g.drawImage(image, 0, 0, canvas.width, canvas.height);
+  const canvas = onWhite(image, image.naturalWidth, image.naturalHeight, scale);
   let shrunk;
   for (const quality of [0.9, 0.8, 0.7, 0.6, 0.5]) {   // a busy photo needs a lower quality to fit
     shrunk = canvas.toDataURL("image/jpeg", quality);
